@@ -1,0 +1,27 @@
+"""hapticrrt_jax: HapticRRT planning on the quasi-static equilibrium manifold, in JAX."""
+
+import jax as _jax
+
+# Hessian solves and determinant thresholds are meaningless in float32 at the
+# stiffness ratios of contact tasks: every computation of this package is float64.
+_jax.config.update("jax_enable_x64", True)
+
+from ._derivatives import Local as Local  # noqa: E402
+from ._derivatives import control_force as control_force  # noqa: E402
+from ._derivatives import derivatives as derivatives  # noqa: E402
+from ._derivatives import haptic_matrix as haptic_matrix  # noqa: E402
+from ._derivatives import haptic_metric as haptic_metric  # noqa: E402
+from ._derivatives import is_stable as is_stable  # noqa: E402
+from ._derivatives import stability_margin as stability_margin  # noqa: E402
+from ._derivatives import Wz as Wz  # noqa: E402
+from ._extend import Status as Status  # noqa: E402
+from ._extend import status_name as status_name  # noqa: E402
+from ._planner import DEFAULTS as DEFAULTS  # noqa: E402
+from ._planner import Settings as Settings  # noqa: E402
+from ._planner import plan as plan  # noqa: E402
+from ._result import PlanResult as PlanResult  # noqa: E402
+from ._result import load as load  # noqa: E402
+from ._task import Goal as Goal  # noqa: E402
+from ._task import Task as Task  # noqa: E402
+
+__version__ = "0.1.0"

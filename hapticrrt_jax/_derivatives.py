@@ -1,0 +1,176 @@
+"""Every derivative of the manipulation potential, all obtained from ``W`` alone.
+
+Notation (paper Sec. II): ``z`` (shape ``(N,)``) is the passive objects' state,
+``u`` (shape ``(K,)``) the robot's commanded pose. ``W(z, u, params)`` is a
+scalar energy. Derivatives are taken with ``jax.grad`` / ``jax.jacfwd`` of one
+gradient over the stacked vector ``x = (z, u)``, so a single forward-over-reverse
+pass gives the gradient and the full ``(N+K, N+K)`` Hessian together.
+
+Nothing in this module is hand-differentiated; nothing inverts a matrix:
+``Wzz`` is factored once by Cholesky and every ``Wzz^-1 b`` is a triangular
+solve with that factor.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from . import _linalg as _la
+
+Array = jax.Array
+# W(z, u, params) -> scalar. The params argument is always present internally;
+# a user potential W(z, u) is wrapped by Task.
+Potential3 = Callable[[Array, Array, Any], Array]
+
+# Log-determinant assigned to a Wzz that is not positive definite. Finite (so
+# that event functions and nearest-node costs never see NaN or -inf), and far
+# below the log of any threshold a task can sensibly use.
+_LOGDET_NOT_PD = -1.0e3
+
+
+class Local(NamedTuple):
+    """All first and second derivatives of ``W`` at one point ``(z, u)``.
+
+    Shapes for ``N = len(z)``, ``K = len(u)``: ``W ()``, ``Wz (N,)``, ``Wu (K,)``,
+    ``Wzz (N, N)``, ``Wzu (N, K)`` (``Wuz = Wzu.T``), ``Wuu (K, K)``.
+    Units: those of W divided by the units of the coordinates differentiated.
+    """
+
+    W: Array
+    Wz: Array
+    Wu: Array
+    Wzz: Array
+    Wzu: Array
+    Wuu: Array
+
+
+def split_hessian(W3: Potential3, z: Array, u: Array, params: Any) -> Local:
+    """Value, gradient and Hessian of ``W`` at ``(z, u)``, split into blocks."""
+    n = z.shape[0]
+
+    def f(x):
+        return W3(x[:n], x[n:], params)
+
+    def grad_with_aux(x):
+        val, g = jax.value_and_grad(f)(x)
+        return g, (g, val)
+
+    x = jnp.concatenate([z, u])
+    H, (g, val) = jax.jacfwd(grad_with_aux, has_aux=True)(x)
+    H = 0.5 * (H + H.T)  # exact symmetry for the Cholesky factor
+    return Local(
+        W=val, Wz=g[:n], Wu=g[n:], Wzz=H[:n, :n], Wzu=H[:n, n:], Wuu=H[n:, n:]
+    )
+
+
+def cholesky_logdet(Wzz: Array) -> tuple[Array, Array]:
+    """Cholesky factor of ``Wzz`` and ``log det Wzz``.
+
+    Returns ``(L, logdet)``. When ``Wzz`` is not positive definite the factor
+    contains NaN and ``logdet`` is the finite sentinel ``-1000`` (so a
+    threshold test ``logdet > log(lambda)`` is False for it, and two negative
+    eigenvalues can never pass as a positive determinant).
+    """
+    L, pd = _la.cholesky(Wzz)
+    return L, _la.logdet_from_cholesky(L, pd, _LOGDET_NOT_PD)
+
+
+def haptic_from_local(loc: Local, L: Array) -> Array:
+    """Haptic matrix ``G = Wuu - Wuz Wzz^-1 Wzu`` from derivatives and ``chol(Wzz)``."""
+    X = _la.cho_solve(L, loc.Wzu)
+    G = loc.Wuu - loc.Wzu.T @ X
+    return 0.5 * (G + G.T)
+
+
+def safe_norm(v: Array) -> Array:
+    """Euclidean norm whose derivative is 0 (not NaN) at ``v = 0``."""
+    sq = jnp.sum(v * v)
+    pos = sq > 0
+    return jnp.where(pos, jnp.sqrt(jnp.where(pos, sq, 1.0)), 0.0)
+
+
+# ----------------------------------------------------------------------------
+# Public, task-bound helpers. ``task`` is a hapticrrt_jax.Task; imported lazily
+# in signatures only, so this module stays below _task in the import order.
+# ----------------------------------------------------------------------------
+
+
+def _as_points(task, z, u):
+    z = jnp.asarray(z, dtype=jnp.float64)
+    u = jnp.asarray(u, dtype=jnp.float64)
+    if z.shape != (task.N,) or u.shape != (task.K,):
+        raise ValueError(
+            f"expected z of shape ({task.N},) and u of shape ({task.K},), "
+            f"got {z.shape} and {u.shape}"
+        )
+    return z, u
+
+
+def derivatives(task, z, u) -> Local:
+    """All first and second derivatives of ``task``'s potential at ``(z, u)``.
+
+    Returns a :class:`Local` named tuple ``(W, Wz, Wu, Wzz, Wzu, Wuu)``.
+    Works under ``jit`` and ``vmap`` (over ``z`` and ``u``).
+    """
+    z, u = _as_points(task, z, u)
+    return split_hessian(task.W3, z, u, task.params)
+
+
+def Wz(task, z, u) -> Array:
+    """Generalised force balance ``dW/dz`` at ``(z, u)``, shape ``(N,)``.
+
+    Zero exactly on the equilibrium manifold.
+    """
+    z, u = _as_points(task, z, u)
+    return jax.grad(task.W3, argnums=0)(z, u, task.params)
+
+
+def control_force(task, z, u) -> Array:
+    """Force the robot feels, ``-dW/du`` at ``(z, u)``, shape ``(K,)``."""
+    z, u = _as_points(task, z, u)
+    return -jax.grad(task.W3, argnums=1)(z, u, task.params)
+
+
+def haptic_matrix(task, z, u) -> Array:
+    """Haptic matrix ``G = Wuu - Wuz Wzz^-1 Wzu`` (paper Eq. 5), shape ``(K, K)``.
+
+    The Schur complement of the Hessian of ``W``: the Hessian of the reduced
+    potential ``W(z*(u), u)`` when ``(z, u)`` is a stable equilibrium. Computed
+    with a Cholesky solve, never an inverse; NaN where ``Wzz`` is not positive
+    definite.
+    """
+    loc = derivatives(task, z, u)
+    L, _ = cholesky_logdet(loc.Wzz)
+    return haptic_from_local(loc, L)
+
+
+def haptic_metric(task, z, u) -> Array:
+    """Haptic metric ``G^2`` (paper Eq. 6), shape ``(K, K)``, symmetric PSD."""
+    G = haptic_matrix(task, z, u)
+    return G @ G
+
+
+def stability_margin(task, z, u, lam=None) -> Array:
+    """``log det Wzz - log lambda``: positive iff ``(z, u)`` is clear of the haptic obstacle.
+
+    ``lam`` defaults to the task's ``haptic_threshold``. The margin is the
+    finite sentinel ``-1000 - log(lambda)`` when ``Wzz`` is not positive
+    definite.
+    """
+    loc = derivatives(task, z, u)
+    _, logdet = cholesky_logdet(loc.Wzz)
+    lam = task.haptic_threshold if lam is None else lam
+    return logdet - jnp.log(jnp.asarray(lam, dtype=jnp.float64))
+
+
+def is_stable(task, z, u, lam=None) -> Array:
+    """True iff ``Wzz`` is positive definite and ``det Wzz > lambda``.
+
+    The corrected form of the paper's Eq. (3) / Alg. 2 test: a state with
+    ``det Wzz <= lambda`` (or a ``Wzz`` that is not positive definite, whatever
+    its determinant) is on the haptic obstacle.
+    """
+    return stability_margin(task, z, u, lam) > 0

@@ -1,0 +1,70 @@
+"""Projection onto the equilibrium manifold ``Wz(z, u) = 0`` at fixed control.
+
+Newton's method on the force balance: ``z <- z - Wzz^-1 Wz``. Each iteration is
+accepted only when it lowers ``|Wz|`` and stays finite (otherwise the step is
+halved, up to a few times), so the iteration never leaves a good point for a NaN.
+A plain Newton step may converge to a saddle or a maximum of ``W`` in ``z``;
+callers check stability separately.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import jax.scipy.linalg as jsl
+
+from . import _linalg as _la
+from ._derivatives import Potential3
+
+
+def _residual(W3: Potential3, z, u, params):
+    g = jax.grad(W3, argnums=0)(z, u, params)
+    r = jnp.max(jnp.abs(g))
+    return g, jnp.where(jnp.isfinite(r), r, jnp.inf)
+
+
+def newton_project(W3: Potential3, z, u, params, *, iters: int, halvings: int = 6,
+                   indefinite: bool = True):
+    """Project ``z`` onto ``Wz(., u) = 0`` with at most ``iters`` Newton steps.
+
+    Returns ``(z, residual)`` with ``residual = max_i |Wz_i|`` at the returned
+    point (``inf`` if non-finite). Static ``iters`` so that this unrolls into a
+    fixed-length loop under ``jit`` / ``vmap``. ``indefinite=True`` solves with
+    an LU factor (converges to any root, e.g. from a start guess beyond a fold);
+    ``False`` uses the unrolled Cholesky of :mod:`._linalg` (fast under vmap;
+    a step from a non positive definite ``Wzz`` is simply rejected).
+    """
+
+    def step(_, carry):
+        z, g, r = carry
+        H = jax.hessian(W3, argnums=0)(z, u, params)
+        H = 0.5 * (H + H.T)
+        # Solve with an LU factor: near (or past) a fold Wzz may be indefinite,
+        # and Newton should still converge to the (possibly unstable) root; the
+        # caller's stability test decides what that root is worth.
+        if indefinite:
+            dz = jsl.solve(H, g, assume_a="sym")
+        else:
+            dz = _la.cho_solve(_la.cholesky(H)[0], g)
+
+        def try_scale(k, best):
+            zb, gb, rb, done = best
+            s = 0.5**k
+            zn = z - s * dz
+            gn, rn = _residual(W3, zn, u, params)
+            take = (~done) & (rn < rb) & jnp.all(jnp.isfinite(zn))
+            return (
+                jnp.where(take, zn, zb),
+                jnp.where(take, gn, gb),
+                jnp.where(take, rn, rb),
+                done | take,
+            )
+
+        zb, gb, rb, _ = jax.lax.fori_loop(
+            0, halvings, try_scale, (z, g, r, r == 0.0)
+        )
+        return zb, gb, rb
+
+    g, r = _residual(W3, z, u, params)
+    z, _, r = jax.lax.fori_loop(0, iters, step, (z, g, r))
+    return z, r

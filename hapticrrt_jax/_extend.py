@@ -1,0 +1,228 @@
+"""One node's extension along the equilibrium manifold (paper Alg. 2, Eq. 8).
+
+The independent variable ``t`` is arc length in control space, ``|u'| = 1``.
+Along the unit direction ``d`` the control is ``u(t) = u_near + t d``: the
+``u' = d`` row of Eq. (8) is integrated exactly (in closed form) and the ODE
+solved by diffrax is the remaining ``(z, phi)`` system::
+
+    z'   = -Wzz^-1 (Wzu d + eta Wz)      (tangent step + Newton pull back onto M)
+    phi' = |G d|,   G = Wuu - Wuz Wzz^-1 Wzu
+
+with ``(z, phi)(0) = (z_near, 0)``. ``Wzz`` is factored once per evaluation
+(Cholesky) and every ``Wzz^-1 b`` is a triangular solve with that factor.
+
+The solve ends, in this order of precedence, with one :class:`Status`:
+
+* ``REACHED_EPSILON`` - ``phi`` reached ``epsilon`` (root-found: the node lands on it);
+* ``HAPTIC_OBSTACLE`` - ``det Wzz`` fell to ``lambda`` (root-found on
+  ``log det Wzz - log lambda``); the node returned is the last stable state, on
+  the obstacle's boundary, and is a dead end;
+* ``LEFT_BOX`` - the control reached the boundary of the control box;
+* ``MAX_LENGTH`` - the control travelled ``max_length`` without ``phi`` reaching
+  ``epsilon`` (where ``G`` is small, e.g. out of contact);
+* ``NONFINITE`` - the potential or its derivatives became NaN/inf ahead; the
+  node returned is the last finite accepted state, a dead end;
+* ``SOLVER_LIMIT`` - the solver used all its steps without any of the above
+  (extremely stiff region); the node returned is the last accepted state, a dead end.
+
+After the solve ``z`` is polished at the final control by a few guarded Newton
+steps, so every returned node satisfies ``max_i |Wz_i| <= 1e-8 * force_scale``
+whenever the state is finite (the returned ``residual`` says what was reached).
+"""
+
+from __future__ import annotations
+
+import enum
+from typing import NamedTuple
+
+import diffrax
+import jax
+import jax.numpy as jnp
+import optimistix as optx
+
+from . import _derivatives as _d
+from . import _linalg as _la
+from ._equilibrium import newton_project
+
+
+class Status(enum.IntEnum):
+    """How an extension (or a rollout segment) ended. Stored as ``int32``."""
+
+    REACHED_EPSILON = 0
+    HAPTIC_OBSTACLE = 1
+    LEFT_BOX = 2
+    MAX_LENGTH = 3
+    NONFINITE = 4
+    SOLVER_LIMIT = 5
+
+    @property
+    def is_dead_end(self) -> bool:
+        return self in (Status.HAPTIC_OBSTACLE, Status.NONFINITE, Status.SOLVER_LIMIT)
+
+
+def status_name(code) -> str:
+    """Name of an integer status code."""
+    return Status(int(code)).name
+
+
+class ExtendParams(NamedTuple):
+    """Traced (runtime) settings of one extension; changing them never recompiles.
+
+    ``epsilon`` haptic distance per extension (units of W / units of u, i.e. force);
+    ``eta`` Newton pull-back gain (1 / units of u); ``log_lambda`` log of the
+    haptic-obstacle threshold on ``det Wzz``; ``max_length`` longest control
+    travel of one extension (units of u); ``u_low`` / ``u_high`` control box;
+    ``rtol`` / ``atol`` step-size control of the ODE solver.
+    """
+
+    epsilon: jax.Array
+    eta: jax.Array
+    log_lambda: jax.Array
+    max_length: jax.Array
+    u_low: jax.Array
+    u_high: jax.Array
+    rtol: jax.Array
+    atol: jax.Array
+
+
+class ExtendResult(NamedTuple):
+    """Outcome of one extension. Shapes for one lane; batched under vmap."""
+
+    z: jax.Array          # (N,) new object state (polished onto the manifold)
+    u: jax.Array          # (K,) new control
+    phi: jax.Array        # () haptic distance of the edge
+    length: jax.Array     # () control arc length travelled
+    status: jax.Array     # () int32 Status code
+    dead_end: jax.Array   # () bool
+    W: jax.Array          # () potential at the new node
+    logdet: jax.Array     # () log det Wzz at the new node (sentinel -1000 if not PD)
+    residual: jax.Array   # () max |Wz| at the new node
+    num_steps: jax.Array  # () ODE steps taken (accepted + rejected)
+
+
+def _vector_field(W3, n):
+    def vf(t, y, args):
+        params, u0, d, eta = args
+        z = y[:n]
+        u = u0 + t * d
+        loc = _d.split_hessian(W3, z, u, params)
+        L, _ = _la.cholesky(loc.Wzz)
+        a = loc.Wzu @ d
+        sol = _la.cho_solve(L, jnp.stack([a, loc.Wz], axis=1))
+        zdot = -(sol[:, 0] + eta * sol[:, 1])
+        Gd = loc.Wuu @ d - loc.Wzu.T @ sol[:, 0]
+        phidot = _d.safe_norm(Gd)
+        return jnp.concatenate([zdot, phidot[None]])
+
+    return vf
+
+
+def _box_exit_length(u0, d, u_low, u_high):
+    """Arc length along ``u0 + t d`` until the control box is left (inf if never)."""
+    safe_d = jnp.where(d == 0, 1.0, d)
+    t_hi = (u_high - u0) / safe_d
+    t_lo = (u_low - u0) / safe_d
+    t = jnp.where(d > 0, t_hi, jnp.where(d < 0, t_lo, jnp.inf))
+    return jnp.maximum(jnp.min(t), 0.0)
+
+
+class ExtendConfig(NamedTuple):
+    """Static settings: a change recompiles. Hashable."""
+
+    max_steps: int = 64
+    polish_iters: int = 2
+    solver: str = "dopri5"
+
+
+_SOLVERS = {
+    "tsit5": diffrax.Tsit5,
+    "dopri5": diffrax.Dopri5,
+    "bosh3": diffrax.Bosh3,
+    "dopri8": diffrax.Dopri8,
+}
+
+
+def extend(W3, params, z0, u0, d, ep: ExtendParams, cfg: ExtendConfig = ExtendConfig(),
+           *, use_epsilon: bool = True, use_box: bool = True) -> ExtendResult:
+    """Extend one node ``(z0, u0)`` along unit control direction ``d``.
+
+    Pure and traceable: call it under ``jit``; batch it with ``vmap``.
+    ``use_epsilon=False`` disables the ``phi = epsilon`` stop and
+    ``use_box=False`` the control-box stop (used by the rollout, which follows a
+    given control segment of length ``ep.max_length``).
+    """
+    n = z0.shape[0]
+    vf = _vector_field(W3, n)
+    args = (params, u0, d, ep.eta)
+
+    t_box = _box_exit_length(u0, d, ep.u_low, ep.u_high) if use_box else jnp.inf
+    t1 = jnp.minimum(ep.max_length, t_box)
+    hit_box = t_box <= ep.max_length
+    nonzero = t1 > 0
+    t1s = jnp.where(nonzero, t1, 1.0)  # a valid interval for the zero-length case
+
+    def margins(t, y):
+        """(phi margin, obstacle margin): both positive while the extension may go on."""
+        H = jax.hessian(W3, argnums=0)(y[:n], u0 + t * d, params)
+        _, logdet = _d.cholesky_logdet(0.5 * (H + H.T))
+        m_obs = logdet - ep.log_lambda
+        m_phi = (ep.epsilon - y[n]) / ep.epsilon if use_epsilon else jnp.inf
+        return m_phi, m_obs
+
+    def cond(t, y, args, **kw):
+        # One real-valued event (the root finder takes a scalar): the minimum of
+        # the two margins is continuous and crosses zero when either does.
+        m_phi, m_obs = margins(t, y)
+        return jnp.minimum(m_phi, m_obs)
+
+    # Newton on the dense interpolant: 2-4 iterations where bisection needs ~35
+    # (measured 18 vs 24 us per lane at B = 32 on the pendulum).
+    event = diffrax.Event(cond, root_finder=optx.Newton(rtol=1e-9, atol=1e-12), direction=False)
+    y0 = jnp.concatenate([z0, jnp.zeros((1,), z0.dtype)])
+    sol = diffrax.diffeqsolve(
+        diffrax.ODETerm(vf), _SOLVERS[cfg.solver](), 0.0, t1s, t1s / 8.0, y0, args=args,
+        stepsize_controller=diffrax.PIDController(rtol=ep.rtol, atol=ep.atol),
+        event=event, max_steps=cfg.max_steps, throw=False,
+        saveat=diffrax.SaveAt(t1=True),
+    )
+    t_end = jnp.where(nonzero, sol.ts[-1], 0.0)
+    y_end = jnp.where(nonzero, sol.ys[-1], y0)
+    event_hit = sol.event_mask & nonzero
+    m_phi_end, m_obs_end = margins(t_end, y_end)
+    ev_phi = event_hit & (m_phi_end <= m_obs_end)
+    ev_obs = event_hit & ~ev_phi
+    ok = (sol.result == diffrax.RESULTS.successful) | (sol.result == diffrax.RESULTS.event_occurred)
+    ok = ok | ~nonzero
+
+    u_end = u0 + t_end * d
+    z_end = y_end[:n]
+    phi_end = y_end[n]
+    finite = jnp.all(jnp.isfinite(y_end))
+
+    # A failed solve either ran into non-finite values ahead (the step size
+    # collapses in front of them) or into extreme stiffness. Probe just ahead.
+    def probe(h):
+        return jnp.all(jnp.isfinite(vf(t_end + h, y_end, args)))
+
+    ahead_finite = probe(1e-6 * t1s)
+
+    z_pol, res = newton_project(W3, z_end, u_end, params, iters=cfg.polish_iters, halvings=1,
+                                indefinite=False)
+    loc = _d.split_hessian(W3, z_pol, u_end, params)
+    _, logdet = _d.cholesky_logdet(loc.Wzz)
+    finite = finite & jnp.all(jnp.isfinite(z_pol)) & jnp.isfinite(loc.W)
+
+    S = Status
+    status = jnp.where(
+        ~finite | (~ok & ~ahead_finite), S.NONFINITE,
+        jnp.where(~ok, S.SOLVER_LIMIT,
+                  jnp.where(ev_phi, S.REACHED_EPSILON,
+                            jnp.where(ev_obs, S.HAPTIC_OBSTACLE,
+                                      jnp.where(hit_box, S.LEFT_BOX, S.MAX_LENGTH))))).astype(jnp.int32)
+    dead = (status == S.HAPTIC_OBSTACLE) | (status == S.NONFINITE) | (status == S.SOLVER_LIMIT)
+    dead = dead | (logdet <= ep.log_lambda)
+    return ExtendResult(
+        z=z_pol, u=u_end, phi=phi_end, length=t_end, status=status, dead_end=dead,
+        W=loc.W, logdet=logdet, residual=res,
+        num_steps=jnp.asarray(sol.stats["num_steps"], jnp.int32),
+    )

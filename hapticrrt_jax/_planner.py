@@ -1,0 +1,451 @@
+"""HapticRRT: sample, nearest node, batched extension, insertion (paper Alg. 1-3).
+
+One iteration samples ``B`` control targets, picks for each the nearest
+non-dead-end node by the cost ``W~^beta * |u - u_rand|_Sigma``, extends all ``B``
+with ``vmap`` of :func:`._extend.extend`, and appends every extension that moved
+to the tree with its dead-end flag, parent and edge haptic distance. The whole
+loop (``lax.while_loop``) is one compiled program; every numerical setting is a
+traced argument, so changing epsilon, lambda, the goal or the task's ``params``
+never recompiles. Only the capacity, ``B``, the solver and the potential do.
+
+``W~`` is the potential shifted to be positive:
+``W~ = 1 + (W - min_tree W) / energy_scale`` (the paper's ``W^beta`` is
+undefined for the negative ``W`` of gravity).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from typing import Any, Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import _derivatives as _d
+from ._extend import ExtendConfig, ExtendParams, Status, extend
+from ._task import Task
+from ._tree import Tree
+
+
+# ----------------------------------------------------------------------------
+# Settings
+# ----------------------------------------------------------------------------
+
+#: Documented defaults, relative to the task where units demand it.
+DEFAULTS = dict(
+    batch=32,              # B: extensions per iteration
+    epsilon_rel=0.02,      # epsilon = 0.02 * ||G(start)||_2 * ||u_high - u_low||_2
+    max_length_rel=0.05,   # max_length = 0.05 * ||u_high - u_low||_2
+    eta_rel=10.0,          # eta = 10 / ||u_high - u_low||_2
+    beta=1.0,
+    goal_bias=0.05,        # used only when the goal bounds u
+    rtol=1e-5,
+    atol=1e-8,
+    solver="dopri5",
+    max_steps=64,
+    polish_iters=2,
+)
+
+
+@dataclasses.dataclass(frozen=True)
+class Settings:
+    """Every setting of one planning run, resolved to numbers (saved with results).
+
+    ``epsilon``: haptic distance of one extension (units of W per unit of u).
+    ``max_length``: longest control travel of one extension (units of u).
+    ``eta``: Newton pull-back gain of Eq. (7) (1 / units of u).
+    ``lam``: haptic-obstacle threshold on ``det Wzz``.
+    ``beta``: exponent of the energy term of the nearest-node cost.
+    ``sigma``: ``(K, K)`` covariance of the Mahalanobis distance
+    ``|x|_Sigma = sqrt(x^T Sigma^-1 x)`` (default: diag of the squared box widths).
+    ``energy_scale``: denominator of the shift ``W~`` (default ``epsilon * ||box||``).
+    ``goal_bias``: probability that a sample is drawn near the goal's ``u`` target.
+    ``batch``: ``B``. ``rtol`` / ``atol``: ODE step-size control.
+    ``solver``, ``max_steps``, ``polish_iters``: static solver choices.
+    ``max_iterations``: safety cap on loop iterations.
+    """
+
+    epsilon: float
+    max_length: float
+    eta: float
+    lam: float
+    beta: float
+    sigma: tuple
+    energy_scale: float
+    goal_bias: float
+    batch: int
+    rtol: float
+    atol: float
+    solver: str
+    max_steps: int
+    polish_iters: int
+    max_iterations: int
+
+    def to_dict(self) -> dict:
+        d = dataclasses.asdict(self)
+        d["sigma"] = [list(r) for r in self.sigma]
+        return d
+
+
+def resolve_settings(task: Task, max_nodes: int, **overrides) -> Settings:
+    """Fill in every setting: explicit overrides, then ``task.options``, then defaults."""
+    given = {k: v for k, v in task.options.items()}
+    given.update({k: v for k, v in overrides.items() if v is not None})
+    unknown = set(given) - {f.name for f in dataclasses.fields(Settings)}
+    if unknown:
+        raise ValueError(f"unknown planner settings: {sorted(unknown)}")
+    box = np.asarray(task.u_high) - np.asarray(task.u_low)
+    diag = float(np.linalg.norm(box))
+    if "epsilon" in given:
+        epsilon = float(given["epsilon"])
+    else:
+        g = float(np.linalg.norm(task.G_start, 2))
+        if not (g > 0 and math.isfinite(g)):
+            raise ValueError("epsilon cannot be derived from the start (the haptic matrix G is zero "
+                             "there); pass epsilon=... (units of W per unit of u)")
+        epsilon = DEFAULTS["epsilon_rel"] * g * diag
+    max_length = float(given.get("max_length", DEFAULTS["max_length_rel"] * diag))
+    eta = float(given.get("eta", DEFAULTS["eta_rel"] / diag))
+    lam = float(given.get("lam", task.haptic_threshold))
+    beta = float(given.get("beta", DEFAULTS["beta"]))
+    if "sigma" in given:
+        sig = np.asarray(given["sigma"], dtype=np.float64)
+        if sig.shape == (task.K,):
+            sig = np.diag(sig)
+        if sig.shape != (task.K, task.K):
+            raise ValueError(f"sigma must have shape ({task.K},) or ({task.K}, {task.K}), got {sig.shape}")
+        if not np.allclose(sig, sig.T) or np.any(np.linalg.eigvalsh(sig) <= 0):
+            raise ValueError("sigma must be symmetric positive definite")
+    else:
+        sig = np.diag(box**2)
+    energy_scale = float(given.get("energy_scale", epsilon * diag))
+    has_u_goal = task.goal is not None and bool(np.all(np.isfinite(task.goal.u_target)))
+    goal_bias = float(given.get("goal_bias", DEFAULTS["goal_bias"] if has_u_goal else 0.0))
+    batch = int(given.get("batch", DEFAULTS["batch"]))
+    s = Settings(
+        epsilon=epsilon, max_length=max_length, eta=eta, lam=lam, beta=beta,
+        sigma=tuple(tuple(float(x) for x in r) for r in sig), energy_scale=energy_scale,
+        goal_bias=goal_bias, batch=batch,
+        rtol=float(given.get("rtol", DEFAULTS["rtol"])), atol=float(given.get("atol", DEFAULTS["atol"])),
+        solver=str(given.get("solver", DEFAULTS["solver"])),
+        max_steps=int(given.get("max_steps", DEFAULTS["max_steps"])),
+        polish_iters=int(given.get("polish_iters", DEFAULTS["polish_iters"])),
+        max_iterations=int(given.get("max_iterations", 4 * math.ceil(max_nodes / batch) + 16)),
+    )
+    for name in ("epsilon", "max_length", "lam", "energy_scale", "rtol", "atol"):
+        v = getattr(s, name)
+        if not (v > 0 and math.isfinite(v)):
+            raise ValueError(f"{name} must be positive and finite, got {v}")
+    if not (s.eta >= 0 and math.isfinite(s.eta)):
+        raise ValueError(f"eta must be non-negative, got {s.eta}")
+    if not (0.0 <= s.goal_bias <= 1.0):
+        raise ValueError(f"goal_bias must be in [0, 1], got {s.goal_bias}")
+    if s.batch < 1 or s.max_steps < 1 or s.max_iterations < 1:
+        raise ValueError("batch, max_steps and max_iterations must be positive")
+    if s.solver not in ("tsit5", "dopri5", "bosh3", "dopri8"):
+        raise ValueError(f"unknown solver {s.solver!r}")
+    return s
+
+
+class PlanParams(NamedTuple):
+    """Traced arguments of the compiled planner."""
+
+    ext: ExtendParams
+    beta: jax.Array
+    sigma_inv: jax.Array
+    energy_scale: jax.Array
+    goal_bias: jax.Array
+    goal_u: jax.Array
+    goal_z_low: jax.Array
+    goal_z_high: jax.Array
+    goal_u_low: jax.Array
+    goal_u_high: jax.Array
+    stop_at_goal: jax.Array
+    max_iterations: jax.Array
+
+
+def _plan_params(task: Task, s: Settings, stop_at_goal: bool) -> PlanParams:
+    f = lambda x: jnp.asarray(x, dtype=jnp.float64)  # noqa: E731
+    g = task.goal
+    inf = np.full(task.N, np.inf), np.full(task.K, np.inf)
+    has_u = g is not None and bool(np.all(np.isfinite(g.u_target)))
+    return PlanParams(
+        ext=ExtendParams(epsilon=f(s.epsilon), eta=f(s.eta), log_lambda=f(math.log(s.lam)),
+                         max_length=f(s.max_length), u_low=task.u_low, u_high=task.u_high,
+                         rtol=f(s.rtol), atol=f(s.atol)),
+        beta=f(s.beta), sigma_inv=f(np.linalg.inv(np.asarray(s.sigma))),
+        energy_scale=f(s.energy_scale), goal_bias=f(s.goal_bias if has_u else 0.0),
+        goal_u=f(g.u_target if has_u else np.zeros(task.K)),
+        goal_z_low=f(g.z_low if g is not None else -inf[0]), goal_z_high=f(g.z_high if g is not None else inf[0]),
+        goal_u_low=f(g.u_low if g is not None else -inf[1]), goal_u_high=f(g.u_high if g is not None else inf[1]),
+        stop_at_goal=jnp.asarray(bool(stop_at_goal and g is not None)),
+        max_iterations=jnp.asarray(s.max_iterations, jnp.int32),
+    )
+
+
+# ----------------------------------------------------------------------------
+# The compiled loop
+# ----------------------------------------------------------------------------
+
+
+class LoopState(NamedTuple):
+    tree: Tree
+    key: jax.Array
+    iterations: jax.Array
+    extensions: jax.Array
+    W_min: jax.Array
+
+
+_NEAREST_BLOCK = 256
+
+
+def _nearest(tree: Tree, u_rand, sigma_inv, weight, expandable):
+    """Index of the expandable node minimising ``weight * |u - u_rand|_Sigma``, per sample.
+
+    Scans the tree in blocks of ``_NEAREST_BLOCK`` nodes up to ``tree.n`` only
+    (a ``fori_loop`` with a traced trip count), so the cost grows with the tree,
+    not with its capacity. Inside a block the Mahalanobis distances use the
+    expanded form ``a S a - 2 a S b + b S b`` (one small matmul; an einsum over
+    the ``(B, block, K)`` differences was 8x slower), and the index of the
+    minimum is recovered with ``min`` over ``where(cost == min, index, C)``
+    (``argmin`` is several times slower than ``min`` on XLA:CPU). Ties go to
+    the lowest index. Returns ``C`` (capacity) for a sample with no candidate.
+    """
+    C = tree.capacity
+    blk = min(_NEAREST_BLOCK, C)
+    n_blocks = (tree.n + blk - 1) // blk
+    B = u_rand.shape[0]
+    rS = u_rand @ sigma_inv
+    r_sq = jnp.sum(rS * u_rand, axis=1)                                    # (B,)
+
+    def body(b, carry):
+        best_c, best_i = carry
+        start = jnp.minimum(b * blk, C - blk)  # last block may overlap the previous one
+        U = jax.lax.dynamic_slice_in_dim(tree.u, start, blk, axis=0)        # (blk, K)
+        w = jax.lax.dynamic_slice_in_dim(weight, start, blk)
+        ok = jax.lax.dynamic_slice_in_dim(expandable, start, blk)
+        u_sq = jnp.sum((U @ sigma_inv) * U, axis=1)                        # (blk,)
+        d2 = r_sq[:, None] + u_sq[None, :] - 2.0 * (rS @ U.T)               # (B, blk)
+        c = w[None, :] * jnp.sqrt(jnp.maximum(d2, 0.0))
+        c = jnp.where(ok[None, :] & jnp.isfinite(c), c, jnp.inf)
+        m = jnp.min(c, axis=1)
+        ids = (start + jnp.arange(blk)).astype(jnp.int32)
+        i = jnp.min(jnp.where(c == m[:, None], ids[None, :], jnp.int32(C)), axis=1)
+        better = m < best_c
+        return jnp.where(better, m, best_c), jnp.where(better, i, best_i)
+
+    init = (jnp.full((B,), jnp.inf), jnp.full((B,), C, jnp.int32))
+    _, best_i = jax.lax.fori_loop(0, n_blocks, body, init)
+    return best_i
+
+
+def _in_goal(pp: PlanParams, predicate, z, u):
+    inside = (jnp.all(z >= pp.goal_z_low) & jnp.all(z <= pp.goal_z_high)
+              & jnp.all(u >= pp.goal_u_low) & jnp.all(u <= pp.goal_u_high))
+    if predicate is not None:
+        inside = inside & jnp.asarray(predicate(z, u), dtype=bool)
+    return inside
+
+
+def _init_state(W3, predicate, capacity, z0, u0, params, pp: PlanParams, key, has_goal):
+    N, K = z0.shape[0], u0.shape[0]
+    loc = _d.split_hessian(W3, z0, u0, params)
+    _, logdet = _d.cholesky_logdet(loc.Wzz)
+    tree = Tree.empty(capacity, N, K)
+    goal0 = _in_goal(pp, predicate, z0, u0) if has_goal else jnp.asarray(False)
+    tree = tree.insert(
+        jnp.ones((1,), bool), z=z0[None], u=u0[None], W=loc.W[None], logdet=logdet[None],
+        parent=jnp.full((1,), -1, jnp.int32), dead_end=jnp.zeros((1,), bool),
+        phi=jnp.zeros((1,)), cost=jnp.zeros((1,)), length=jnp.zeros((1,)),
+        status=jnp.full((1,), -1, jnp.int32), goal=goal0[None])
+    return LoopState(tree=tree, key=key, iterations=jnp.asarray(0, jnp.int32),
+                     extensions=jnp.asarray(0, jnp.int32), W_min=loc.W)
+
+
+def _grow(W3, predicate, batch, cfg: ExtendConfig, has_goal, state: LoopState, target_n, params,
+          pp: PlanParams) -> LoopState:
+    capacity = state.tree.capacity
+    K = state.tree.u.shape[1]
+    idx = jnp.arange(capacity)
+    ext = jax.vmap(lambda z, u, d: extend(W3, params, z, u, d, pp.ext, cfg))
+
+    def expandable(tree):
+        return (idx < tree.n) & ~tree.dead_end
+
+    def cond(st: LoopState):
+        t = st.tree
+        found = jnp.any(t.goal & (idx < t.n))
+        return ((t.n < target_n) & (st.iterations < pp.max_iterations)
+                & jnp.any(expandable(t)) & ~(pp.stop_at_goal & found))
+
+    def body(st: LoopState):
+        t = st.tree
+        key, k_u, k_b, k_j, k_d = jax.random.split(st.key, 5)
+        lo, hi = pp.ext.u_low, pp.ext.u_high
+        u_rand = jax.random.uniform(k_u, (batch, K), minval=lo, maxval=hi, dtype=jnp.float64)
+        biased = jax.random.uniform(k_b, (batch,)) < pp.goal_bias
+        jitter = 0.01 * (hi - lo) * jax.random.normal(k_j, (batch, K), dtype=jnp.float64)
+        u_rand = jnp.where(biased[:, None], jnp.clip(pp.goal_u + jitter, lo, hi), u_rand)
+
+        # Nearest expandable node by W~^beta * |u - u_rand|_Sigma.
+        W_rel = 1.0 + jnp.maximum(t.W - st.W_min, 0.0) / pp.energy_scale
+        weight = jnp.where(pp.beta == 0, 1.0, W_rel ** pp.beta)
+        near = _nearest(t, u_rand, pp.sigma_inv, weight, expandable(t))
+        near = jnp.minimum(near, capacity - 1)  # cond guarantees a candidate exists
+
+        z_near, u_near = t.z[near], t.u[near]
+        step = u_rand - u_near
+        norm = jnp.linalg.norm(step, axis=1, keepdims=True)
+        rnd = jax.random.normal(k_d, (batch, K), dtype=jnp.float64)
+        rnd = rnd / jnp.linalg.norm(rnd, axis=1, keepdims=True)
+        d = jnp.where(norm > 0, step / jnp.where(norm > 0, norm, 1.0), rnd)
+
+        r = ext(z_near, u_near, d)
+        moved = (r.length > 0) & jnp.all(jnp.isfinite(r.z)) & jnp.isfinite(r.W) & jnp.isfinite(r.phi)
+        if has_goal:
+            in_goal = jax.vmap(lambda z, u: _in_goal(pp, predicate, z, u))(r.z, r.u) & ~r.dead_end
+        else:
+            in_goal = jnp.zeros((batch,), bool)
+        tree = t.insert(moved, z=r.z, u=r.u, W=r.W, logdet=r.logdet, parent=near.astype(jnp.int32),
+                        dead_end=r.dead_end, phi=r.phi, cost=t.cost[near] + r.phi,
+                        length=r.length, status=r.status, goal=in_goal)
+        W_min = jnp.minimum(st.W_min, jnp.min(jnp.where(moved, r.W, jnp.inf)))
+        return LoopState(tree=tree, key=key, iterations=st.iterations + 1,
+                         extensions=st.extensions + batch, W_min=W_min)
+
+    return jax.lax.while_loop(cond, body, state)
+
+
+# Compiled programs, keyed by everything static plus the shapes of the traced
+# arguments. A second plan() with the same task shapes reuses them.
+_COMPILED: dict = {}
+TRACE_COUNT = {"init": 0, "grow": 0}
+
+
+def _abstract(tree):
+    leaves, treedef = jax.tree_util.tree_flatten(tree)
+    return treedef, tuple((tuple(np.shape(x)), str(x.dtype if hasattr(x, "dtype") else np.asarray(x).dtype))
+                          for x in leaves)
+
+
+def _compiled(kind, static, fn, *args, abstract_args=None):
+    """AOT-compile ``fn`` for ``args`` once per static key and argument shapes.
+
+    Returns ``(compiled, seconds spent compiling now)``. ``abstract_args``, a
+    thunk, supplies shape-only stand-ins for arguments not computed yet.
+    """
+    k = (kind, static, _abstract(args))
+    hit = _COMPILED.get(k)
+    if hit is not None:
+        return hit, 0.0
+    t = time.perf_counter()
+    if abstract_args is not None:
+        args = abstract_args()
+    compiled = jax.jit(fn).lower(*args).compile()
+    dt = time.perf_counter() - t
+    _COMPILED[k] = compiled
+    return compiled, dt
+
+
+def _as_key(key):
+    if isinstance(key, (int, np.integer)):
+        return jax.random.key(int(key))
+    key = jnp.asarray(key) if not isinstance(key, jax.Array) else key
+    if jnp.issubdtype(key.dtype, jax.dtypes.prng_key):
+        if key.shape != ():
+            raise ValueError(f"key must be a single PRNG key, got shape {key.shape}")
+        return key
+    if key.shape == (2,) and key.dtype == jnp.uint32:
+        return jax.random.wrap_key_data(key)
+    raise ValueError("key must be jax.random.key(seed), a legacy PRNGKey, or an int seed")
+
+
+def plan(task: Task, *, key, max_nodes: int = 1000, batch: int | None = None,
+         epsilon: float | None = None, eta: float | None = None, lam: float | None = None,
+         beta: float | None = None, sigma=None, max_length: float | None = None,
+         goal_bias: float | None = None, energy_scale: float | None = None,
+         rtol: float | None = None, atol: float | None = None, solver: str | None = None,
+         max_steps: int | None = None, max_iterations: int | None = None,
+         stop_at_goal: bool = True, progress: Callable[[int, int], Any] | None = None,
+         progress_chunks: int = 20):
+    """Grow a HapticRRT tree on ``task``'s equilibrium manifold.
+
+    Parameters
+    ----------
+    task : Task
+    key : jax PRNG key or int
+        All randomness comes from it: the same key gives the same tree.
+    max_nodes : int
+        Capacity of the tree (root included). Growth stops there, or at the
+        first goal node when ``stop_at_goal`` and the task has a goal.
+    batch, epsilon, eta, lam, beta, sigma, max_length, goal_bias, energy_scale, rtol, atol,
+    solver, max_steps, max_iterations :
+        Planner settings; see :class:`Settings` for meanings, units and the
+        defaults (``hapticrrt_jax._planner.DEFAULTS``). ``None`` means: the
+        task's ``options`` if it has the setting, else the default.
+    progress : callable(n_nodes, max_nodes) or None
+        Called between chunks of growth (the loop then runs in
+        ``progress_chunks`` compiled calls; the tree is identical).
+
+    Returns
+    -------
+    PlanResult
+    """
+    from ._result import PlanResult  # result sits above the planner
+
+    if not isinstance(task, Task):
+        raise TypeError("plan() needs a hapticrrt_jax.Task")
+    max_nodes = int(max_nodes)
+    if max_nodes < 1:
+        raise ValueError(f"max_nodes must be at least 1, got {max_nodes}")
+    s = resolve_settings(task, max_nodes, batch=batch, epsilon=epsilon, eta=eta, lam=lam, beta=beta,
+                         sigma=sigma, max_length=max_length, goal_bias=goal_bias,
+                         energy_scale=energy_scale, rtol=rtol, atol=atol, solver=solver,
+                         max_steps=max_steps, max_iterations=max_iterations)
+    if math.log(s.lam) >= float(_d.cholesky_logdet(jnp.asarray(task.derivatives(task.z0, task.u0).Wzz))[1]):
+        raise ValueError(f"the start lies on the haptic obstacle for lam={s.lam:g} "
+                         "(det Wzz(start) <= lam)")
+    key = _as_key(key)
+    pp = _plan_params(task, s, stop_at_goal)
+    cfg = ExtendConfig(max_steps=s.max_steps, polish_iters=s.polish_iters, solver=s.solver)
+    predicate = task.goal.predicate if task.goal is not None else None
+    has_goal = task.goal is not None
+    capacity = max_nodes
+
+    def init_fn(z0, u0, params, pp, key):
+        TRACE_COUNT["init"] += 1
+        return _init_state(task.W3, predicate, capacity, z0, u0, params, pp, key, has_goal)
+
+    def grow_fn(state, target_n, params, pp):
+        TRACE_COUNT["grow"] += 1
+        return _grow(task.W3, predicate, s.batch, cfg, has_goal, state, target_n, params, pp)
+
+    static = (task.W3, predicate, capacity, s.batch, cfg, has_goal)
+    init_c, c1 = _compiled("init", static, init_fn, task.z0, task.u0, task.params, pp, key)
+    target = jnp.asarray(capacity, jnp.int32)
+    grow_c, c2 = _compiled(
+        "grow", static, grow_fn, None, target, task.params, pp,
+        abstract_args=lambda: (jax.eval_shape(init_fn, task.z0, task.u0, task.params, pp, key),
+                               target, task.params, pp))
+    t0 = time.perf_counter()
+    state = init_c(task.z0, task.u0, task.params, pp, key)
+    if progress is None:
+        state = grow_c(state, target, task.params, pp)
+        jax.block_until_ready(state)
+    else:
+        chunks = max(1, int(progress_chunks))
+        for i in range(1, chunks + 1):
+            tgt = jnp.asarray(max(1, round(capacity * i / chunks)), jnp.int32)
+            state = grow_c(state, tgt, task.params, pp)
+            n_now = int(state.tree.n)
+            progress(n_now, capacity)
+            if bool(state.tree.goal[:n_now].any()) and stop_at_goal and has_goal:
+                break
+            if not bool(jnp.any((jnp.arange(capacity) < n_now) & ~state.tree.dead_end)):
+                break
+    t_run = time.perf_counter() - t0
+    return PlanResult.from_state(task, s, state, compile_s=c1 + c2, run_s=t_run,
+                                 stop_at_goal=stop_at_goal, max_nodes=max_nodes)

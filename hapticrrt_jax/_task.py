@@ -1,0 +1,462 @@
+"""Task: one potential, a start, a control box, an optional goal.
+
+A task is validated once, at construction: shapes, bounds, that ``W`` returns a
+real float64 scalar that is finite at the start, and that the start can be
+projected onto the equilibrium manifold and is stable there. Every later step
+(the planner, the rollout, the plots) can then rely on these invariants.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import inspect
+import math
+from typing import Any, Callable, Mapping
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import _derivatives as _d
+from ._equilibrium import newton_project
+
+Array = jax.Array
+
+#: Default relative haptic-obstacle threshold: ``lambda = LAMBDA_REL * det Wzz(start)``.
+LAMBDA_REL = 1e-3
+#: Default on-manifold tolerance: ``max|Wz| <= MANIFOLD_TOL * task.force_scale``.
+MANIFOLD_TOL = 1e-8
+
+
+# ----------------------------------------------------------------------------
+# Potentials with and without parameters, normalised to W(z, u, params).
+# Frozen dataclasses hash by the wrapped function, so two Tasks built from the
+# same user function share every compiled program.
+# ----------------------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class _NoParams:
+    fn: Callable
+
+    def __call__(self, z, u, params):
+        return self.fn(z, u)
+
+
+@dataclasses.dataclass(frozen=True)
+class _WithParams:
+    fn: Callable
+
+    def __call__(self, z, u, params):
+        return self.fn(z, u, params)
+
+
+def _positional_arity(fn) -> int | None:
+    try:
+        sig = inspect.signature(fn)
+    except (TypeError, ValueError):
+        return None
+    n = 0
+    for p in sig.parameters.values():
+        if p.kind is p.VAR_POSITIONAL:
+            return None
+        if p.kind in (p.POSITIONAL_ONLY, p.POSITIONAL_OR_KEYWORD) and p.default is p.empty:
+            n += 1
+    return n
+
+
+def _f64_vector(name: str, x) -> jnp.ndarray:
+    arr = np.asarray(x)
+    if arr.dtype.kind not in "fiu":
+        raise ValueError(f"{name} must be a real numeric array, got dtype {arr.dtype}")
+    arr = np.asarray(arr, dtype=np.float64)
+    if arr.ndim != 1 or arr.shape[0] == 0:
+        raise ValueError(f"{name} must be a non-empty 1-D array, got shape {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} must be finite, got {arr}")
+    return jnp.asarray(arr)
+
+
+# ----------------------------------------------------------------------------
+# Goal
+# ----------------------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Goal:
+    """A target region on ``z`` and/or ``u``; planning stops when a node enters it.
+
+    The region is a box: node ``(z, u)`` is in the goal when
+    ``z_low <= z <= z_high`` and ``u_low <= u <= u_high`` coordinate-wise.
+    Unconstrained coordinates have infinite bounds. Build it with
+    :meth:`Goal.around` (target +- tolerance) or pass the bounds directly.
+
+    ``predicate``, if given, is an extra condition ``predicate(z, u) -> bool``
+    written in ``jax.numpy`` (traced inside the planner). A node is in the goal
+    when it is in the box *and* the predicate holds.
+
+    ``u_target``, when finite, is where the goal-biased samples of the planner
+    go (defaults to the centre of a finite ``u`` box).
+    """
+
+    z_low: np.ndarray
+    z_high: np.ndarray
+    u_low: np.ndarray
+    u_high: np.ndarray
+    predicate: Callable | None = None
+
+    @staticmethod
+    def around(*, z=None, z_tol=None, u=None, u_tol=None, predicate=None,
+               N: int | None = None, K: int | None = None) -> "Goal":
+        """Goal ``|z_i - z[i]| <= z_tol[i]`` (and likewise for ``u``).
+
+        ``z`` / ``u`` may contain NaN for coordinates left free. ``N`` / ``K``
+        are only needed when one of ``z`` / ``u`` is omitted entirely; they are
+        otherwise filled in by :class:`Task`.
+        """
+
+        def box(c, tol, n):
+            if c is None:
+                return (None, None) if n is None else (np.full(n, -np.inf), np.full(n, np.inf))
+            c = np.atleast_1d(np.asarray(c, dtype=np.float64))
+            if tol is None:
+                raise ValueError("a goal target needs a tolerance")
+            tol = np.broadcast_to(np.asarray(tol, dtype=np.float64), c.shape)
+            if np.any(tol[np.isfinite(c)] < 0):
+                raise ValueError("goal tolerances must be non-negative")
+            lo = np.where(np.isfinite(c), c - tol, -np.inf)
+            hi = np.where(np.isfinite(c), c + tol, np.inf)
+            return lo, hi
+
+        zl, zh = box(z, z_tol, N)
+        ul, uh = box(u, u_tol, K)
+        return Goal(z_low=zl, z_high=zh, u_low=ul, u_high=uh, predicate=predicate)
+
+    def _completed(self, N: int, K: int) -> "Goal":
+        def fill(lo, hi, n, what):
+            if lo is None:
+                return np.full(n, -np.inf), np.full(n, np.inf)
+            lo = np.asarray(lo, dtype=np.float64)
+            hi = np.asarray(hi, dtype=np.float64)
+            if lo.shape != (n,) or hi.shape != (n,):
+                raise ValueError(f"goal bounds on {what} must have shape ({n},), got {lo.shape}, {hi.shape}")
+            if np.any(np.isnan(lo)) or np.any(np.isnan(hi)) or np.any(lo > hi):
+                raise ValueError(f"goal bounds on {what} must be ordered and not NaN")
+            return lo, hi
+
+        zl, zh = fill(self.z_low, self.z_high, N, "z")
+        ul, uh = fill(self.u_low, self.u_high, K, "u")
+        return Goal(zl, zh, ul, uh, self.predicate)
+
+    @property
+    def u_target(self) -> np.ndarray:
+        finite = np.isfinite(self.u_low) & np.isfinite(self.u_high)
+        return np.where(finite, 0.5 * (np.where(finite, self.u_low, 0.0) + np.where(finite, self.u_high, 0.0)),
+                        np.nan)
+
+    def contains(self, z, u):
+        """True where ``(z, u)`` is in the goal (traceable, works under vmap)."""
+        inside = (
+            jnp.all(z >= self.z_low) & jnp.all(z <= self.z_high)
+            & jnp.all(u >= self.u_low) & jnp.all(u <= self.u_high)
+        )
+        if self.predicate is not None:
+            inside = inside & jnp.asarray(self.predicate(z, u), dtype=bool)
+        return inside
+
+    def distance(self, z, u):
+        """Distance to the goal box, each coordinate scaled by the box's half-width.
+
+        Zero inside the box (the predicate is ignored). Coordinates with an
+        unbounded side contribute only through their bounded side, in units of
+        that coordinate. Used as the goal term of trajectory costs.
+        """
+        def part(x, lo, hi):
+            half = np.where(np.isfinite(hi - lo) & (hi > lo), 0.5 * (hi - lo), 1.0)
+            below = jnp.where(np.isfinite(lo), jnp.maximum(lo - x, 0.0), 0.0)
+            above = jnp.where(np.isfinite(hi), jnp.maximum(x - hi, 0.0), 0.0)
+            return jnp.sum(((below + above) / half) ** 2)
+
+        return jnp.sqrt(part(z, self.z_low, self.z_high) + part(u, self.u_low, self.u_high))
+
+    def describe(self) -> dict:
+        return {
+            "z_low": self.z_low.tolist(), "z_high": self.z_high.tolist(),
+            "u_low": self.u_low.tolist(), "u_high": self.u_high.tolist(),
+            "predicate": None if self.predicate is None else getattr(self.predicate, "__name__", "predicate"),
+        }
+
+
+# ----------------------------------------------------------------------------
+# Task
+# ----------------------------------------------------------------------------
+
+
+class Task:
+    """A quasi-static manipulation task: one potential and its setting.
+
+    Parameters
+    ----------
+    potential : callable
+        ``W(z, u)`` or, when ``params`` is given, ``W(z, u, params)``: a scalar
+        energy written in ``jax.numpy``. ``params`` is any pytree of arrays; it is
+        a traced argument of every compiled program, so one compilation serves a
+        whole parameter sweep (e.g. a mass).
+    z0 : array (N,)
+        Approximate start state; projected onto ``Wz = 0`` at ``u0`` by Newton's
+        method. The projected start is ``task.z0``.
+    u0 : array (K,)
+        Start control, inside ``[u_low, u_high]``.
+    u_low, u_high : array (K,)
+        Control box (sampling region of the planner; the tree never leaves it).
+    goal : Goal, callable or None
+        Where planning stops: a :class:`Goal` region, or a predicate
+        ``goal(z, u) -> bool`` (``jax.numpy``), or None (grow the whole tree).
+    params : pytree or None
+        Passed as third argument to ``potential``.
+    haptic_threshold : float or None
+        ``lambda`` of the haptic-obstacle test ``det Wzz <= lambda``. Default:
+        ``1e-3 * det Wzz(start)`` (units vary between tasks, a relative
+        threshold does not).
+    force_scale : float or None
+        Scale of generalised forces, used only for the on-manifold criterion
+        ``max_i |Wz_i| <= 1e-8 * force_scale``. Default:
+        ``||Wzu(start)||_F * ||u_high - u_low||_2`` (the change of force on the
+        objects that moving the control across the box causes, to first order),
+        or ``||Wzz(start)||_F`` times one unit of z if that is zero.
+    name : str
+        Label used in summaries and saved files.
+    options : mapping
+        Recommended planner settings for this task (e.g. ``epsilon``); explicit
+        keyword arguments of :func:`plan` take precedence.
+    newton_iters : int
+        Newton iterations allowed to project ``z0`` (default 50).
+
+    Raises
+    ------
+    ValueError
+        Wrong shapes, unordered bounds, ``u0`` outside the box, a ``W`` that is
+        not a real scalar or is not finite at the start, a start that does not
+        converge onto the manifold, or a start that is not stable (``Wzz`` not
+        positive definite, or ``det Wzz <= haptic_threshold``). The message says which.
+    """
+
+    def __init__(self, potential: Callable, z0, u0, u_low, u_high, goal=None, params=None,
+                 *, haptic_threshold: float | None = None, force_scale: float | None = None,
+                 name: str = "task", options: Mapping[str, Any] | None = None,
+                 newton_iters: int = 50):
+        if not callable(potential):
+            raise TypeError("potential must be a callable W(z, u) or W(z, u, params)")
+        arity = _positional_arity(potential)
+        if params is None:
+            if arity is not None and arity > 2:
+                raise ValueError(
+                    f"potential takes {arity} required positional arguments but params is None; "
+                    "pass params=... or write W(z, u)")
+            W3 = _NoParams(potential)
+        else:
+            if arity is not None and arity < 3:
+                raise ValueError("params were given but the potential takes only (z, u); "
+                                 "write W(z, u, params)")
+            W3 = _WithParams(potential)
+        params = jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype=jnp.float64)
+                                        if np.asarray(x).dtype.kind in "fiu" else x, params)
+
+        explicit_threshold, explicit_force_scale = haptic_threshold, force_scale
+        z0 = _f64_vector("z0", z0)
+        u0 = _f64_vector("u0", u0)
+        u_low = _f64_vector("u_low", u_low)
+        u_high = _f64_vector("u_high", u_high)
+        K = u0.shape[0]
+        N = z0.shape[0]
+        if u_low.shape != (K,) or u_high.shape != (K,):
+            raise ValueError(f"u_low and u_high must have the shape of u0 ({K},), "
+                             f"got {u_low.shape} and {u_high.shape}")
+        if not np.all(np.asarray(u_low) < np.asarray(u_high)):
+            raise ValueError(f"control bounds must satisfy u_low < u_high, got u_low={np.asarray(u_low)}, "
+                             f"u_high={np.asarray(u_high)}")
+        if not np.all((np.asarray(u0) >= np.asarray(u_low)) & (np.asarray(u0) <= np.asarray(u_high))):
+            raise ValueError(f"u0={np.asarray(u0)} is outside the control box")
+
+        # W must be a real float64 scalar.
+        try:
+            out = jax.eval_shape(W3, z0, u0, params)
+        except Exception as exc:  # noqa: BLE001 - re-raised with context
+            raise ValueError(f"evaluating W(z0, u0) failed: {type(exc).__name__}: {exc}") from exc
+        if not hasattr(out, "shape") or out.shape != ():
+            raise ValueError(f"W must return a scalar, got shape {getattr(out, 'shape', type(out))}")
+        if not jnp.issubdtype(out.dtype, jnp.floating):
+            raise ValueError(f"W must return a real floating-point scalar, got dtype {out.dtype}")
+        if out.dtype != jnp.float64:
+            raise ValueError(f"W returned {out.dtype}; hapticrrt_jax computes in float64 only "
+                             "(do not cast inside the potential)")
+        W_start = float(W3(z0, u0, params))
+        if not math.isfinite(W_start):
+            raise ValueError(f"W is not finite at the start (W(z0, u0) = {W_start})")
+
+        z_proj, res = _project_jit(W3, z0, u0, params, newton_iters)
+        loc = _d.split_hessian(W3, z_proj, u0, params)
+        _, logdet = _d.cholesky_logdet(loc.Wzz)
+        if force_scale is None:
+            fs = float(jnp.linalg.norm(loc.Wzu) * jnp.linalg.norm(u_high - u_low))
+            if not (fs > 0 and math.isfinite(fs)):
+                fs = float(jnp.linalg.norm(loc.Wzz))
+            if not (fs > 0 and math.isfinite(fs)):
+                fs = 1.0
+            force_scale = fs
+        force_scale = float(force_scale)
+        if not (force_scale > 0 and math.isfinite(force_scale)):
+            raise ValueError(f"force_scale must be positive and finite, got {force_scale}")
+        res = float(res)
+        if not (res <= MANIFOLD_TOL * force_scale):
+            raise ValueError(
+                f"the start did not converge onto the equilibrium manifold: after {newton_iters} "
+                f"Newton steps max|Wz| = {res:.3g} > {MANIFOLD_TOL:g} * force_scale ({force_scale:.3g}); "
+                "give a z0 closer to a stable equilibrium at u0")
+        logdet = float(logdet)
+        if logdet <= _d._LOGDET_NOT_PD:
+            eig = np.linalg.eigvalsh(np.asarray(loc.Wzz))
+            raise ValueError(
+                f"the start is not stable: Wzz is not positive definite at the projected start "
+                f"z={np.asarray(z_proj)} (eigenvalues {eig})")
+        if haptic_threshold is None:
+            haptic_threshold = LAMBDA_REL * math.exp(logdet)
+        haptic_threshold = float(haptic_threshold)
+        if not (haptic_threshold > 0 and math.isfinite(haptic_threshold)):
+            raise ValueError(f"haptic_threshold must be positive and finite, got {haptic_threshold}")
+        if logdet <= math.log(haptic_threshold):
+            raise ValueError(
+                f"the start is not stable: det Wzz = {math.exp(logdet):.3g} <= haptic_threshold "
+                f"lambda = {haptic_threshold:.3g} (the start lies on the haptic obstacle)")
+
+        if goal is not None and not isinstance(goal, Goal):
+            if callable(goal):
+                goal = Goal(None, None, None, None, predicate=goal)
+            else:
+                raise TypeError("goal must be a Goal, a callable predicate(z, u) or None")
+        if goal is not None:
+            goal = goal._completed(N, K)
+            try:
+                gout = jax.eval_shape(goal.contains, z_proj, u0)
+            except Exception as exc:  # noqa: BLE001
+                raise ValueError(f"evaluating the goal predicate failed: {exc}") from exc
+            if gout.shape != ():
+                raise ValueError(f"the goal predicate must return a scalar, got shape {gout.shape}")
+
+        self.potential = potential
+        self.W3 = W3
+        self.params = params
+        self.z0 = z_proj
+        self.z0_given = z0
+        self.u0 = u0
+        self.u_low = u_low
+        self.u_high = u_high
+        self.goal = goal
+        self.haptic_threshold = haptic_threshold
+        self.force_scale = force_scale
+        self.name = str(name)
+        self.options = dict(options or {})
+        self.newton_iters = int(newton_iters)
+        self.W_start = float(loc.W)
+        self.G_start = np.asarray(_d.haptic_from_local(loc, _d.cholesky_logdet(loc.Wzz)[0]))
+        self._init_kwargs = dict(potential=potential, z0=z0, u0=u0, u_low=u_low, u_high=u_high,
+                                 goal=goal, params=params, haptic_threshold=explicit_threshold,
+                                 force_scale=explicit_force_scale, name=name, options=options,
+                                 newton_iters=newton_iters)
+
+    # -- shapes -------------------------------------------------------------
+    @property
+    def N(self) -> int:
+        """Dimension of the object state ``z``."""
+        return int(self.z0.shape[0])
+
+    @property
+    def K(self) -> int:
+        """Dimension of the control ``u``."""
+        return int(self.u0.shape[0])
+
+    # -- derived copies -------------------------------------------------------
+    def replace(self, **changes) -> "Task":
+        """A new, re-validated Task with some constructor arguments changed.
+
+        A haptic threshold or force scale that was derived from the old start
+        (not given explicitly) is derived again for the new one.
+        """
+        kw = dict(self._init_kwargs)
+        kw.update(changes)
+        return Task(**kw)
+
+    def with_params(self, **updates) -> "Task":
+        """Copy with entries of a dict ``params`` changed, e.g. ``task.with_params(m=0.5)``."""
+        if not isinstance(self.params, Mapping):
+            raise TypeError("with_params needs a dict of params; use replace(params=...)")
+        p = dict(self.params)
+        unknown = set(updates) - set(p)
+        if unknown:
+            raise KeyError(f"unknown params {sorted(unknown)}; known: {sorted(p)}")
+        p.update(updates)
+        return self.replace(params=p)
+
+    # -- local quantities, bound to this task ---------------------------------
+    def W(self, z, u):
+        """The potential at ``(z, u)``."""
+        z, u = _d._as_points(self, z, u)
+        return self.W3(z, u, self.params)
+
+    def derivatives(self, z, u):
+        """See :func:`hapticrrt_jax.derivatives`."""
+        return _d.derivatives(self, z, u)
+
+    def Wz(self, z, u):
+        """See :func:`hapticrrt_jax.Wz`."""
+        return _d.Wz(self, z, u)
+
+    def haptic_matrix(self, z, u):
+        """See :func:`hapticrrt_jax.haptic_matrix`."""
+        return _d.haptic_matrix(self, z, u)
+
+    def haptic_metric(self, z, u):
+        """See :func:`hapticrrt_jax.haptic_metric`."""
+        return _d.haptic_metric(self, z, u)
+
+    def control_force(self, z, u):
+        """See :func:`hapticrrt_jax.control_force`."""
+        return _d.control_force(self, z, u)
+
+    def is_stable(self, z, u, lam=None):
+        """See :func:`hapticrrt_jax.is_stable`."""
+        return _d.is_stable(self, z, u, lam)
+
+    def on_manifold(self, z, u, tol: float = MANIFOLD_TOL):
+        """True iff ``max_i |Wz_i| <= tol * force_scale`` at ``(z, u)``."""
+        return jnp.max(jnp.abs(self.Wz(z, u))) <= tol * self.force_scale
+
+    def equilibrium(self, u, z_guess=None, iters: int = 50):
+        """Equilibrium near ``z_guess`` (default: the start) at control ``u``.
+
+        Returns ``(z, residual)``; check stability with :meth:`is_stable`.
+        """
+        z_guess = self.z0 if z_guess is None else z_guess
+        z, u = _d._as_points(self, z_guess, u)
+        return _project_jit(self.W3, z, u, self.params, iters)
+
+    def describe(self) -> dict:
+        """JSON-serialisable description (saved with every result)."""
+        return {
+            "name": self.name, "N": self.N, "K": self.K,
+            "z0": np.asarray(self.z0).tolist(), "u0": np.asarray(self.u0).tolist(),
+            "u_low": np.asarray(self.u_low).tolist(), "u_high": np.asarray(self.u_high).tolist(),
+            "haptic_threshold": self.haptic_threshold, "force_scale": self.force_scale,
+            "goal": None if self.goal is None else self.goal.describe(),
+            "params": jax.tree_util.tree_map(lambda x: np.asarray(x).tolist(), self.params),
+        }
+
+    def __repr__(self) -> str:
+        return (f"Task(name={self.name!r}, N={self.N}, K={self.K}, "
+                f"z0={np.asarray(self.z0)}, u0={np.asarray(self.u0)})")
+
+
+@functools.partial(jax.jit, static_argnums=(0, 4))
+def _project_jit(W3, z, u, params, iters):
+    return newton_project(W3, z, u, params, iters=iters)

@@ -1,0 +1,75 @@
+"""The search tree: fixed-capacity arrays, a JAX pytree.
+
+Node ``i`` is valid for ``i < n``; slots at and after ``n`` are padding (their
+contents are unspecified and never read). The root is node 0 with parent -1.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+
+class Tree(NamedTuple):
+    """Arrays of capacity ``C``; ``N`` = dim z, ``K`` = dim u.
+
+    ``z (C, N)``, ``u (C, K)``: the node's equilibrium state and control.
+    ``W (C,)``: potential at the node. ``logdet (C,)``: ``log det Wzz``.
+    ``parent (C,)`` int32 (-1 for the root). ``dead_end (C,)`` bool.
+    ``phi (C,)``: haptic distance of the edge from the parent (0 for the root).
+    ``cost (C,)``: haptic distance from the root along the tree.
+    ``length (C,)``: control arc length of the edge. ``status (C,)`` int32
+    :class:`~hapticrrt_jax.Status` of the extension that created the node
+    (``-1`` for the root). ``goal (C,)`` bool: node is in the goal region.
+    ``n ()`` int32: number of valid nodes.
+    """
+
+    z: jax.Array
+    u: jax.Array
+    W: jax.Array
+    logdet: jax.Array
+    parent: jax.Array
+    dead_end: jax.Array
+    phi: jax.Array
+    cost: jax.Array
+    length: jax.Array
+    status: jax.Array
+    goal: jax.Array
+    n: jax.Array
+
+    @staticmethod
+    def empty(capacity: int, N: int, K: int) -> "Tree":
+        f = jnp.float64
+        return Tree(
+            z=jnp.zeros((capacity, N), f), u=jnp.zeros((capacity, K), f),
+            W=jnp.zeros((capacity,), f), logdet=jnp.zeros((capacity,), f),
+            parent=jnp.full((capacity,), -1, jnp.int32),
+            dead_end=jnp.zeros((capacity,), bool), phi=jnp.zeros((capacity,), f),
+            cost=jnp.zeros((capacity,), f), length=jnp.zeros((capacity,), f),
+            status=jnp.full((capacity,), -1, jnp.int32), goal=jnp.zeros((capacity,), bool),
+            n=jnp.asarray(0, jnp.int32),
+        )
+
+    @property
+    def capacity(self) -> int:
+        return self.z.shape[0]
+
+    def insert(self, mask, *, z, u, W, logdet, parent, dead_end, phi, cost, length, status,
+               goal) -> "Tree":
+        """Append the rows where ``mask`` is True (in order); rows past capacity are dropped."""
+        mask = mask.astype(jnp.int32)
+        pos = self.n + jnp.cumsum(mask) - 1
+        pos = jnp.where(mask > 0, pos, self.capacity)  # out of range -> dropped
+
+        def put(arr, val):
+            return arr.at[pos].set(val.astype(arr.dtype), mode="drop")
+
+        return Tree(
+            z=put(self.z, z), u=put(self.u, u), W=put(self.W, W), logdet=put(self.logdet, logdet),
+            parent=put(self.parent, parent), dead_end=put(self.dead_end, dead_end),
+            phi=put(self.phi, phi), cost=put(self.cost, cost), length=put(self.length, length),
+            status=put(self.status, status), goal=put(self.goal, goal),
+            n=jnp.minimum(self.n + jnp.sum(mask), self.capacity).astype(jnp.int32),
+        )
