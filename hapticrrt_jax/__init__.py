@@ -20,7 +20,11 @@ from ._planner import DEFAULTS as DEFAULTS  # noqa: E402
 from ._planner import Settings as Settings  # noqa: E402
 from ._planner import plan as plan  # noqa: E402
 from ._result import PlanResult as PlanResult  # noqa: E402
+from ._registry import builtin_tasks as builtin_tasks  # noqa: E402
+from ._registry import load_task as load_task  # noqa: E402
 from ._result import load as load  # noqa: E402
+from ._rollout import RolloutResult as RolloutResult  # noqa: E402
+from ._rollout import rollout as rollout  # noqa: E402
 from ._task import Goal as Goal  # noqa: E402
 from ._task import Task as Task  # noqa: E402
 

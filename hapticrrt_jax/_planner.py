@@ -437,14 +437,16 @@ def plan(task: Task, *, key, max_nodes: int = 1000, batch: int | None = None,
         jax.block_until_ready(state)
     else:
         chunks = max(1, int(progress_chunks))
+        progress(1, capacity)
         for i in range(1, chunks + 1):
             tgt = jnp.asarray(max(1, round(capacity * i / chunks)), jnp.int32)
             state = grow_c(state, tgt, task.params, pp)
-            n_now = int(state.tree.n)
+            tree = jax.device_get(state.tree)  # host copies: no eager device ops per chunk
+            n_now = int(tree.n)
             progress(n_now, capacity)
-            if bool(state.tree.goal[:n_now].any()) and stop_at_goal and has_goal:
+            if stop_at_goal and has_goal and tree.goal[:n_now].any():
                 break
-            if not bool(jnp.any((jnp.arange(capacity) < n_now) & ~state.tree.dead_end)):
+            if not (~tree.dead_end[:n_now]).any() or int(state.iterations) >= s.max_iterations:
                 break
     t_run = time.perf_counter() - t0
     return PlanResult.from_state(task, s, state, compile_s=c1 + c2, run_s=t_run,

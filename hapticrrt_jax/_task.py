@@ -232,6 +232,8 @@ class Task:
         keyword arguments of :func:`plan` take precedence.
     newton_iters : int
         Newton iterations allowed to project ``z0`` (default 50).
+    z_names, u_names : sequence of str or None
+        Axis labels with units, e.g. ``["angle (rad)"]``, used by plots.
 
     Raises
     ------
@@ -245,7 +247,7 @@ class Task:
     def __init__(self, potential: Callable, z0, u0, u_low, u_high, goal=None, params=None,
                  *, haptic_threshold: float | None = None, force_scale: float | None = None,
                  name: str = "task", options: Mapping[str, Any] | None = None,
-                 newton_iters: int = 50):
+                 newton_iters: int = 50, z_names=None, u_names=None):
         if not callable(potential):
             raise TypeError("potential must be a callable W(z, u) or W(z, u, params)")
         arity = _positional_arity(potential)
@@ -358,12 +360,17 @@ class Task:
         self.name = str(name)
         self.options = dict(options or {})
         self.newton_iters = int(newton_iters)
+        for what, names, n in (("z_names", z_names, N), ("u_names", u_names, K)):
+            if names is not None and len(names) != n:
+                raise ValueError(f"{what} must have {n} entries, got {len(names)}")
+        self.z_names = None if z_names is None else [str(x) for x in z_names]
+        self.u_names = None if u_names is None else [str(x) for x in u_names]
         self.W_start = float(loc.W)
         self.G_start = np.asarray(_d.haptic_from_local(loc, _d.cholesky_logdet(loc.Wzz)[0]))
         self._init_kwargs = dict(potential=potential, z0=z0, u0=u0, u_low=u_low, u_high=u_high,
                                  goal=goal, params=params, haptic_threshold=explicit_threshold,
                                  force_scale=explicit_force_scale, name=name, options=options,
-                                 newton_iters=newton_iters)
+                                 newton_iters=newton_iters, z_names=z_names, u_names=u_names)
 
     # -- shapes -------------------------------------------------------------
     @property
@@ -445,6 +452,7 @@ class Task:
         """JSON-serialisable description (saved with every result)."""
         return {
             "name": self.name, "N": self.N, "K": self.K,
+            "z_names": self.z_names, "u_names": self.u_names,
             "z0": np.asarray(self.z0).tolist(), "u0": np.asarray(self.u0).tolist(),
             "u_low": np.asarray(self.u_low).tolist(), "u_high": np.asarray(self.u_high).tolist(),
             "haptic_threshold": self.haptic_threshold, "force_scale": self.force_scale,

@@ -53,6 +53,8 @@ task = Task(
     goal=Goal.around(z=[Z_GOAL], z_tol=[Z_TOL], K=2),
     params=PARAMS,
     name="pendulum",
+    z_names=["pendulum angle z (rad)"],
+    u_names=["robot x u_x (m)", "robot y u_y (m)"],
 )
 
 #: Named variants: the same potential with other parameters.

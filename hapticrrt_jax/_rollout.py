@@ -1,0 +1,138 @@
+"""Quasi-static execution of any control path.
+
+``rollout`` tracks the equilibrium ``z*(u)`` along a polyline of controls with
+the same ODE and solver as the planner's extension (each segment is one
+extension of the segment's length with the ``phi = epsilon`` stop and the box
+stop switched off), so re-executing a planned control path reproduces the
+tree's states. It reports the haptic distance, the forces, and where the
+tracked branch was lost (the haptic obstacle: a fold of the manifold, where the
+real system would jump).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ._equilibrium import newton_project
+from ._extend import ExtendConfig, ExtendParams, Status, extend
+from ._planner import DEFAULTS, _compiled
+from ._task import MANIFOLD_TOL, Task
+
+
+@dataclasses.dataclass
+class RolloutResult:
+    """Outcome of :func:`rollout` for a path of ``M`` controls (``M - 1`` segments).
+
+    ``u (M, K)`` the path; ``z (M, N)`` the tracked equilibrium at each vertex
+    (NaN after the branch was lost); ``forces (M, K)`` the control force
+    ``-Wu`` there (NaN after a loss); ``W (M,)``; ``phi (M-1,)`` haptic distance
+    of each segment (up to the loss point for the segment where it happened, 0
+    after); ``status (M-1,)`` :class:`Status` per segment (``MAX_LENGTH`` =
+    completed, ``HAPTIC_OBSTACLE`` = branch lost, -1 = not executed);
+    ``haptic_distance`` total; ``lost`` whether the branch was lost;
+    ``lost_segment`` its index (-1 if none); ``z_end`` / ``u_end`` the last
+    tracked state (the loss point, or the path's end); ``left_box`` whether any
+    control of the path lies outside the task's box.
+    """
+
+    u: np.ndarray
+    z: np.ndarray
+    forces: np.ndarray
+    W: np.ndarray
+    phi: np.ndarray
+    status: np.ndarray
+    haptic_distance: float
+    lost: bool
+    lost_segment: int
+    z_end: np.ndarray
+    u_end: np.ndarray
+    left_box: bool
+
+
+def _rollout_fn(W3, cfg, z0, u_path, params, eta, log_lambda, rtol, atol, iters):
+    u_path = jnp.asarray(u_path)
+    z0, _ = newton_project(W3, z0, u_path[0], params, iters=iters)
+    seg = u_path[1:] - u_path[:-1]
+    lengths = jnp.linalg.norm(seg, axis=1)
+    inf = jnp.full(u_path.shape[1], jnp.inf)
+
+    def step(carry, xs):
+        z, u, lost = carry
+        d_raw, L = xs
+        d = d_raw / jnp.where(L > 0, L, 1.0)
+        ep = ExtendParams(epsilon=jnp.inf, eta=eta, log_lambda=log_lambda, max_length=L,
+                          u_low=-inf, u_high=inf, rtol=rtol, atol=atol)
+        r = extend(W3, params, z, u, d, ep, cfg, use_epsilon=False, use_box=False)
+        run = ~lost & (L > 0)
+        failed = run & (r.status != Status.MAX_LENGTH)
+        z_new = jnp.where(run, r.z, z)
+        u_new = jnp.where(run, r.u, u)
+        status = jnp.where(lost, -1, jnp.where(L > 0, r.status, Status.MAX_LENGTH))
+        phi = jnp.where(run, r.phi, 0.0)
+        return (z_new, u_new, lost | failed), (z_new, status, phi, lost | failed)
+
+    (z_end, u_end, lost), (zs, status, phi, lost_after) = jax.lax.scan(
+        step, (z0, u_path[0], jnp.asarray(False)), (seg, lengths))
+    z_all = jnp.concatenate([z0[None], zs], axis=0)
+    lost_v = jnp.concatenate([jnp.zeros((1,), bool), lost_after])
+    # the vertex that ends the failing segment is not reached
+    z_all = jnp.where(lost_v[:, None], jnp.nan, z_all)
+    grad_u = jax.vmap(lambda z, u: jax.grad(W3, argnums=1)(z, u, params))(z_all, u_path)
+    Ws = jax.vmap(lambda z, u: W3(z, u, params))(z_all, u_path)
+    return z_all, -grad_u, Ws, phi, status, lost, z_end, u_end
+
+
+def rollout(task: Task, u_path, z0=None, *, eta: float | None = None, lam: float | None = None,
+            rtol: float | None = None, atol: float | None = None, solver: str | None = None,
+            max_steps: int | None = None) -> RolloutResult:
+    """Execute the control polyline ``u_path (M, K)`` quasi-statically from ``z0``.
+
+    ``z0`` (default: the task's start) is first projected onto the manifold at
+    ``u_path[0]``. Settings default as in :func:`plan` (``eta``, ``lam``:
+    the task's haptic threshold, ``rtol``, ``atol``, ``solver``, ``max_steps``);
+    each segment may use up to ``max_steps`` solver steps. Compiled once per
+    path shape.
+    """
+    u_path = np.asarray(u_path, dtype=np.float64)
+    if u_path.ndim != 2 or u_path.shape[1] != task.K or u_path.shape[0] < 1:
+        raise ValueError(f"u_path must have shape (M, {task.K}) with M >= 1, got {u_path.shape}")
+    if not np.all(np.isfinite(u_path)):
+        raise ValueError("u_path must be finite")
+    z0 = task.z0 if z0 is None else jnp.asarray(z0, dtype=jnp.float64)
+    if z0.shape != (task.N,):
+        raise ValueError(f"z0 must have shape ({task.N},), got {z0.shape}")
+    diag = float(np.linalg.norm(np.asarray(task.u_high) - np.asarray(task.u_low)))
+    f = lambda x: jnp.asarray(x, dtype=jnp.float64)  # noqa: E731
+    eta = f(DEFAULTS["eta_rel"] / diag if eta is None else eta)
+    lam = task.haptic_threshold if lam is None else float(lam)
+    rtol = f(DEFAULTS["rtol"] if rtol is None else rtol)
+    atol = f(DEFAULTS["atol"] if atol is None else atol)
+    cfg = ExtendConfig(max_steps=int(max_steps or 4 * DEFAULTS["max_steps"]),
+                       polish_iters=DEFAULTS["polish_iters"], solver=solver or DEFAULTS["solver"])
+    iters = task.newton_iters
+    log_lambda = f(math.log(lam))
+
+    def fn(z0, u_path, params, eta, log_lambda, rtol, atol):
+        return _rollout_fn(task.W3, cfg, z0, u_path, params, eta, log_lambda, rtol, atol, iters)
+
+    args = (z0, jnp.asarray(u_path), task.params, eta, log_lambda, rtol, atol)
+    compiled, _ = _compiled("rollout", (task.W3, cfg, iters), fn, *args)
+    z_all, forces, Ws, phi, status, lost, z_end, u_end = jax.device_get(compiled(*args))
+    res0 = float(jnp.max(jnp.abs(task.Wz(jnp.asarray(z_all[0]), jnp.asarray(u_path[0]))))) \
+        if np.all(np.isfinite(z_all[0])) else math.inf
+    if not res0 <= MANIFOLD_TOL * task.force_scale * 1e3:
+        raise ValueError("z0 could not be projected onto the equilibrium manifold at u_path[0] "
+                         f"(max|Wz| = {res0:.3g})")
+    lost = bool(lost)
+    bad = np.flatnonzero(status != Status.MAX_LENGTH)
+    lost_segment = int(bad[0]) if lost and bad.size else -1
+    left = bool(np.any(u_path < np.asarray(task.u_low)) or np.any(u_path > np.asarray(task.u_high)))
+    return RolloutResult(u=u_path, z=np.asarray(z_all), forces=np.asarray(forces), W=np.asarray(Ws),
+                         phi=np.asarray(phi), status=np.asarray(status, dtype=np.int64),
+                         haptic_distance=float(np.sum(phi)), lost=lost, lost_segment=lost_segment,
+                         z_end=np.asarray(z_end), u_end=np.asarray(u_end), left_box=left)

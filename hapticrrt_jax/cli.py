@@ -1,0 +1,156 @@
+"""Command line: ``hapticrrt plan TASK ...`` and ``hapticrrt tasks``.
+
+Errors are one line on stderr and a non-zero exit code; ``--debug`` shows the
+traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+
+
+class _Progress:
+    """A one-line progress bar on stderr, shown only once a run passes ``delay`` seconds."""
+
+    def __init__(self, label: str, delay: float = 2.0, stream=None):
+        self.label = label
+        self.delay = delay
+        self.stream = stream or sys.stderr
+        self.t0 = None
+        self.shown = False
+
+    def __call__(self, done: int, total: int) -> None:
+        if self.t0 is None:  # the clock starts with the run, after compilation
+            self.t0 = time.perf_counter()
+        elapsed = time.perf_counter() - self.t0
+        if elapsed < self.delay and done < total:
+            return
+        if not self.shown and done >= total and elapsed < self.delay:
+            return
+        self.shown = True
+        width = 30
+        frac = min(1.0, done / max(total, 1))
+        bar = "#" * int(round(frac * width))
+        self.stream.write(f"\r{self.label} [{bar:<{width}}] {done}/{total} nodes {elapsed:5.1f}s")
+        self.stream.flush()
+
+    def close(self) -> None:
+        if self.shown:
+            self.stream.write("\n")
+            self.stream.flush()
+
+
+def _cmd_plan(args) -> int:
+    import jax
+
+    from . import load_task, plan
+
+    task = load_task(args.task, args.variant)
+    overrides = {k: getattr(args, k) for k in ("batch", "epsilon") if getattr(args, k) is not None}
+    progress = None if args.no_progress else _Progress(f"planning {task.name}")
+    if progress is not None and sys.stderr.isatty():
+        sys.stderr.write(f"compiling the planner for {task.name} (N={task.N}, K={task.K}) ...\r")
+        sys.stderr.flush()
+    result = plan(task, key=jax.random.key(args.seed), max_nodes=args.nodes,
+                  stop_at_goal=not args.full, progress=progress, **overrides)
+    if progress is not None:
+        progress.close()
+    if args.out:
+        result.save(args.out)
+    if args.plot:
+        from .plot import plot_tree
+
+        fig = plot_tree(result)
+        fig.savefig(args.plot, dpi=120)
+    summary = result.summary()
+    summary["seed"] = args.seed
+    if args.out:
+        summary["out"] = args.out
+    if args.plot:
+        summary["plot"] = args.plot
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        hd = summary["haptic_distance"]
+        print(f"task {task.name}: {summary['nodes']} nodes, {summary['dead_ends']} dead ends, "
+              f"goal {'reached' if summary['goal_reached'] else 'NOT reached'}"
+              + (f", haptic distance {hd:.4g} over {summary['path_nodes'] - 1} edges" if hd is not None else ""))
+        print(f"compile {summary['compile_s']:.2f} s, run {summary['run_s'] * 1e3:.1f} ms "
+              f"({summary['extensions']} extensions in {summary['iterations']} iterations)")
+        if args.out:
+            print(f"tree saved to {args.out}")
+        if args.plot:
+            print(f"picture saved to {args.plot}")
+    return 0
+
+
+def _cmd_tasks(args) -> int:
+    from ._registry import builtin_tasks, task_variants
+
+    for name in builtin_tasks():
+        v = task_variants(name)
+        print(name + (f"  (variants: {', '.join(v)})" if v else ""))
+    return 0
+
+
+def _positive_int(text: str) -> int:
+    v = int(text)
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"must be a positive integer, got {v}")
+    return v
+
+
+def _positive_float(text: str) -> float:
+    v = float(text)
+    if not (v > 0 and math.isfinite(v)):
+        raise argparse.ArgumentTypeError(f"must be a positive number, got {text}")
+    return v
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="hapticrrt", description="HapticRRT planning on the equilibrium manifold")
+    p.add_argument("--debug", action="store_true", help="show tracebacks on errors")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    pp = sub.add_parser("plan", help="grow a HapticRRT tree on a task")
+    pp.add_argument("task", help="built-in task name (see `hapticrrt tasks`) or path of a task file")
+    pp.add_argument("--variant", default=None, help="named variant of the task (e.g. heavy)")
+    pp.add_argument("--nodes", type=_positive_int, default=1000, help="tree capacity (default 1000)")
+    pp.add_argument("--batch", type=_positive_int, default=None, help="extensions per iteration (default 32)")
+    pp.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    pp.add_argument("--epsilon", type=_positive_float, default=None, help="haptic distance per extension")
+    pp.add_argument("--full", action="store_true", help="grow all --nodes instead of stopping at the goal")
+    pp.add_argument("--out", default=None, help="save the tree as .npz")
+    pp.add_argument("--plot", default=None, help="save a picture of the tree (PNG)")
+    pp.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    pp.add_argument("--no-progress", action="store_true", help="no progress bar")
+    pp.add_argument("--debug", action="store_true", help="show tracebacks on errors")
+    pp.set_defaults(func=_cmd_plan)
+
+    pt = sub.add_parser("tasks", help="list the built-in tasks")
+    pt.set_defaults(func=_cmd_tasks)
+    return p
+
+
+def main(argv=None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except KeyboardInterrupt:
+        print("hapticrrt: interrupted", file=sys.stderr)
+        return 130
+    except Exception as exc:  # noqa: BLE001 - the CLI's one-line error contract
+        if getattr(args, "debug", False):
+            raise
+        msg = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
+        print(f"hapticrrt: error: {type(exc).__name__}: {msg}", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
