@@ -1,0 +1,87 @@
+"""Shared potentials (each with known structure) and planned trees for the tests."""
+
+import os
+
+os.environ.setdefault("MPLBACKEND", "Agg")
+
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+
+import hapticrrt_jax as h  # noqa: E402
+from hapticrrt_jax.tasks import pendulum as pendulum_module  # noqa: E402
+
+LAMBDA_FOLD = 0.002  # haptic threshold used with the fold potential
+
+
+def bead(z, u):
+    """The issue's example: a bead on a corrugated wire pulled by a spring (N=1, K=2)."""
+    return 0.5 * (z[0] - u[0]) ** 2 + u[1] * jnp.cos(2 * z[0])
+
+
+def coupled(z, u):
+    """N=2, K=2 with non-trivial coupling between the objects and with both controls."""
+    return (0.5 * 3.0 * (z[0] - u[0]) ** 2 + 0.5 * 2.0 * (z[1] - z[0]) ** 2
+            + 0.25 * (z[1] - u[1]) ** 4 + 0.5 * (z[1] - u[1]) ** 2
+            + 0.3 * jnp.sin(z[0]) * z[1] * u[1] + 0.1 * u[0] ** 2 * z[1] ** 2)
+
+
+def fold(z, u):
+    """Tilted double well: W = z^4/4 - z^2/2 - u0 z + u1^2/2.
+
+    The right branch (z > 1/sqrt(3)) ends in a fold at u0 = -2 / (3 sqrt 3).
+    With lambda: det Wzz = 3 z^2 - 1 = lambda at z_d = sqrt((1 + lambda) / 3),
+    u0_d = z_d^3 - z_d.
+    """
+    return 0.25 * z[0] ** 4 - 0.5 * z[0] ** 2 - u[0] * z[0] + 0.5 * u[1] ** 2
+
+
+def fold_dead_u0(lam=LAMBDA_FOLD):
+    zd = np.sqrt((1 + lam) / 3)
+    return zd**3 - zd, zd
+
+
+def nan_region(z, u):
+    """Fold potential plus a term that is NaN for u1 > 0.5 (and steep before it)."""
+    return fold(z, u) + 0.1 * z[0] ** 2 * jnp.sqrt(0.5 - u[1])
+
+
+BOX2 = dict(u_low=jnp.array([-1.0, -1.0]), u_high=jnp.array([1.0, 1.0]))
+
+
+@pytest.fixture(scope="session")
+def pendulum_task():
+    return pendulum_module.task
+
+
+@pytest.fixture(scope="session")
+def heavy_task():
+    return pendulum_module.variants["heavy"]
+
+
+@pytest.fixture(scope="session")
+def fold_task():
+    return h.Task(fold, z0=jnp.array([1.0]), u0=jnp.array([0.0, 0.0]), haptic_threshold=LAMBDA_FOLD,
+                  name="fold", **BOX2)
+
+
+@pytest.fixture(scope="session")
+def coupled_task():
+    return h.Task(coupled, z0=jnp.array([0.0, 0.0]), u0=jnp.array([0.0, 0.0]), name="coupled",
+                  u_low=jnp.array([-1.0, -1.0]), u_high=jnp.array([1.0, 1.0]))
+
+
+@pytest.fixture(scope="session")
+def pendulum_tree(pendulum_task):
+    return h.plan(pendulum_task, key=jax.random.key(0), max_nodes=400, stop_at_goal=False)
+
+
+@pytest.fixture(scope="session")
+def fold_tree(fold_task):
+    return h.plan(fold_task, key=jax.random.key(1), max_nodes=400, stop_at_goal=False)
+
+
+@pytest.fixture(scope="session")
+def coupled_tree(coupled_task):
+    return h.plan(coupled_task, key=jax.random.key(2), max_nodes=400, stop_at_goal=False)

@@ -1,0 +1,77 @@
+"""Task construction: projection of the start, validation, clear errors."""
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import hapticrrt_jax as h
+from conftest import BOX2, fold
+
+
+def test_start_is_projected_onto_the_manifold():
+    t = h.Task(fold, z0=[0.9], u0=[0.1, 0.0], **BOX2)
+    assert abs(float(t.z0[0]) - 0.9) > 1e-3  # moved
+    assert float(t.z0[0] ** 3 - t.z0[0] - 0.1) == pytest.approx(0.0, abs=1e-12)
+    assert bool(t.on_manifold(t.z0, t.u0))
+    assert t.z0.dtype == jnp.float64 and t.u0.dtype == jnp.float64
+
+
+def test_default_threshold_is_relative_to_the_start():
+    t = h.Task(fold, z0=[1.0], u0=[0.0, 0.0], **BOX2)
+    assert t.haptic_threshold == pytest.approx(1e-3 * 2.0)  # det Wzz = 3 z^2 - 1 = 2
+    t2 = h.Task(lambda z, u: 1e6 * fold(z, u), z0=[1.0], u0=[0.0, 0.0], **BOX2)
+    assert t2.haptic_threshold == pytest.approx(1e-3 * 2e6)
+
+
+def test_params_are_traced_data():
+    t = h.Task(lambda z, u, p: p["k"] * fold(z, u), z0=[1.0], u0=[0.0, 0.0], params={"k": 2.0}, **BOX2)
+    t3 = t.with_params(k=3.0)
+    assert float(t3.W(t3.z0, t3.u0)) == pytest.approx(1.5 * float(t.W(t.z0, t.u0)))
+    with pytest.raises(KeyError):
+        t.with_params(mass=1.0)
+
+
+@pytest.mark.parametrize("kwargs,match", [
+    (dict(potential=lambda z, u: jnp.stack([z[0], u[0]])), "scalar"),
+    (dict(potential=lambda z, u: jnp.nan * z[0] ** 2), "not finite"),
+    (dict(potential=lambda z, u: fold(z, u).astype(jnp.float32)), "float64"),
+    (dict(potential=lambda z, u: fold(z, u) + 0j), "real"),
+    (dict(z0=[[1.0]]), "1-D"),
+    (dict(u0=[0.0, 0.0, 0.0]), "shape"),
+    (dict(u_low=[1.0, -1.0], u_high=[-1.0, 1.0]), "u_low < u_high"),
+    (dict(u0=[2.0, 0.0]), "outside the control box"),
+    (dict(z0=[np.nan]), "finite"),
+    (dict(potential=lambda z, u: z[0] + u[0]), "did not converge"),
+    (dict(potential=lambda z, u: -0.5 * z[0] ** 2 + u[0] * z[0]), "not stable"),
+    (dict(potential=lambda z, u: 0.5 * z[0] ** 2, haptic_threshold=10.0), "haptic obstacle"),
+    (dict(potential=lambda z, u, p: fold(z, u)), "params is None"),
+    (dict(params={"a": 1.0}), "W\\(z, u, params\\)"),
+    (dict(potential=lambda z, u: z @ jnp.ones(3) + u[0]), "evaluating W"),
+])
+def test_bad_input_is_a_clear_error(kwargs, match):
+    base = dict(potential=fold, z0=[1.0], u0=[0.0, 0.0], **BOX2)
+    base.update(kwargs)
+    with pytest.raises(ValueError, match=match):
+        h.Task(**base)
+
+
+def test_unstable_start_names_the_reason():
+    # The pendulum pointing up (a maximum of W in z) at the hanging control.
+    from hapticrrt_jax.tasks import pendulum as P
+    with pytest.raises(ValueError, match="positive definite"):
+        h.Task(P.potential, z0=[np.pi / 2], u0=[0.0, -0.3], u_low=[-0.45, -0.45], u_high=[0.45, 0.45],
+               params=P.PARAMS)
+
+
+def test_goal_region_and_predicate():
+    g = h.Goal.around(z=[1.2], z_tol=[0.1])
+    t = h.Task(fold, z0=[1.0], u0=[0.0, 0.0], goal=g, **BOX2)
+    assert bool(t.goal.contains(jnp.array([1.25]), jnp.zeros(2)))
+    assert not bool(t.goal.contains(jnp.array([1.35]), jnp.zeros(2)))
+    assert float(t.goal.distance(jnp.array([1.5]), jnp.zeros(2))) == pytest.approx(2.0)
+    t2 = h.Task(fold, z0=[1.0], u0=[0.0, 0.0], goal=lambda z, u: u[0] > 0.5, **BOX2)
+    assert bool(t2.goal.contains(t2.z0, jnp.array([0.6, 0.0])))
+    with pytest.raises(TypeError):
+        h.Task(fold, z0=[1.0], u0=[0.0, 0.0], goal="z>1", **BOX2)
+    with pytest.raises(ValueError, match="goal bounds"):
+        h.Task(fold, z0=[1.0], u0=[0.0, 0.0], goal=h.Goal.around(z=[1.0, 2.0], z_tol=0.1), **BOX2)
