@@ -162,9 +162,19 @@ def extend(W3, params, z0, u0, d, ep: ExtendParams, cfg: ExtendConfig = ExtendCo
     t1s = jnp.where(nonzero, t1, 1.0)  # a valid interval for the zero-length case
 
     def margins(t, y):
-        """(phi margin, obstacle margin): both positive while the extension may go on."""
-        H = jax.hessian(W3, argnums=0)(y[:n], u0 + t * d, params)
-        _, logdet = _d.cholesky_logdet(0.5 * (H + H.T))
+        """(phi margin, obstacle margin): both positive while the extension may go on.
+
+        The obstacle margin is evaluated one Newton step closer to the manifold
+        than the ODE state: near a fold ``z`` is so sensitive to ``u`` that the
+        ODE's own small drift would otherwise put the stop measurably past
+        ``det Wzz = lambda`` on the true manifold.
+        """
+        u = u0 + t * d
+        loc = _d.split_hessian(W3, y[:n], u, params)
+        L, _ = _la.cholesky(loc.Wzz)
+        z1 = y[:n] - _la.cho_solve(L, loc.Wz)
+        H1 = jax.hessian(W3, argnums=0)(z1, u, params)
+        _, logdet = _d.cholesky_logdet(0.5 * (H1 + H1.T))
         m_obs = logdet - ep.log_lambda
         m_phi = (ep.epsilon - y[n]) / ep.epsilon if use_epsilon else jnp.inf
         return m_phi, m_obs
@@ -175,9 +185,14 @@ def extend(W3, params, z0, u0, d, ep: ExtendParams, cfg: ExtendConfig = ExtendCo
         m_phi, m_obs = margins(t, y)
         return jnp.minimum(m_phi, m_obs)
 
-    # Newton on the dense interpolant: 2-4 iterations where bisection needs ~35
-    # (measured 18 vs 24 us per lane at B = 32 on the pendulum).
-    event = diffrax.Event(cond, root_finder=optx.Newton(rtol=1e-9, atol=1e-12), direction=False)
+    # Bisection on the dense interpolant. Newton was faster (18 vs 24 us per
+    # lane at B = 32 on the pendulum) but failed to converge on the steep log-det
+    # margin just before a fold, where the obstacle event matters most.
+    # Bisection stops when the bracket is below atol + rtol t AND |margin| < atol;
+    # where the margin is too steep for the second in float64, the bracket it
+    # returns is still tight (see the `ok` test below).
+    event = diffrax.Event(cond, root_finder=optx.Bisection(rtol=1e-10, atol=1e-9, flip=True),
+                          direction=False)
     y0 = jnp.concatenate([z0, jnp.zeros((1,), z0.dtype)])
     sol = diffrax.diffeqsolve(
         diffrax.ODETerm(vf), _SOLVERS[cfg.solver](), 0.0, t1s, t1s / 8.0, y0, args=args,
@@ -191,8 +206,9 @@ def extend(W3, params, z0, u0, d, ep: ExtendParams, cfg: ExtendConfig = ExtendCo
     m_phi_end, m_obs_end = margins(t_end, y_end)
     ev_phi = event_hit & (m_phi_end <= m_obs_end)
     ev_obs = event_hit & ~ev_phi
-    ok = (sol.result == diffrax.RESULTS.successful) | (sol.result == diffrax.RESULTS.event_occurred)
-    ok = ok | ~nonzero
+    R = diffrax.RESULTS
+    ok = (sol.result == R.successful) | (sol.result == R.event_occurred)
+    ok = ok | (event_hit & (sol.result == R.nonlinear_max_steps_reached)) | ~nonzero
 
     u_end = u0 + t_end * d
     z_end = y_end[:n]

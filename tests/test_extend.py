@@ -1,0 +1,92 @@
+"""One extension: statuses, landing on epsilon, the haptic obstacle, vmap consistency."""
+
+import functools
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import hapticrrt_jax as h
+from hapticrrt_jax._extend import ExtendConfig, ExtendParams, extend
+from conftest import LAMBDA_FOLD, fold, fold_dead_u0, nan_region
+
+S = h.Status
+
+
+def params_for(task, epsilon, max_length, lam=None):
+    lam = task.haptic_threshold if lam is None else lam
+    return ExtendParams(epsilon=jnp.asarray(epsilon), eta=jnp.asarray(3.0), log_lambda=jnp.asarray(math.log(lam)),
+                        max_length=jnp.asarray(max_length), u_low=task.u_low, u_high=task.u_high,
+                        rtol=jnp.asarray(1e-5), atol=jnp.asarray(1e-8))
+
+
+@functools.lru_cache(maxsize=None)
+def _ext(W3):
+    return jax.jit(lambda z, u, d, ep, p: extend(W3, p, z, u, d, ep, ExtendConfig()))
+
+
+def run(task, z, u, d, ep):
+    return _ext(task.W3)(jnp.asarray(z), jnp.asarray(u), jnp.asarray(d, dtype=jnp.float64), ep, task.params)
+
+
+def test_lands_on_epsilon(pendulum_task):
+    eps = 0.5
+    for d in ([1.0, 0.0], [0.0, 1.0], [np.sqrt(0.5), -np.sqrt(0.5)]):
+        r = run(pendulum_task, pendulum_task.z0, pendulum_task.u0, d, params_for(pendulum_task, eps, 0.3))
+        assert int(r.status) == S.REACHED_EPSILON
+        assert abs(float(r.phi) - eps) < 0.01 * eps
+        assert float(r.residual) <= 1e-8 * pendulum_task.force_scale
+        assert not bool(r.dead_end)
+        np.testing.assert_allclose(np.linalg.norm(r.u - pendulum_task.u0), float(r.length), rtol=1e-12)
+
+
+def test_max_length_and_left_box(pendulum_task):
+    # a huge epsilon: the control travels max_length
+    r = run(pendulum_task, pendulum_task.z0, pendulum_task.u0, [1.0, 0.0], params_for(pendulum_task, 1e6, 0.05))
+    assert int(r.status) == S.MAX_LENGTH and float(r.length) == pytest.approx(0.05, rel=1e-12)
+    # heading for the box edge at x = 0.45
+    r = run(pendulum_task, pendulum_task.z0, pendulum_task.u0, [1.0, 0.0], params_for(pendulum_task, 1e6, 10.0))
+    assert int(r.status) == S.LEFT_BOX
+    assert float(r.u[0]) == pytest.approx(0.45, abs=1e-12)
+    # on the edge and heading out: zero length
+    r = run(pendulum_task, pendulum_task.z0, jnp.array([0.45, -0.3]), [1.0, 0.0], params_for(pendulum_task, 1e6, 1.0))
+    assert int(r.status) == S.LEFT_BOX and float(r.length) == 0.0
+
+
+def test_haptic_obstacle_at_the_closed_form_fold(fold_task):
+    u0_d, z_d = fold_dead_u0()
+    r = run(fold_task, fold_task.z0, fold_task.u0, [-1.0, 0.0], params_for(fold_task, 1e6, 2.0))
+    assert int(r.status) == S.HAPTIC_OBSTACLE and bool(r.dead_end)
+    # the fold itself is at u0 = -2 / (3 sqrt 3) = -0.3849002; det = lambda 6e-7 before it
+    assert float(r.u[0]) == pytest.approx(u0_d, abs=1e-7)
+    assert float(r.u[0]) > -2 / (3 * np.sqrt(3))
+    # z ~ sqrt(u - u_fold) is so sensitive here that 2e-5 is tight
+    assert float(r.z[0]) == pytest.approx(z_d, abs=2e-5)
+    # the returned node is the last stable state: on the manifold, Wzz ~ lambda > 0
+    assert float(r.residual) <= 1e-8 * fold_task.force_scale
+    assert 3 * float(r.z[0]) ** 2 - 1 == pytest.approx(LAMBDA_FOLD, rel=0.05)
+
+
+def test_nan_ahead_is_a_status_not_a_crash():
+    t = h.Task(nan_region, z0=[1.0], u0=[0.0, 0.0], u_low=[-1.0, -1.0], u_high=[1.0, 1.0])
+    r = run(t, t.z0, t.u0, [0.0, 1.0], params_for(t, 1e6, 2.0))
+    assert int(r.status) in (S.NONFINITE, S.HAPTIC_OBSTACLE, S.SOLVER_LIMIT)
+    assert bool(r.dead_end)
+    assert np.all(np.isfinite(r.z)) and float(r.u[1]) <= 0.5
+    assert float(r.residual) <= 1e-8 * t.force_scale
+
+
+def test_vmap_equals_single(coupled_task):
+    rng = np.random.default_rng(3)
+    D = rng.standard_normal((6, 2))
+    D /= np.linalg.norm(D, axis=1, keepdims=True)
+    ep = params_for(coupled_task, 0.2, 0.3)
+    batched = jax.jit(jax.vmap(lambda d: extend(coupled_task.W3, None, coupled_task.z0, coupled_task.u0, d, ep)))(
+        jnp.asarray(D))
+    for i in range(6):
+        single = run(coupled_task, coupled_task.z0, coupled_task.u0, D[i], ep)
+        for name in ("z", "u", "phi", "status", "dead_end"):
+            np.testing.assert_allclose(np.asarray(getattr(batched, name))[i], np.asarray(getattr(single, name)),
+                                       rtol=1e-9, atol=1e-12, err_msg=name)
