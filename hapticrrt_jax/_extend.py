@@ -20,8 +20,9 @@ The solve ends, in this order of precedence, with one :class:`Status`:
 * ``LEFT_BOX`` - the control reached the boundary of the control box;
 * ``MAX_LENGTH`` - the control travelled ``max_length`` without ``phi`` reaching
   ``epsilon`` (where ``G`` is small, e.g. out of contact);
-* ``NONFINITE`` - the potential or its derivatives became NaN/inf ahead; the
-  node returned is the last finite accepted state, a dead end;
+* ``NONFINITE`` - the potential or its derivatives are NaN/inf just ahead; the
+  node returned is the last finite state (the edge of that region is located
+  by the same root finder), a dead end;
 * ``SOLVER_LIMIT`` - the solver used all its steps without any of the above
   (extremely stiff region); the node returned is the last accepted state, a dead end.
 
@@ -112,9 +113,20 @@ def _vector_field(W3, n):
         zdot = -(sol[:, 0] + eta * sol[:, 1])
         Gd = loc.Wuu @ d - loc.Wzu.T @ sol[:, 0]
         phidot = _d.safe_norm(Gd)
-        return jnp.concatenate([zdot, phidot[None]])
+        out = jnp.concatenate([zdot, phidot[None]])
+        # Where W's own derivatives are non-finite the field is zero, so that the
+        # solver steps on and the obstacle event (whose margin is negative there)
+        # locates the edge of that region. A merely indefinite Wzz (past a fold)
+        # still gives NaN, so such steps are rejected and the fold is located
+        # on an uncontaminated interpolant.
+        return jnp.where(_finite_local(loc), out, 0.0)
 
     return vf
+
+
+def _finite_local(loc) -> jax.Array:
+    return (jnp.all(jnp.isfinite(loc.Wz)) & jnp.all(jnp.isfinite(loc.Wzz))
+            & jnp.all(jnp.isfinite(loc.Wzu)) & jnp.all(jnp.isfinite(loc.Wuu)))
 
 
 def _box_exit_length(u0, d, u_low, u_high):
@@ -210,17 +222,21 @@ def extend(W3, params, z0, u0, d, ep: ExtendParams, cfg: ExtendConfig = ExtendCo
     ok = (sol.result == R.successful) | (sol.result == R.event_occurred)
     ok = ok | (event_hit & (sol.result == R.nonlinear_max_steps_reached)) | ~nonzero
 
+    # Non-finite derivatives just ahead of the end point: the event stopped at
+    # (or a failed solve stalled before) a region where W is not finite. Step
+    # back past the root finder's bracket so the node returned is the last
+    # finite state.
+    def finite_at(t):
+        return _finite_local(_d.split_hessian(W3, y_end[:n], u0 + t * d, params))
+
+    bracket = 1e-9 + 1e-10 * t_end
+    ahead_finite = finite_at(t_end + 2.0 * bracket + 1e-9 * t1s)
+    t_end = jnp.where(ahead_finite & ok, t_end,
+                      jnp.maximum(t_end - 4.0 * bracket - 1e-9 * t1s, 0.0))
     u_end = u0 + t_end * d
     z_end = y_end[:n]
     phi_end = y_end[n]
     finite = jnp.all(jnp.isfinite(y_end))
-
-    # A failed solve either ran into non-finite values ahead (the step size
-    # collapses in front of them) or into extreme stiffness. Probe just ahead.
-    def probe(h):
-        return jnp.all(jnp.isfinite(vf(t_end + h, y_end, args)))
-
-    ahead_finite = probe(1e-6 * t1s)
 
     z_pol, res = newton_project(W3, z_end, u_end, params, iters=cfg.polish_iters, halvings=1,
                                 indefinite=False)
@@ -230,7 +246,7 @@ def extend(W3, params, z0, u0, d, ep: ExtendParams, cfg: ExtendConfig = ExtendCo
 
     S = Status
     status = jnp.where(
-        ~finite | (~ok & ~ahead_finite), S.NONFINITE,
+        ~finite | ~ahead_finite, S.NONFINITE,
         jnp.where(~ok, S.SOLVER_LIMIT,
                   jnp.where(ev_phi, S.REACHED_EPSILON,
                             jnp.where(ev_obs, S.HAPTIC_OBSTACLE,

@@ -61,7 +61,10 @@ class Settings:
     ``beta``: exponent of the energy term of the nearest-node cost.
     ``sigma``: ``(K, K)`` covariance of the Mahalanobis distance
     ``|x|_Sigma = sqrt(x^T Sigma^-1 x)`` (default: diag of the squared box widths).
-    ``energy_scale``: denominator of the shift ``W~`` (default ``epsilon * ||box||``).
+    ``energy_scale``: denominator of the shift ``W~`` (default
+    ``epsilon * ||box|| / 0.02``, i.e. ``||G(start)|| * ||box||^2`` with the
+    default epsilon: the energy of deforming the start's stiffest direction
+    across the whole box, so W~ stays O(1) unless W grows far beyond it).
     ``goal_bias``: probability that a sample is drawn near the goal's ``u`` target.
     ``batch``: ``B``. ``rtol`` / ``atol``: ODE step-size control.
     ``solver``, ``max_steps``, ``polish_iters``: static solver choices.
@@ -121,7 +124,7 @@ def resolve_settings(task: Task, max_nodes: int, **overrides) -> Settings:
             raise ValueError("sigma must be symmetric positive definite")
     else:
         sig = np.diag(box**2)
-    energy_scale = float(given.get("energy_scale", epsilon * diag))
+    energy_scale = float(given.get("energy_scale", epsilon * diag / DEFAULTS["epsilon_rel"]))
     has_u_goal = task.goal is not None and bool(np.all(np.isfinite(task.goal.u_target)))
     goal_bias = float(given.get("goal_bias", DEFAULTS["goal_bias"] if has_u_goal else 0.0))
     batch = int(given.get("batch", DEFAULTS["batch"]))
@@ -353,7 +356,10 @@ def _compiled(kind, static, fn, *args, abstract_args=None):
 def _as_key(key):
     if isinstance(key, (int, np.integer)):
         return jax.random.key(int(key))
-    key = jnp.asarray(key) if not isinstance(key, jax.Array) else key
+    if not isinstance(key, jax.Array):
+        if isinstance(key, (str, bytes)) or np.asarray(key).dtype.kind not in "ui":
+            raise ValueError("key must be jax.random.key(seed), a legacy PRNGKey, or an int seed")
+        key = jnp.asarray(key)
     if jnp.issubdtype(key.dtype, jax.dtypes.prng_key):
         if key.shape != ():
             raise ValueError(f"key must be a single PRNG key, got shape {key.shape}")

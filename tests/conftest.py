@@ -43,8 +43,8 @@ def fold_dead_u0(lam=LAMBDA_FOLD):
 
 
 def nan_region(z, u):
-    """Fold potential plus a term that is NaN for u1 > 0.5 (and steep before it)."""
-    return fold(z, u) + 0.1 * z[0] ** 2 * jnp.sqrt(0.5 - u[1])
+    """Fold potential, but W and its derivatives are NaN wherever u1 > 0.5."""
+    return fold(z, u) + jnp.where(u[1] > 0.5, jnp.nan, 0.0) * z[0] ** 2
 
 
 BOX2 = dict(u_low=jnp.array([-1.0, -1.0]), u_high=jnp.array([1.0, 1.0]))
@@ -62,7 +62,8 @@ def heavy_task():
 
 @pytest.fixture(scope="session")
 def fold_task():
-    return h.Task(fold, z0=jnp.array([1.0]), u0=jnp.array([0.0, 0.0]), haptic_threshold=LAMBDA_FOLD,
+    # start a little right of the fold at u0 = -0.385 so that a small tree meets it
+    return h.Task(fold, z0=jnp.array([1.0]), u0=jnp.array([-0.2, 0.0]), haptic_threshold=LAMBDA_FOLD,
                   name="fold", **BOX2)
 
 

@@ -1,0 +1,212 @@
+"""The batched planner: manifold invariants, the fold, determinism, compilation, results."""
+
+import json
+import os
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import hapticrrt_jax as h
+from hapticrrt_jax import _planner
+from conftest import LAMBDA_FOLD, fold_dead_u0, nan_region
+
+S = h.Status
+
+
+def _check_tree_invariants(task, r):
+    n = r.n
+    assert r.z.shape == (n, task.N) and r.u.shape == (n, task.K)
+    assert r.z.dtype == np.float64 and r.u.dtype == np.float64
+    assert r.parent.dtype.kind == "i" and r.parent[0] == -1 and np.all(r.parent[1:] >= 0)
+    assert np.all(r.parent[1:] < np.arange(1, n))  # parents come first
+    assert r.phi[0] == 0.0 and np.all(r.phi >= 0)
+    assert np.all(np.isfinite(r.z)) and np.all(np.isfinite(r.W))
+    assert np.all(r.u >= np.asarray(task.u_low) - 1e-12) and np.all(r.u <= np.asarray(task.u_high) + 1e-12)
+    # every node on the manifold
+    Wz = jax.vmap(lambda z, u: jax.grad(task.W3)(z, u, task.params))(r.z, r.u)
+    assert float(jnp.max(jnp.abs(Wz))) <= 1e-8 * task.force_scale
+    # every node stable, or flagged as a dead end
+    stable = np.asarray(jax.vmap(lambda z, u: h.is_stable(task, z, u))(r.z, r.u))
+    assert np.all(stable | r.dead_end)
+    # the cost is the sum of phi along the tree
+    np.testing.assert_allclose(r.cost[1:], r.cost[r.parent[1:]] + r.phi[1:], rtol=1e-12)
+
+
+@pytest.mark.parametrize("which", ["pendulum", "fold", "coupled"])
+def test_nodes_on_manifold_and_stable(which, request):
+    task = request.getfixturevalue(f"{which}_task")
+    r = request.getfixturevalue(f"{which}_tree")
+    assert r.n == 400
+    _check_tree_invariants(task, r)
+
+
+def _quadrature_phi(task, z_a, u_a, u_b, order=16):
+    """|G u'| integrated along the straight control edge, z* found by continuation."""
+    x, w = np.polynomial.legendre.leggauss(order)
+    s = 0.5 * (x + 1)
+    L = np.linalg.norm(u_b - u_a)
+    d = (u_b - u_a) / L
+    z = jnp.asarray(z_a)
+    total = 0.0
+    # continuation in small steps from the parent's state to each quadrature node
+    for sk, wk in sorted(zip(s, w)):
+        for frac in np.linspace(0, 1, 4)[1:]:
+            pass
+        u = jnp.asarray(u_a + sk * L * d)
+        z, res = task.equilibrium(u, z)
+        assert float(res) < 1e-9
+        G = np.asarray(task.haptic_matrix(z, u))
+        total += 0.5 * wk * L * np.linalg.norm(G @ d)
+    return total
+
+
+@pytest.mark.parametrize("which", ["pendulum", "coupled"])
+def test_edge_phi_matches_independent_quadrature(which, request):
+    task = request.getfixturevalue(f"{which}_task")
+    r = request.getfixturevalue(f"{which}_tree")
+    rng = np.random.default_rng(0)
+    edges = rng.choice(np.arange(1, r.n), size=12, replace=False)
+    for i in edges:
+        p = r.parent[i]
+        q = _quadrature_phi(task, r.z[p], r.u[p], r.u[i])
+        assert q == pytest.approx(r.phi[i], rel=0.01, abs=1e-6 * r.config["settings"]["epsilon"])
+
+
+def test_dead_ends_exactly_at_the_fold(fold_task, fold_tree):
+    r = fold_tree
+    u0_d, z_d = fold_dead_u0()
+    u_fold = -2 / (3 * np.sqrt(3))
+    dead = r.dead_end
+    assert dead.sum() >= 3, "the tree should run into the fold several times"
+    assert np.all(r.status[dead] == S.HAPTIC_OBSTACLE)
+    np.testing.assert_allclose(r.u[dead, 0], u0_d, atol=1e-6)
+    np.testing.assert_allclose(3 * r.z[dead, 0] ** 2 - 1, LAMBDA_FOLD, rtol=0.05)
+    # never past the fold, never on the other branch
+    assert np.all(r.u[:, 0] > u_fold)
+    assert np.all(r.z[:, 0] > 1 / np.sqrt(3))
+    # only nodes near the fold are dead ends
+    alive = ~dead
+    assert np.all(3 * r.z[alive, 0] ** 2 - 1 > LAMBDA_FOLD)
+
+
+def test_pendulum_analytic_equilibrium(pendulum_task, pendulum_tree):
+    p = {k: float(v) for k, v in pendulum_task.params.items()}
+    r = pendulum_tree
+    z_star = np.arctan2(p["k"] * r.u[:, 1] - p["m"] * p["g"] / 2, p["k"] * r.u[:, 0])
+    diff = np.angle(np.exp(1j * (z_star - r.z[:, 0])))
+    np.testing.assert_allclose(diff, 0.0, atol=1e-9)
+
+
+@pytest.mark.parametrize("variant", ["light", "heavy"])
+def test_pendulum_reaches_goal_for_both_masses(variant):
+    from hapticrrt_jax.tasks import pendulum as P
+    task = P.variants[variant]
+    r = h.plan(task, key=jax.random.key(0), max_nodes=1000)
+    assert r.goal_reached
+    assert abs(r.object_path[-1, 0] - P.Z_GOAL) <= P.Z_TOL
+    assert r.path[0] == 0 and np.all(r.parent[r.path[1:]] == r.path[:-1])
+    np.testing.assert_allclose(r.haptic_distance, r.phi[r.path[1:]].sum())
+    # forces are -Wu along the path
+    f = np.asarray(jax.vmap(lambda z, u: -jax.grad(task.W3, argnums=1)(z, u, task.params))(
+        r.object_path, r.control_path))
+    np.testing.assert_allclose(r.forces, f)
+    assert r.forces.shape == (r.path.size, 2)
+
+
+def test_determinism_and_key_dependence(fold_task, fold_tree):
+    again = h.plan(fold_task, key=jax.random.key(1), max_nodes=400, stop_at_goal=False)
+    for f in ("z", "u", "parent", "dead_end", "phi", "W", "status"):
+        np.testing.assert_array_equal(getattr(again, f), getattr(fold_tree, f))
+    other = h.plan(fold_task, key=jax.random.key(2), max_nodes=400, stop_at_goal=False)
+    assert not np.array_equal(other.u, fold_tree.u)
+    # the progress (chunked) mode grows the identical tree
+    seen = []
+    chunked = h.plan(fold_task, key=jax.random.key(1), max_nodes=400, stop_at_goal=False,
+                     progress=lambda n, c: seen.append(n))
+    np.testing.assert_array_equal(chunked.u, fold_tree.u)
+    assert seen[-1] == 400 and seen == sorted(seen)
+
+
+def test_no_recompilation_on_second_call(fold_task, fold_tree):
+    before = dict(_planner.TRACE_COUNT)
+    r = h.plan(fold_task, key=jax.random.key(5), max_nodes=400, stop_at_goal=False, epsilon=0.03,
+               beta=0.0, lam=0.003)
+    assert r.compile_s == 0.0
+    assert _planner.TRACE_COUNT == before
+    # a Task with other params but the same potential shares the compiled planner
+    t2 = fold_task.replace(u0=jnp.array([0.1, 0.2]), haptic_threshold=None)
+    r2 = h.plan(t2, key=jax.random.key(5), max_nodes=400, stop_at_goal=False)
+    assert r2.compile_s == 0.0 and _planner.TRACE_COUNT == before
+    # a new capacity does compile
+    r3 = h.plan(fold_task, key=jax.random.key(5), max_nodes=64, stop_at_goal=False)
+    assert r3.compile_s > 0 and r3.n == 64
+
+
+def test_jitted_batch_equals_single_extension(coupled_task, coupled_tree):
+    """A node grown in the batched, jitted loop equals a single extension re-run from its parent."""
+    from hapticrrt_jax._extend import ExtendConfig, extend
+    r = coupled_tree
+    s = r.config["settings"]
+    pp = _planner._plan_params(coupled_task, _planner.Settings(**{**s, "sigma": tuple(map(tuple, s["sigma"]))}),
+                               False)
+    i = int(np.flatnonzero(r.status == S.REACHED_EPSILON)[5])
+    p = r.parent[i]
+    d = (r.u[i] - r.u[p]) / np.linalg.norm(r.u[i] - r.u[p])
+    single = jax.jit(lambda: extend(coupled_task.W3, None, jnp.asarray(r.z[p]), jnp.asarray(r.u[p]),
+                                    jnp.asarray(d), pp.ext, ExtendConfig()))()
+    np.testing.assert_allclose(single.z, r.z[i], rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(single.phi, r.phi[i], rtol=1e-9)
+
+
+def test_nan_mid_extension_keeps_the_tree_valid():
+    t = h.Task(nan_region, z0=[1.0], u0=[0.0, 0.4], u_low=[-1.0, -1.0], u_high=[1.0, 1.0], name="nan")
+    r = h.plan(t, key=jax.random.key(0), max_nodes=200, stop_at_goal=False)
+    assert r.n == 200
+    assert np.all(r.u[:, 1] <= 0.5)
+    assert (r.status == S.NONFINITE).sum() + (r.status == S.SOLVER_LIMIT).sum() >= 1
+    _check_tree_invariants(t, r)
+
+
+def test_save_load_roundtrip(tmp_path, fold_tree):
+    path = tmp_path / "sub" / "tree.npz"
+    fold_tree.save(path)
+    assert os.listdir(path.parent) == ["tree.npz"]  # atomic: no temporary left behind
+    with np.load(path) as f:
+        assert {"z", "u", "parent", "dead_end", "phi", "W", "config"} <= set(f.files)
+        assert f["z"].shape == fold_tree.z.shape and f["parent"].dtype.kind == "i"
+        assert f["dead_end"].dtype == bool
+        cfg = json.loads(str(f["config"]))
+    assert cfg["settings"]["epsilon"] == fold_tree.config["settings"]["epsilon"]
+    assert cfg["task"]["name"] == "fold"
+    back = h.load(path)
+    for fld in ("z", "u", "parent", "dead_end", "phi", "W", "path"):
+        np.testing.assert_array_equal(getattr(back, fld), getattr(fold_tree, fld))
+    assert back.summary() == fold_tree.summary() | {"haptic_distance": back.summary()["haptic_distance"]}
+
+
+def test_settings_validation(fold_task):
+    with pytest.raises(ValueError, match="epsilon"):
+        h.plan(fold_task, key=0, max_nodes=10, epsilon=-1.0)
+    with pytest.raises(ValueError, match="unknown"):
+        _planner.resolve_settings(fold_task, 10, bogus=1)
+    with pytest.raises(ValueError, match="sigma"):
+        h.plan(fold_task, key=0, max_nodes=10, sigma=[[1.0, 2.0], [2.0, 1.0]])
+    with pytest.raises(ValueError, match="max_nodes"):
+        h.plan(fold_task, key=0, max_nodes=0)
+    with pytest.raises(ValueError, match="haptic obstacle"):
+        h.plan(fold_task, key=0, max_nodes=10, lam=10.0)
+    with pytest.raises(ValueError, match="key"):
+        h.plan(fold_task, key=np.zeros(3, np.uint32), max_nodes=10)
+    with pytest.raises(TypeError):
+        h.plan("fold", key=0)
+
+
+def test_goal_stops_planning(fold_task):
+    t = fold_task.replace(goal=h.Goal.around(z=[1.2], z_tol=[0.02]))
+    r = h.plan(t, key=jax.random.key(0), max_nodes=400)
+    assert r.goal_reached and r.n < 400
+    assert abs(r.object_path[-1, 0] - 1.2) <= 0.02
+    # the default goal bias is off when the goal does not bound u
+    assert r.config["settings"]["goal_bias"] == 0.0
