@@ -1,0 +1,75 @@
+"""The command line: plan summaries, files, task files, one-line errors."""
+
+import json
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+
+import hapticrrt_jax as h
+from hapticrrt_jax.cli import main
+
+
+def test_plan_json_and_files(tmp_path, capsys):
+    out, png = tmp_path / "tree.npz", tmp_path / "tree.png"
+    rc = main(["plan", "pendulum", "--nodes", "400", "--seed", "0", "--json", "--out", str(out),
+               "--plot", str(png), "--no-progress"])
+    assert rc == 0
+    summary = json.loads(capsys.readouterr().out)
+    for k in ("goal_reached", "nodes", "dead_ends", "haptic_distance", "compile_s", "run_s"):
+        assert k in summary
+    assert summary["goal_reached"] is True and summary["nodes"] <= 400
+    assert isinstance(summary["run_s"], float) and summary["run_s"] > 0
+    r = h.load(out)
+    assert r.n == summary["nodes"] and r.goal_reached
+    assert png.stat().st_size > 10_000 and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_plan_human_summary_and_variant(capsys):
+    assert main(["plan", "pendulum", "--variant", "heavy", "--nodes", "400", "--no-progress"]) == 0
+    text = capsys.readouterr().out
+    assert "pendulum-heavy" in text and "goal reached" in text and "compile" in text
+
+
+def test_task_file(tmp_path, capsys):
+    f = tmp_path / "my_task.py"
+    f.write_text(textwrap.dedent("""
+        import jax.numpy as jnp
+        from hapticrrt_jax import Task, Goal
+
+        def W(z, u):
+            return 0.5 * (z[0] - u[0])**2 + u[1] * jnp.cos(2 * z[0])
+
+        task = Task(potential=W, z0=jnp.array([0.0]), u0=jnp.array([0.0, -0.1]),
+                    u_low=jnp.array([-3.0, -1.0]), u_high=jnp.array([3.0, 1.0]),
+                    goal=Goal.around(z=[1.0], z_tol=[0.05]), name="bead")
+    """))
+    assert main(["plan", str(f), "--nodes", "300", "--json", "--no-progress"]) == 0
+    s = json.loads(capsys.readouterr().out)
+    assert s["task"] == "bead" and s["nodes"] >= 2
+
+
+def test_errors_are_one_line(tmp_path, capsys):
+    assert main(["plan", "no_such_task"]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("hapticrrt: error:") and "no_such_task" in err[0]
+    bad = tmp_path / "bad.py"
+    bad.write_text("task = 3\n")
+    assert main(["plan", str(bad)]) == 1
+    assert "does not define" in capsys.readouterr().err
+
+
+def test_entry_point_exit_code():
+    p = subprocess.run([sys.executable, "-m", "hapticrrt_jax.cli", "plan", "nope"], capture_output=True, text=True)
+    assert p.returncode == 1
+    assert "Traceback" not in p.stderr and p.stderr.count("\n") == 1
+    p = subprocess.run([sys.executable, "-m", "hapticrrt_jax.cli", "tasks"], capture_output=True, text=True)
+    assert p.returncode == 0 and "pendulum" in p.stdout
+
+
+def test_builtin_tasks_listed():
+    assert "pendulum" in h.builtin_tasks()
+    t = h.load_task("pendulum", "heavy")
+    assert float(t.params["m"]) == 0.5
+    assert np.isclose(float(h.load_task("pendulum").params["m"]), 0.1)

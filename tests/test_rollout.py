@@ -1,0 +1,56 @@
+"""Quasi-static execution of control paths."""
+
+import jax
+import numpy as np
+import pytest
+
+import hapticrrt_jax as h
+from conftest import fold_dead_u0
+
+S = h.Status
+
+
+def test_reexecuting_a_planned_path_reproduces_the_tree(pendulum_task, pendulum_tree):
+    r = pendulum_tree
+    # the path to the deepest node of the tree
+    from hapticrrt_jax._result import path_to
+    leaf = int(np.argmax(r.cost))
+    path = path_to(r.parent, leaf)
+    ro = h.rollout(pendulum_task, r.u[path])
+    assert not ro.lost and ro.lost_segment == -1
+    np.testing.assert_allclose(ro.z, r.z[path], atol=1e-6)
+    np.testing.assert_allclose(ro.phi, r.phi[path[1:]], rtol=1e-3, atol=1e-9)
+    assert ro.haptic_distance == pytest.approx(r.cost[leaf], rel=1e-3)
+    assert ro.z.shape == (path.size, 1) and ro.forces.shape == (path.size, 2) and ro.status.shape == (path.size - 1,)
+    f = np.asarray(jax.vmap(lambda z, u: -jax.grad(pendulum_task.W3, argnums=1)(z, u, pendulum_task.params))(
+        ro.z, ro.u))
+    np.testing.assert_allclose(ro.forces, f)
+
+
+def test_analytic_pendulum_along_a_circle(pendulum_task):
+    p = {k: float(v) for k, v in pendulum_task.params.items()}
+    ang = np.linspace(-np.pi / 2, np.pi / 3, 25)
+    u = 0.3 * np.stack([np.cos(ang), np.sin(ang)], 1)
+    ro = h.rollout(pendulum_task, u)
+    z_star = np.arctan2(p["k"] * u[:, 1] - p["m"] * p["g"] / 2, p["k"] * u[:, 0])
+    np.testing.assert_allclose(ro.z[:, 0], z_star, atol=1e-7)
+    assert not ro.lost
+
+
+def test_branch_lost_at_the_fold(fold_task):
+    u0_d, _ = fold_dead_u0()
+    u = np.array([[-0.2, 0.0], [-0.3, 0.0], [-0.5, 0.0], [-0.6, 0.0]])
+    ro = h.rollout(fold_task, u)
+    assert ro.lost and ro.lost_segment == 1
+    assert list(ro.status) == [S.MAX_LENGTH, S.HAPTIC_OBSTACLE, -1]
+    assert ro.u_end[0] == pytest.approx(u0_d, abs=1e-6)
+    assert np.all(np.isnan(ro.z[2:])) and np.all(np.isfinite(ro.z[:2]))
+
+
+def test_rollout_bad_input(fold_task):
+    with pytest.raises(ValueError, match="shape"):
+        h.rollout(fold_task, np.zeros((3, 3)))
+    with pytest.raises(ValueError, match="finite"):
+        h.rollout(fold_task, np.array([[0.0, 0.0], [np.nan, 0.0]]))
+    ro = h.rollout(fold_task, np.array([[-0.2, 0.0], [-0.2, 0.0], [2.0, 0.0]]))  # repeated vertex, outside box
+    assert ro.left_box and not ro.lost and ro.phi[0] == 0.0
