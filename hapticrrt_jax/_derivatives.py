@@ -66,6 +66,17 @@ def split_hessian(W3: Potential3, z: Array, u: Array, params: Any) -> Local:
     )
 
 
+def z_grad_hessian(W3: Potential3, z: Array, u: Array, params: Any) -> tuple[Array, Array, Array]:
+    """``(W, Wz, Wzz)`` at ``(z, u)``: derivatives in ``z`` only (N tangents, not N + K)."""
+
+    def grad_with_aux(zz):
+        val, g = jax.value_and_grad(W3)(zz, u, params)
+        return g, (g, val)
+
+    H, (g, val) = jax.jacfwd(grad_with_aux, has_aux=True)(z)
+    return val, g, 0.5 * (H + H.T)
+
+
 def cholesky_logdet(Wzz: Array) -> tuple[Array, Array]:
     """Cholesky factor of ``Wzz`` and ``log det Wzz``.
 

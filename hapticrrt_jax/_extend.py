@@ -39,11 +39,10 @@ from typing import NamedTuple
 import diffrax
 import jax
 import jax.numpy as jnp
-import optimistix as optx
 
 from . import _derivatives as _d
 from . import _linalg as _la
-from ._equilibrium import newton_project
+from ._rootfind import Illinois
 
 
 class Status(enum.IntEnum):
@@ -124,6 +123,11 @@ def _vector_field(W3, n):
     return vf
 
 
+def _residual(g):
+    r = jnp.max(jnp.abs(g))
+    return jnp.where(jnp.isfinite(r), r, jnp.inf)
+
+
 def _finite_local(loc) -> jax.Array:
     return (jnp.all(jnp.isfinite(loc.Wz)) & jnp.all(jnp.isfinite(loc.Wzz))
             & jnp.all(jnp.isfinite(loc.Wzu)) & jnp.all(jnp.isfinite(loc.Wuu)))
@@ -173,37 +177,34 @@ def extend(W3, params, z0, u0, d, ep: ExtendParams, cfg: ExtendConfig = ExtendCo
     nonzero = t1 > 0
     t1s = jnp.where(nonzero, t1, 1.0)  # a valid interval for the zero-length case
 
-    def margins(t, y):
-        """(phi margin, obstacle margin): both positive while the extension may go on.
+    def obstacle_margin(t, y):
+        """``log det Wzz - log lambda``, evaluated one Newton step closer to the manifold.
 
-        The obstacle margin is evaluated one Newton step closer to the manifold
-        than the ODE state: near a fold ``z`` is so sensitive to ``u`` that the
-        ODE's own small drift would otherwise put the stop measurably past
-        ``det Wzz = lambda`` on the true manifold.
+        Near a fold ``z`` is so sensitive to ``u`` that the ODE's own small drift
+        would otherwise put the stop measurably past ``det Wzz = lambda`` on the
+        true manifold. Negative (the sentinel) where ``Wzz`` is not positive
+        definite or not finite.
         """
         u = u0 + t * d
-        loc = _d.split_hessian(W3, y[:n], u, params)
-        L, _ = _la.cholesky(loc.Wzz)
-        z1 = y[:n] - _la.cho_solve(L, loc.Wz)
-        H1 = jax.hessian(W3, argnums=0)(z1, u, params)
-        _, logdet = _d.cholesky_logdet(0.5 * (H1 + H1.T))
-        m_obs = logdet - ep.log_lambda
-        m_phi = (ep.epsilon - y[n]) / ep.epsilon if use_epsilon else jnp.inf
-        return m_phi, m_obs
+        _, Wz, Wzz = _d.z_grad_hessian(W3, y[:n], u, params)
+        L, _ = _la.cholesky(Wzz)
+        z1 = y[:n] - _la.cho_solve(L, Wz)
+        _, _, Wzz1 = _d.z_grad_hessian(W3, z1, u, params)
+        _, logdet = _d.cholesky_logdet(Wzz1)
+        return logdet - ep.log_lambda
+
+    def phi_margin(y):
+        return (ep.epsilon - y[n]) / ep.epsilon if use_epsilon else jnp.inf
 
     def cond(t, y, args, **kw):
         # One real-valued event (the root finder takes a scalar): the minimum of
         # the two margins is continuous and crosses zero when either does.
-        m_phi, m_obs = margins(t, y)
-        return jnp.minimum(m_phi, m_obs)
+        return jnp.minimum(phi_margin(y), obstacle_margin(t, y))
 
-    # Bisection on the dense interpolant. Newton was faster (18 vs 24 us per
-    # lane at B = 32 on the pendulum) but failed to converge on the steep log-det
-    # margin just before a fold, where the obstacle event matters most.
-    # Bisection stops when the bracket is below atol + rtol t AND |margin| < atol;
-    # where the margin is too steep for the second in float64, the bracket it
-    # returns is still tight (see the `ok` test below).
-    event = diffrax.Event(cond, root_finder=optx.Bisection(rtol=1e-10, atol=1e-9, flip=True),
+    # Illinois regula falsi on the dense interpolant (see _rootfind: 5-10
+    # margin evaluations where bisection needed ~30); it returns the safe end
+    # of its bracket, so the node is never past the event.
+    event = diffrax.Event(cond, root_finder=Illinois(rtol=1e-12, atol=1e-12, ftol=1e-7),
                           direction=False)
     y0 = jnp.concatenate([z0, jnp.zeros((1,), z0.dtype)])
     sol = diffrax.diffeqsolve(
@@ -215,8 +216,8 @@ def extend(W3, params, z0, u0, d, ep: ExtendParams, cfg: ExtendConfig = ExtendCo
     t_end = jnp.where(nonzero, sol.ts[-1], 0.0)
     y_end = jnp.where(nonzero, sol.ys[-1], y0)
     event_hit = sol.event_mask & nonzero
-    m_phi_end, m_obs_end = margins(t_end, y_end)
-    ev_phi = event_hit & (m_phi_end <= m_obs_end)
+    # Which margin stopped the solve: phi lands within 1e-7 (relative) below epsilon.
+    ev_phi = event_hit & (phi_margin(y_end) <= 1e-6)
     ev_obs = event_hit & ~ev_phi
     R = diffrax.RESULTS
     ok = (sol.result == R.successful) | (sol.result == R.event_occurred)
@@ -227,22 +228,34 @@ def extend(W3, params, z0, u0, d, ep: ExtendParams, cfg: ExtendConfig = ExtendCo
     # back past the root finder's bracket so the node returned is the last
     # finite state.
     def finite_at(t):
-        return _finite_local(_d.split_hessian(W3, y_end[:n], u0 + t * d, params))
+        _, Wz, Wzz = _d.z_grad_hessian(W3, y_end[:n], u0 + t * d, params)
+        return jnp.all(jnp.isfinite(Wz)) & jnp.all(jnp.isfinite(Wzz))
 
-    bracket = 1e-9 + 1e-10 * t_end
+    bracket = 1e-12 + 1e-12 * t_end
     ahead_finite = finite_at(t_end + 2.0 * bracket + 1e-9 * t1s)
     t_end = jnp.where(ahead_finite & ok, t_end,
                       jnp.maximum(t_end - 4.0 * bracket - 1e-9 * t1s, 0.0))
     u_end = u0 + t_end * d
-    z_end = y_end[:n]
     phi_end = y_end[n]
-    finite = jnp.all(jnp.isfinite(y_end))
 
-    z_pol, res = newton_project(W3, z_end, u_end, params, iters=cfg.polish_iters, halvings=1,
-                                indefinite=False)
-    loc = _d.split_hessian(W3, z_pol, u_end, params)
-    _, logdet = _d.cholesky_logdet(loc.Wzz)
-    finite = finite & jnp.all(jnp.isfinite(z_pol)) & jnp.isfinite(loc.W)
+    # Polish z at u_end: guarded Newton steps (a step is kept only if it lowers
+    # max|Wz| and stays finite), each reusing the previous evaluation.
+    z_pol = y_end[:n]
+    W_pol, g, Wzz = _d.z_grad_hessian(W3, z_pol, u_end, params)
+    res = _residual(g)
+    for _ in range(cfg.polish_iters):
+        L, _ = _la.cholesky(Wzz)
+        z_try = z_pol - _la.cho_solve(L, g)
+        W_t, g_t, Wzz_t = _d.z_grad_hessian(W3, z_try, u_end, params)
+        r_t = _residual(g_t)
+        take = (r_t < res) & jnp.all(jnp.isfinite(z_try)) & jnp.all(jnp.isfinite(Wzz_t))
+        z_pol = jnp.where(take, z_try, z_pol)
+        W_pol = jnp.where(take, W_t, W_pol)
+        g = jnp.where(take, g_t, g)
+        Wzz = jnp.where(take, Wzz_t, Wzz)
+        res = jnp.where(take, r_t, res)
+    _, logdet = _d.cholesky_logdet(Wzz)
+    finite = jnp.all(jnp.isfinite(y_end)) & jnp.all(jnp.isfinite(z_pol)) & jnp.isfinite(W_pol)
 
     S = Status
     status = jnp.where(
@@ -255,6 +268,6 @@ def extend(W3, params, z0, u0, d, ep: ExtendParams, cfg: ExtendConfig = ExtendCo
     dead = dead | (logdet <= ep.log_lambda)
     return ExtendResult(
         z=z_pol, u=u_end, phi=phi_end, length=t_end, status=status, dead_end=dead,
-        W=loc.W, logdet=logdet, residual=res,
+        W=W_pol, logdet=logdet, residual=res,
         num_steps=jnp.asarray(sol.stats["num_steps"], jnp.int32),
     )
