@@ -239,21 +239,21 @@ def extend(W3, params, z0, u0, d, ep: ExtendParams, cfg: ExtendConfig = ExtendCo
     phi_end = y_end[n]
 
     # Polish z at u_end: guarded Newton steps (a step is kept only if it lowers
-    # max|Wz| and stays finite), each reusing the previous evaluation.
-    z_pol = y_end[:n]
-    W_pol, g, Wzz = _d.z_grad_hessian(W3, z_pol, u_end, params)
-    res = _residual(g)
-    for _ in range(cfg.polish_iters):
+    # max|Wz| and stays finite), each reusing the previous evaluation. A
+    # fori_loop, so the Hessian of W is compiled once here, not per step.
+    def polish(_, c):
+        z_pol, W_pol, g, Wzz, res = c
         L, _ = _la.cholesky(Wzz)
         z_try = z_pol - _la.cho_solve(L, g)
         W_t, g_t, Wzz_t = _d.z_grad_hessian(W3, z_try, u_end, params)
         r_t = _residual(g_t)
         take = (r_t < res) & jnp.all(jnp.isfinite(z_try)) & jnp.all(jnp.isfinite(Wzz_t))
-        z_pol = jnp.where(take, z_try, z_pol)
-        W_pol = jnp.where(take, W_t, W_pol)
-        g = jnp.where(take, g_t, g)
-        Wzz = jnp.where(take, Wzz_t, Wzz)
-        res = jnp.where(take, r_t, res)
+        pick = lambda new, old: jnp.where(take, new, old)  # noqa: E731
+        return pick(z_try, z_pol), pick(W_t, W_pol), pick(g_t, g), pick(Wzz_t, Wzz), pick(r_t, res)
+
+    W0, g0, Wzz0 = _d.z_grad_hessian(W3, y_end[:n], u_end, params)
+    z_pol, W_pol, g, Wzz, res = jax.lax.fori_loop(
+        0, cfg.polish_iters, polish, (y_end[:n], W0, g0, Wzz0, _residual(g0)))
     _, logdet = _d.cholesky_logdet(Wzz)
     finite = jnp.all(jnp.isfinite(y_end)) & jnp.all(jnp.isfinite(z_pol)) & jnp.isfinite(W_pol)
 

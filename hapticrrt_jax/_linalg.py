@@ -4,8 +4,8 @@ Why not ``jnp.linalg.cholesky`` / ``cho_solve``: on XLA:CPU each of those is a
 LAPACK custom call, and a batch of tiny (N <= 16) matrices under ``vmap`` pays
 a per-call overhead that dominated the whole extension (measured: 17 us for one
 batched vector-field evaluation of 32 one-dimensional lanes). Unrolled in
-``jax.numpy`` the same factorisation is a few dozen fused elementwise ops that
-vectorise across lanes. Larger matrices fall back to LAPACK.
+``jax.numpy`` the same factorisation is a few fused elementwise ops that
+vectorise across lanes. Larger matrices use LAPACK (see ``UNROLL_MAX``).
 """
 
 from __future__ import annotations
@@ -13,8 +13,10 @@ from __future__ import annotations
 import jax.numpy as jnp
 import jax.scipy.linalg as jsl
 
-#: Largest size that is unrolled; above it LAPACK is used.
-UNROLL_MAX = 16
+#: Largest size that is unrolled; above it LAPACK is used. Measured on the
+#: N = 9 synthetic task: unrolled, the extension compiled in 40 s instead of
+#: 14 s and ran no faster; for N = 1 unrolling is 2-3x faster at run time.
+UNROLL_MAX = 3
 
 
 def cholesky(A):

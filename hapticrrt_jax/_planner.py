@@ -208,41 +208,51 @@ _NEAREST_BLOCK = 256
 def _nearest(tree: Tree, u_rand, sigma_inv, weight, expandable):
     """Index of the expandable node minimising ``weight * |u - u_rand|_Sigma``, per sample.
 
-    Scans the tree in blocks of ``_NEAREST_BLOCK`` nodes up to ``tree.n`` only
-    (a ``fori_loop`` with a traced trip count), so the cost grows with the tree,
-    not with its capacity. Inside a block the Mahalanobis distances use the
-    expanded form ``a S a - 2 a S b + b S b`` (one small matmul; an einsum over
-    the ``(B, block, K)`` differences was 8x slower), and the index of the
-    minimum is recovered with ``min`` over ``where(cost == min, index, C)``
-    (``argmin`` is several times slower than ``min`` on XLA:CPU). Ties go to
-    the lowest index. Returns ``C`` (capacity) for a sample with no candidate.
+    Minimises the equivalent ``weight^2 * |u - u_rand|^2_Sigma`` (no square
+    root), in coordinates whitened by the Cholesky factor of ``Sigma^-1`` (so
+    the distance is a sum over the K coordinates of squared differences: one
+    fused elementwise loop; a matmul with inner dimension K = 2 or 3 was 8x
+    slower on XLA:CPU), non-expandable nodes excluded by an ``inf`` weight.
+    Two passes, so that the index search touches one block only:
+
+    1. a ``fori_loop`` over blocks of ``_NEAREST_BLOCK`` nodes up to ``tree.n``
+       (a traced trip count: the cost grows with the tree, not its capacity)
+       keeps each sample's minimum per block;
+    2. per sample, the winning block is re-evaluated and the index taken there
+       (``argmin`` over a whole row is several times slower than ``min``).
+
+    Ties go to the lowest index.
     """
-    C = tree.capacity
+    C, K = tree.u.shape
     blk = min(_NEAREST_BLOCK, C)
+    max_blocks = -(-C // blk)
     n_blocks = (tree.n + blk - 1) // blk
-    B = u_rand.shape[0]
-    rS = u_rand @ sigma_inv
-    r_sq = jnp.sum(rS * u_rand, axis=1)                                    # (B,)
+    Lw = jnp.linalg.cholesky(sigma_inv)            # sigma_inv = Lw Lw^T
+    R = u_rand @ Lw                                  # (B, K) whitened samples
+    Uw = tree.u @ Lw                                 # (C, K) whitened nodes
+    w2 = jnp.where(expandable, weight * weight, jnp.inf)
 
-    def body(b, carry):
-        best_c, best_i = carry
-        start = jnp.minimum(b * blk, C - blk)  # last block may overlap the previous one
-        U = jax.lax.dynamic_slice_in_dim(tree.u, start, blk, axis=0)        # (blk, K)
-        w = jax.lax.dynamic_slice_in_dim(weight, start, blk)
-        ok = jax.lax.dynamic_slice_in_dim(expandable, start, blk)
-        u_sq = jnp.sum((U @ sigma_inv) * U, axis=1)                        # (blk,)
-        d2 = r_sq[:, None] + u_sq[None, :] - 2.0 * (rS @ U.T)               # (B, blk)
-        c = w[None, :] * jnp.sqrt(jnp.maximum(d2, 0.0))
-        c = jnp.where(ok[None, :] & jnp.isfinite(c), c, jnp.inf)
-        m = jnp.min(c, axis=1)
-        ids = (start + jnp.arange(blk)).astype(jnp.int32)
-        i = jnp.min(jnp.where(c == m[:, None], ids[None, :], jnp.int32(C)), axis=1)
-        better = m < best_c
-        return jnp.where(better, m, best_c), jnp.where(better, i, best_i)
+    def start_of(b):
+        return jnp.minimum(b * blk, C - blk)  # the last block may overlap its neighbour
 
-    init = (jnp.full((B,), jnp.inf), jnp.full((B,), C, jnp.int32))
-    _, best_i = jax.lax.fori_loop(0, n_blocks, body, init)
-    return best_i
+    def block_cost(start, rows):
+        U = jax.lax.dynamic_slice_in_dim(Uw, start, blk, axis=0)           # (blk, K)
+        w = jax.lax.dynamic_slice_in_dim(w2, start, blk)
+        d2 = sum((rows[..., k, None] - U[:, k]) ** 2 for k in range(K))
+        return w * d2
+
+    def body(b, mins):
+        m = jnp.min(block_cost(start_of(b), R), axis=-1)                    # (B,)
+        return jax.lax.dynamic_update_slice_in_dim(mins, m[:, None], b, axis=1)
+
+    mins = jax.lax.fori_loop(0, n_blocks, body, jnp.full((u_rand.shape[0], max_blocks), jnp.inf))
+    best_block = jnp.argmin(mins, axis=1)
+
+    def within(b, r):
+        start = start_of(b)
+        return (start + jnp.argmin(block_cost(start, r))).astype(jnp.int32)
+
+    return jax.vmap(within)(best_block, R)
 
 
 def _in_goal(pp: PlanParams, predicate, z, u):
