@@ -13,7 +13,6 @@ import jax
 import jax.numpy as jnp
 import jax.scipy.linalg as jsl
 
-from . import _linalg as _la
 from ._derivatives import Potential3
 
 
@@ -23,29 +22,23 @@ def _residual(W3: Potential3, z, u, params):
     return g, jnp.where(jnp.isfinite(r), r, jnp.inf)
 
 
-def newton_project(W3: Potential3, z, u, params, *, iters: int, halvings: int = 6,
-                   indefinite: bool = True):
+def newton_project(W3: Potential3, z, u, params, *, iters: int, halvings: int = 6):
     """Project ``z`` onto ``Wz(., u) = 0`` with at most ``iters`` Newton steps.
 
     Returns ``(z, residual)`` with ``residual = max_i |Wz_i|`` at the returned
     point (``inf`` if non-finite). Static ``iters`` so that this unrolls into a
-    fixed-length loop under ``jit`` / ``vmap``. ``indefinite=True`` solves with
-    an LU factor (converges to any root, e.g. from a start guess beyond a fold);
-    ``False`` uses the unrolled Cholesky of :mod:`._linalg` (fast under vmap;
-    a step from a non positive definite ``Wzz`` is simply rejected).
+    fixed-length loop under ``jit`` / ``vmap``. The step is solved with an LU
+    factor, so that Newton converges to any root (e.g. from a start guess on
+    the far side of a fold); the caller's stability test decides what the root
+    is worth. (The extension's end-point polish, which must be fast under vmap,
+    uses its own Cholesky steps.)
     """
 
     def step(_, carry):
         z, g, r = carry
         H = jax.hessian(W3, argnums=0)(z, u, params)
         H = 0.5 * (H + H.T)
-        # Solve with an LU factor: near (or past) a fold Wzz may be indefinite,
-        # and Newton should still converge to the (possibly unstable) root; the
-        # caller's stability test decides what that root is worth.
-        if indefinite:
-            dz = jsl.solve(H, g, assume_a="sym")
-        else:
-            dz = _la.cho_solve(_la.cholesky(H)[0], g)
+        dz = jsl.solve(H, g, assume_a="sym")
 
         def try_scale(k, best):
             zb, gb, rb, done = best

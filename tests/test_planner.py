@@ -50,10 +50,8 @@ def _quadrature_phi(task, z_a, u_a, u_b, order=16):
     d = (u_b - u_a) / L
     z = jnp.asarray(z_a)
     total = 0.0
-    # continuation in small steps from the parent's state to each quadrature node
+    # continuation: each quadrature node's Newton solve starts from the previous one
     for sk, wk in sorted(zip(s, w)):
-        for frac in np.linspace(0, 1, 4)[1:]:
-            pass
         u = jnp.asarray(u_a + sk * L * d)
         z, res = task.equilibrium(u, z)
         assert float(res) < 1e-9
