@@ -201,9 +201,10 @@ def extend(W3, params, z0, u0, d, ep: ExtendParams, cfg: ExtendConfig = ExtendCo
         # the two margins is continuous and crosses zero when either does.
         return jnp.minimum(phi_margin(y), obstacle_margin(t, y))
 
-    # Illinois regula falsi on the dense interpolant (see _rootfind: 5-10
-    # margin evaluations where bisection needed ~30); it returns the safe end
-    # of its bracket, so the node is never past the event.
+    # Illinois regula falsi on the dense interpolant (see _rootfind: superlinear
+    # where bisection needed ~30 margin evaluations; per lane at B = 32 on the
+    # pendulum the whole extension went from ~41 to ~31-33 us); it returns the
+    # safe end of its bracket, so the node is never past the event.
     event = diffrax.Event(cond, root_finder=Illinois(rtol=1e-12, atol=1e-12, ftol=1e-7),
                           direction=False)
     y0 = jnp.concatenate([z0, jnp.zeros((1,), z0.dtype)])
