@@ -1,0 +1,107 @@
+"""Contact bricks: values with closed forms, derivatives and Hessians against finite differences."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from hapticrrt_jax import contact as C
+
+H = 1e-5
+
+
+def fd_grad(f, x):
+    x = np.asarray(x, float)
+    return np.array([(f(x + H * e) - f(x - H * e)) / (2 * H) for e in np.eye(x.size)])
+
+
+def fd_hess(f, x):
+    x = np.asarray(x, float)
+    n = x.size
+    E = np.eye(n) * H
+    return np.array([[(f(x + E[i] + E[j]) - f(x + E[i] - E[j]) - f(x - E[i] + E[j]) + f(x - E[i] - E[j]))
+                      / (4 * H * H) for j in range(n)] for i in range(n)])
+
+
+def check_derivatives(fn, x, rtol=2e-4, atol=2e-5):
+    f = lambda v: float(fn(jnp.asarray(v)))  # noqa: E731
+    g = np.asarray(jax.grad(fn)(jnp.asarray(x)))
+    Hm = np.asarray(jax.hessian(fn)(jnp.asarray(x)))
+    assert np.all(np.isfinite(g)) and np.all(np.isfinite(Hm))
+    np.testing.assert_allclose(g, fd_grad(f, x), rtol=rtol, atol=atol)
+    np.testing.assert_allclose(Hm, fd_hess(f, x), rtol=rtol * 10, atol=atol * 100)
+
+
+A1, A2 = 0.05, 0.02  # m
+
+
+@pytest.mark.parametrize("shape", [1.0, 0.5, 0.2])
+def test_inside_outside_and_radial_distance_values(shape):
+    # on the axes the surface is at a1 and a2 for every shape
+    assert float(C.inside_outside(jnp.array([A1, 0.0]), A1, A2, shape)) == pytest.approx(0.0, abs=1e-12)
+    assert float(C.inside_outside(jnp.array([0.0, A2]), A1, A2, shape)) == pytest.approx(0.0, abs=1e-12)
+    assert float(C.inside_outside(jnp.zeros(2), A1, A2, shape)) == -1.0
+    assert float(C.radial_distance(jnp.array([A1 + 0.01, 0.0]), A1, A2, shape)) == pytest.approx(0.01, rel=1e-9)
+    assert float(C.radial_distance(jnp.array([0.0, A2 - 0.005]), A1, A2, shape)) == pytest.approx(-0.005, rel=1e-9)
+    # points of the surface parametrisation are on the surface, at the right angle
+    for a in np.linspace(-np.pi, np.pi, 13):
+        p = C.surface_point(a, A1, A2, shape)
+        assert float(C.inside_outside(p, A1, A2, shape)) == pytest.approx(0.0, abs=1e-9)
+        assert np.arctan2(p[1], p[0]) == pytest.approx(np.angle(np.exp(1j * a)), abs=1e-9)
+
+
+def test_circle_distance_is_euclidean():
+    rng = np.random.default_rng(0)
+    for q in rng.normal(scale=0.05, size=(10, 2)):
+        assert float(C.radial_distance(jnp.asarray(q), 0.03, 0.03, 1.0)) == pytest.approx(np.linalg.norm(q) - 0.03)
+
+
+@pytest.mark.parametrize("shape", [1.0, 0.5, 0.3])
+@pytest.mark.parametrize("where", ["outside", "on", "inside", "near_corner", "on_axis"])
+def test_brick_derivatives(shape, where):
+    q = {"outside": [0.07, 0.01], "on": list(np.asarray(C.surface_point(0.7, A1, A2, shape))),
+         "inside": [0.02, -0.005], "near_corner": [A1 * 1.001, A2 * 0.999], "on_axis": [0.06, 0.0]}[where]
+    check_derivatives(lambda v: C.radial_distance(v, A1, A2, shape), q)
+    check_derivatives(lambda v: C.inside_outside(v, A1, A2, shape), q, atol=1e-3)
+
+
+@pytest.mark.parametrize("shape", [1.0, 0.5, 0.3])
+def test_surface_point_is_twice_differentiable(shape):
+    for a in [0.0, 0.3, np.pi / 2, np.arctan2(A2, A1), 2.5]:
+        for i in range(2):
+            check_derivatives(lambda v: C.surface_point(v[0], A1, A2, shape)[i], [a], atol=1e-6)
+
+
+def test_contact_energy_across_the_transition():
+    """A tanh-stiffness contact energy of a finger crossing a box surface: smooth, FD-exact."""
+    pose = jnp.array([0.01, -0.02, 0.3])
+
+    def energy(p):
+        q = C.to_body(p, pose)
+        d = C.radial_distance(q, A1, A2, 0.3)
+        gap = jnp.minimum(d, 0.0) - 0.002  # penetration-like coordinate
+        return 0.5 * C.tanh_stiffness(d, 1.0, 1000.0, 0.002) * gap**2
+
+    surf = C.to_world(C.surface_point(0.4, A1, A2, 0.3), pose)
+    normal = surf - pose[:2]
+    normal = normal / jnp.linalg.norm(normal)
+    for s in [-0.004, -0.001, 0.0005, 0.003, 0.01]:  # inside, contact onset, outside
+        check_derivatives(energy, np.asarray(surf + s * normal), rtol=1e-3, atol=1e-3)
+
+
+def test_no_nan_over_a_grid():
+    xs = np.linspace(-0.1, 0.1, 41)
+    pts = jnp.asarray(np.stack(np.meshgrid(xs, xs), -1).reshape(-1, 2))
+    for shape in (1.0, 0.5, 0.2):
+        f = jax.vmap(jax.hessian(lambda q: C.radial_distance(q, A1, A2, shape)))
+        assert np.all(np.isfinite(np.asarray(f(pts))))
+
+
+def test_transforms_roundtrip_and_stiffness_limits():
+    pose = jnp.array([0.3, -0.1, 1.2])
+    p = jnp.array([0.05, 0.2])
+    np.testing.assert_allclose(C.to_world(C.to_body(p, pose), pose), p, atol=1e-15)
+    np.testing.assert_allclose(C.to_world(jnp.zeros(2), pose), pose[:2])
+    assert float(C.tanh_stiffness(1.0, 2.0, 500.0, 1e-3)) == pytest.approx(2.0)
+    assert float(C.tanh_stiffness(-1.0, 2.0, 500.0, 1e-3)) == pytest.approx(502.0)
+    assert float(C.tanh_stiffness(0.0, 2.0, 500.0, 1e-3)) == pytest.approx(252.0)
