@@ -25,7 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import _derivatives as _d
-from ._extend import ExtendConfig, ExtendParams, Status, extend
+from ._extend import ExtendConfig, ExtendParams, extend
 from ._task import Task
 from ._tree import Tree
 

@@ -10,7 +10,7 @@ import pytest
 
 import hapticrrt_jax as h
 from hapticrrt_jax._extend import ExtendConfig, ExtendParams, extend
-from conftest import LAMBDA_FOLD, fold, fold_dead_u0, nan_region
+from conftest import LAMBDA_FOLD, fold_dead_u0, nan_region
 
 S = h.Status
 
