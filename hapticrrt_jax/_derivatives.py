@@ -13,10 +13,12 @@ solve with that factor.
 
 from __future__ import annotations
 
+import functools
 from typing import Any, Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from . import _linalg as _la
 
@@ -94,6 +96,28 @@ def haptic_from_local(loc: Local, L: Array) -> Array:
     X = _la.cho_solve(L, loc.Wzu)
     G = loc.Wuu - loc.Wzu.T @ X
     return 0.5 * (G + G.T)
+
+
+@functools.partial(jax.jit, static_argnums=0)
+def _forces_padded(W3: Potential3, Z: Array, U: Array, params: Any) -> Array:
+    return -jax.vmap(lambda z, u: jax.grad(W3, argnums=1)(z, u, params))(Z, U)
+
+
+def control_forces_along(W3: Potential3, Z, U, params) -> np.ndarray:
+    """``-Wu`` at each row of ``Z (p, N)``, ``U (p, K)``, as numpy.
+
+    Rows are padded to the next power of two (at least 8, repeating the last
+    row), so paths of different lengths share a handful of compiled programs
+    instead of compiling one per length.
+    """
+    Z = np.asarray(Z, dtype=np.float64)
+    U = np.asarray(U, dtype=np.float64)
+    p = Z.shape[0]
+    if p == 0:
+        return np.zeros((0, U.shape[1]))
+    size = max(8, 1 << (p - 1).bit_length())
+    pad = lambda A: np.concatenate([A, np.repeat(A[-1:], size - p, axis=0)])  # noqa: E731
+    return np.asarray(_forces_padded(W3, pad(Z), pad(U), params))[:p]
 
 
 def safe_norm(v: Array) -> Array:

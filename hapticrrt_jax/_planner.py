@@ -421,7 +421,7 @@ def plan(task: Task, *, key, max_nodes: int = 1000, batch: int | None = None,
                          sigma=sigma, max_length=max_length, goal_bias=goal_bias,
                          energy_scale=energy_scale, rtol=rtol, atol=atol, solver=solver,
                          max_steps=max_steps, max_iterations=max_iterations)
-    if math.log(s.lam) >= float(_d.cholesky_logdet(jnp.asarray(task.derivatives(task.z0, task.u0).Wzz))[1]):
+    if math.log(s.lam) >= task.logdet_start:
         raise ValueError(f"the start lies on the haptic obstacle for lam={s.lam:g} "
                          "(det Wzz(start) <= lam)")
     key = _as_key(key)

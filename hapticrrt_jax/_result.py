@@ -7,9 +7,9 @@ import json
 import os
 import tempfile
 import jax
-import jax.numpy as jnp
 import numpy as np
 
+from ._derivatives import control_forces_along
 from ._extend import Status
 
 
@@ -66,8 +66,7 @@ class PlanResult:
         path = best_path(arr["parent"], arr["goal"], arr["cost"])
         if path.size:
             zp, up = arr["z"][path], arr["u"][path]
-            forces = np.asarray(jax.vmap(lambda z, u: -jax.grad(task.W3, argnums=1)(z, u, task.params))(
-                jnp.asarray(zp), jnp.asarray(up)))
+            forces = control_forces_along(task.W3, zp, up, task.params)
             hd = float(arr["phi"][path[1:]].sum())
         else:
             zp = np.zeros((0, task.N))

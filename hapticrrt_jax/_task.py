@@ -366,6 +366,7 @@ class Task:
         self.z_names = None if z_names is None else [str(x) for x in z_names]
         self.u_names = None if u_names is None else [str(x) for x in u_names]
         self.W_start = float(loc.W)
+        self.logdet_start = logdet  # log det Wzz at the projected start
         self.G_start = np.asarray(_d.haptic_from_local(loc, _d.cholesky_logdet(loc.Wzz)[0]))
         self._init_kwargs = dict(potential=potential, z0=z0, u0=u0, u_low=u_low, u_high=u_high,
                                  goal=goal, params=params, haptic_threshold=explicit_threshold,
