@@ -14,6 +14,7 @@ box-like superellipses, ``shape <= 1``, that contact models use).
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 
 
@@ -76,6 +77,37 @@ def radial_distance(q, a1, a2, shape):
     return jnp.where(lam > 0, r - r / jnp.where(lam > 0, lam, 1.0), -jnp.sqrt(a1 * a2))
 
 
+def gauge(q, a1, a2, shape):
+    """``lam = (F + 1)^(shape / 2)``: 1 on the surface, homogeneous of degree 1 (a norm)."""
+    return safe_pow(inside_outside(q, a1, a2, shape) + 1.0, 0.5 * shape)
+
+
+def surface_distance(q, a1, a2, shape):
+    """Signed distance (m) from body-frame ``q`` to the surface, to first order: ``(lam - 1) / |grad lam|``.
+
+    ``lam`` is :func:`gauge`. Near the surface this is the Euclidean distance
+    up to second-order terms for every size, aspect ratio and shape (unlike
+    :func:`radial_distance`, which overestimates it by up to the aspect ratio
+    beside a thin body's long face); far away it grows like the distance;
+    inside it is negative. ``|grad lam|`` is written in closed form (it is
+    part of the definition of ``d``, so a potential's Hessian needs only
+    second derivatives) and regularised by ``1e-3 / max(a1, a2)``, so that
+    the centre, where ``grad lam`` is undefined, stays finite (``d`` is
+    about ``-1000 max(a1, a2)`` there, deep inside any contact).
+    """
+    q = jnp.asarray(q)
+    e = 1.0 / shape
+    X, Y = (q[0] / a1) ** 2, (q[1] / a2) ** 2
+    S = safe_pow(X, e) + safe_pow(Y, e)
+    lam = safe_pow(S, 0.5 * shape)
+    # |grad lam|^2 = S^(shape - 2) (X^(2e-1) / a1^2 + Y^(2e-1) / a2^2), X = (x/a1)^2
+    T = safe_pow(X, 2.0 * e - 1.0) / a1**2 + safe_pow(Y, 2.0 * e - 1.0) / a2**2
+    tiny = 1e-30
+    Ss = jnp.where(S > tiny, S, tiny)
+    c = 1e-3 / jnp.maximum(a1, a2)
+    return (lam - 1.0) / jnp.sqrt(T * Ss ** (shape - 2.0) + c * c)
+
+
 def surface_point(alpha, a1, a2, shape):
     """Surface point (body frame) on the ray at polar angle ``alpha`` from the centre.
 
@@ -100,3 +132,65 @@ def tanh_stiffness(d, k_min, k_max, d0):
     about 0.4 and 1.8; check the contact energy's second derivative when using it.
     """
     return k_min + 0.5 * (1.0 - jnp.tanh(d / d0)) * k_max
+
+
+def proxy_point(gamma, pose, a1, a2, shape):
+    """World position of the proxy with parameter ``gamma`` (rad) on a body at ``pose``.
+
+    ``gamma`` is the polar angle, in the body frame, of the surface point
+    :func:`surface_point`; a proxy of paper Eq. (14) is such a point kept as
+    an internal state in ``z``.
+    """
+    return to_world(surface_point(gamma, a1, a2, shape), pose)
+
+
+def proxy_energy(c, gamma, pose, a1, a2, shape, k_min, k_max, d0, onset=None):
+    """Contact energy (J) of point ``c`` against a superellipse through its proxy ``gamma``.
+
+    ``1/2 k(d) |c - p(gamma)|^2`` (the summand of paper Eq. 15-16), with
+    ``p`` the proxy's surface point and ``d`` the :func:`surface_distance` of
+    ``c`` (m, negative inside), which does not depend on ``gamma``.
+
+    Put ``gamma`` into ``z``: then ``dW/dgamma = k(d) (p - c) . dp/dgamma``
+    (``k >= k_min > 0``), so at every equilibrium ``p(gamma)`` is a
+    stationary point of the distance to ``c`` (Eq. 14): the closest point,
+    tracked continuously by the planner, with exact first and second
+    derivatives from ``jax.hessian`` and no inner solver. Its curvature in
+    ``gamma`` is ``k |dp/dgamma|^2 (1 + kappa delta)`` (``kappa`` the surface
+    curvature, ``delta`` the signed distance): positive outside, and inside as
+    long as the penetration stays below the radius of curvature, which is why
+    contacts keep ``shape`` away from 0 (sharp corners).
+
+    The stiffness is evaluated at ``d + onset`` (default ``onset = 2 d0``):
+    with ``onset = 0`` (Eq. 12 as printed) half of ``k_max`` acts already at
+    the surface, and the penalty ``1/2 k(d) d^2`` then has a curvature of
+    ``-0.16 k_max`` just outside it (an attracting "sticky" band: an
+    impedance-controlled finger snaps into contact, a spurious fold). With
+    ``onset = 2 d0`` the penalty is convex inside and its curvature outside
+    is never below ``-0.004 k_max``; ``k`` reaches ``k_max / 2`` at a
+    penetration of ``2 d0``. Measured on a 1-D grid, see ``tests/test_contact.py``.
+
+    ``c`` (2,) world point (m); ``pose`` (3,) the body's ``(x, y, theta)``;
+    ``a1``, ``a2`` semi-axes (m); ``k_min``, ``k_max`` (N/m); ``d0``,
+    ``onset`` (m).
+    """
+    q = to_body(c, pose)
+    d = surface_distance(q, a1, a2, shape)
+    p = surface_point(gamma, a1, a2, shape)
+    onset = 2.0 * d0 if onset is None else onset
+    return 0.5 * tanh_stiffness(d + onset, k_min, k_max, d0) * jnp.sum((q - p) ** 2)
+
+
+def closest_gamma(c, pose, a1, a2, shape, n=2048):
+    """Proxy parameter of the surface point closest to ``c``, for initial states.
+
+    A dense search over ``n`` parameters (accurate to ``pi / n``); a Task
+    refines it with Newton when it projects its start onto the manifold.
+    Not differentiable (use the proxy state for that).
+    """
+    import numpy as np
+
+    g = np.linspace(-np.pi, np.pi, n, endpoint=False)
+    pts = np.asarray(jax.vmap(lambda a: surface_point(a, a1, a2, shape))(jnp.asarray(g)))
+    q = np.asarray(to_body(jnp.asarray(c, dtype=jnp.float64), jnp.asarray(pose, dtype=jnp.float64)))
+    return float(g[np.argmin(np.sum((pts - q) ** 2, axis=1))])

@@ -105,3 +105,100 @@ def test_transforms_roundtrip_and_stiffness_limits():
     assert float(C.tanh_stiffness(1.0, 2.0, 500.0, 1e-3)) == pytest.approx(2.0)
     assert float(C.tanh_stiffness(-1.0, 2.0, 500.0, 1e-3)) == pytest.approx(502.0)
     assert float(C.tanh_stiffness(0.0, 2.0, 500.0, 1e-3)) == pytest.approx(252.0)
+
+
+# --- proxies and the well-scaled distance -----------------------------------------------------
+
+def test_surface_distance_is_euclidean_near_the_surface_of_a_thin_body():
+    """Beside the long face of a 40:1 body the radial distance is ~17x too large; this one is not."""
+    a1, a2 = 0.02, 0.0005
+    for x, gap in [(0.01, 1e-4), (0.0, -1e-4), (-0.015, 2e-4)]:
+        q = jnp.array([x, a2 + gap])
+        assert float(C.surface_distance(q, a1, a2, 0.3)) == pytest.approx(gap, rel=0.05)
+    # circle: exact everywhere
+    for q in np.random.default_rng(1).normal(scale=0.05, size=(8, 2)):
+        assert float(C.surface_distance(jnp.asarray(q), 0.03, 0.03, 1.0)) == pytest.approx(
+            np.linalg.norm(q) - 0.03, rel=1e-6, abs=1e-9)
+
+
+@pytest.mark.parametrize("shape", [0.5, 0.3, 0.1])
+def test_surface_distance_derivatives_and_finiteness(shape):
+    for q in ([0.07, 0.01], [0.02, -0.005], [A1 * 0.999, A2 * 0.999], [0.0, A2 + 1e-4]):
+        check_derivatives(lambda v: C.surface_distance(v, A1, A2, shape), q, rtol=1e-3, atol=1e-4)
+    xs = np.linspace(-0.1, 0.1, 41)  # includes the centre
+    pts = jnp.asarray(np.stack(np.meshgrid(xs, xs), -1).reshape(-1, 2))
+    H = jax.vmap(jax.hessian(lambda q: C.surface_distance(q, A1, A2, shape)))(pts)
+    assert np.all(np.isfinite(np.asarray(H)))
+
+
+K_MIN, K_MAX, D0 = 1.0, 1e4, 5e-4
+POSE = jnp.array([0.01, -0.02, 0.4])
+
+
+def _energy(x, shape=0.3):
+    """Proxy energy as a function of (c_x, c_y, gamma)."""
+    return C.proxy_energy(x[:2], x[2], POSE, A1, A2, shape, K_MIN, K_MAX, D0)
+
+
+@pytest.mark.parametrize("shape", [0.5, 0.3])
+@pytest.mark.parametrize("s", [-0.001, -0.0003, 0.0, 0.0004, 0.001, 0.003, 0.02])
+def test_proxy_energy_derivatives_across_contact_onset(shape, s):
+    """Gradient and Hessian in (c, gamma) against finite differences, inside, at onset and outside."""
+    for alpha in (0.3, np.arctan2(A2, A1), 1.4):  # side, corner, top
+        p = C.to_world(C.surface_point(alpha, A1, A2, shape), POSE)
+        n = jax.grad(lambda c: C.surface_distance(C.to_body(c, POSE), A1, A2, shape))(p)
+        c = p + s * n / jnp.linalg.norm(n)
+        g = C.closest_gamma(c, POSE, A1, A2, shape)
+        check_derivatives(lambda v: _energy(v, shape), np.r_[np.asarray(c), g + 0.01],
+                          rtol=1e-3, atol=1e-4 * K_MAX * 1e-4)
+
+
+@pytest.mark.parametrize("shape", [1.0, 0.5, 0.3])
+def test_proxy_stationary_point_is_the_closest_point(shape):
+    """dE/dgamma = 0 exactly where p(gamma) is the closest surface point (Eq. 14), in and out of contact."""
+    f = lambda gg, c: C.proxy_energy(c, gg, POSE, A1, A2, shape, K_MIN, K_MAX, D0)  # noqa: E731
+    dE, d2E = jax.jit(jax.grad(f)), jax.jit(jax.hessian(f))
+    gs = np.linspace(-np.pi, np.pi, 20000, endpoint=False)
+    pts = np.asarray(jax.vmap(lambda a: C.surface_point(a, A1, A2, shape))(jnp.asarray(gs)))
+    rng = np.random.default_rng(2)
+    for _ in range(6):
+        alpha = rng.uniform(-np.pi, np.pi)
+        p = C.to_world(C.surface_point(alpha, A1, A2, shape), POSE)
+        n = jax.grad(lambda c: C.surface_distance(C.to_body(c, POSE), A1, A2, shape))(p)
+        c = p + rng.choice([-0.0005, 0.002, 0.01]) * n / jnp.linalg.norm(n)
+        g = jnp.asarray(C.closest_gamma(c, POSE, A1, A2, shape))
+        for _ in range(20):  # Newton on the proxy alone
+            g = g - dE(g, c) / d2E(g, c)
+        assert abs(float(dE(g, c))) < 1e-10
+        assert float(d2E(g, c)) > 0  # a minimum: the proxy state is stable
+        # brute force: the closest of 20000 surface points
+        q = np.asarray(C.to_body(c, POSE))
+        dist = np.linalg.norm(pts - q, axis=1)
+        pg = np.asarray(C.surface_point(g, A1, A2, shape))
+        assert np.linalg.norm(pg - q) <= dist.min() + 1e-6
+        assert np.linalg.norm(pg - q) == pytest.approx(abs(float(C.surface_distance(q, A1, A2, shape))), rel=0.05)
+
+
+def test_contact_penalty_is_convex_inside_and_nearly_convex_outside():
+    """The onset shift: 1/2 k(d + 2 d0) d^2 has curvature >= 0 inside and >= -0.004 k_max outside."""
+    d = np.linspace(-20 * D0, 20 * D0, 4001)
+
+    def pen(x):
+        return 0.5 * C.tanh_stiffness(x + 2 * D0, K_MIN, K_MAX, D0) * x**2
+
+    curv = np.asarray(jax.vmap(jax.grad(jax.grad(pen)))(jnp.asarray(d)))
+    assert curv[d < 0].min() >= 0.0
+    assert curv[d > 0].min() >= -0.004 * K_MAX
+    # without the shift (Eq. 12 as printed) the outside band is strongly concave
+    curv0 = np.asarray(jax.vmap(jax.grad(jax.grad(
+        lambda x: 0.5 * C.tanh_stiffness(x, K_MIN, K_MAX, D0) * x**2)))(jnp.asarray(d)))
+    assert curv0[d > 0].min() < -0.1 * K_MAX
+
+
+def test_proxy_energy_finite_over_a_grid_with_every_gamma():
+    xs = np.linspace(-0.1, 0.1, 21)
+    pts = np.stack(np.meshgrid(xs, xs), -1).reshape(-1, 2)
+    gs = np.linspace(-np.pi, np.pi, 9)
+    X = jnp.asarray(np.array([[x, y, g] for x, y in pts for g in gs]))
+    H = jax.vmap(jax.hessian(lambda v: _energy(v, 0.3)))(X)
+    assert np.all(np.isfinite(np.asarray(H)))
