@@ -6,10 +6,17 @@ time), the median (min-max) run time of a 100-, 1000- and (pendulum only)
 B in {1, 8, 32, 128} (a 1024-node plan at each B; compilation excluded).
 
     python benchmarks/planner_speed.py [--tasks pendulum,synthetic9] [--reps 7] [--json out.json]
+        [--solve pendulum_push,pendulum_push:heavy,clip,clip:clothespin3,... --seeds 10 --budget 5000]
+
+``--solve``: time to the goal (``stop_at_goal``) for each task[:variant] over
+``--seeds`` seeds within ``--budget`` nodes: successes, median (min-max) run
+time of the successful runs, nodes used; compile time apart. ``--tasks ""``
+skips the speed section.
 
 Targets (issue 2, this 2-core CPU, float64): pendulum 100 nodes <= 2 ms,
 10,000 nodes <= 0.3 s, >= 50,000 nodes/s at B = 32; synthetic9 >= 3,000
-extensions/s at B = 128; compile <= 10 s per task.
+extensions/s at B = 128; compile <= 10 s per task. Issue 3 (contact tasks):
+clip solved in <= 0.3 s median, book in <= 2 s median, compile <= 15 s each.
 """
 
 from __future__ import annotations
@@ -30,6 +37,9 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 
 
 def load(name):
+    if ":" in name:
+        base, variant = name.split(":", 1)
+        return h.load_task(base, variant)
     if name == "synthetic9":
         sys.path.insert(0, HERE)
         import synthetic9
@@ -61,10 +71,13 @@ def main(argv=None):
     p.add_argument("--reps", type=int, default=7)
     p.add_argument("--batches", default="1,8,32,128")
     p.add_argument("--json", default=None, help="write all numbers to this JSON file")
+    p.add_argument("--solve", default="", help="task[:variant],... timed to the goal over seeds")
+    p.add_argument("--seeds", type=int, default=10)
+    p.add_argument("--budget", type=int, default=5000, help="node budget of each --solve run")
     a = p.parse_args(argv)
     out = {"machine": {"cpus": os.cpu_count(), "platform": platform.platform(), "jax": jax.__version__,
                        "backend": jax.default_backend()}, "tasks": {}}
-    for name in a.tasks.split(","):
+    for name in [t for t in a.tasks.split(",") if t]:
         task = load(name)
         rec = {"plans": {}, "throughput": {}}
         print(f"\n== {name} (N={task.N}, K={task.K}), float64, {jax.default_backend()} ==")
@@ -83,6 +96,24 @@ def main(argv=None):
             print(f"B={B:4d}: {statistics.median(eps):10.0f} extensions/s ({min(eps):.0f}-{max(eps):.0f})  "
                   f"compile {c:5.2f} s")
         out["tasks"][name] = rec
+    out["solve"] = {}
+    for name in [t for t in a.solve.split(",") if t]:
+        task = load(name)
+        _planner._COMPILED.clear()
+        runs = []
+        for seed in range(a.seeds):
+            r = h.plan(task, key=jax.random.key(seed), max_nodes=a.budget)
+            runs.append({"seed": seed, "goal_reached": r.goal_reached, "run_s": r.run_s,
+                         "compile_s": r.compile_s, "nodes": r.n, "haptic_distance": r.haptic_distance})
+        ok = [x for x in runs if x["goal_reached"]]
+        comp = runs[0]["compile_s"]
+        line = f"solve {name:24s} {len(ok):2d}/{a.seeds} within {a.budget} nodes  compile {comp:6.1f} s"
+        if ok:
+            line += (f"   run {fmt([x['run_s'] for x in ok], 1.0, 's')}   nodes median "
+                     f"{statistics.median([x['nodes'] for x in ok]):.0f} "
+                     f"(max {max(x['nodes'] for x in ok)})")
+        print(line, flush=True)
+        out["solve"][name] = runs
     if a.json:
         with open(a.json, "w") as f:
             json.dump(out, f, indent=1)

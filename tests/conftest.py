@@ -86,3 +86,28 @@ def fold_tree(fold_task):
 @pytest.fixture(scope="session")
 def coupled_tree(coupled_task):
     return h.plan(coupled_task, key=jax.random.key(2), max_nodes=400, stop_at_goal=False)
+
+
+def check_tree_invariants(task, r, dead_end_tol=1e-8):
+    """Shapes, dtypes, parents, every node on the manifold and stable or a dead end, costs.
+
+    ``dead_end_tol``: the |Wz| criterion (relative to ``task.force_scale``) for
+    dead ends; live nodes always meet 1e-8.
+    """
+    n = r.n
+    assert r.z.shape == (n, task.N) and r.u.shape == (n, task.K)
+    assert r.z.dtype == np.float64 and r.u.dtype == np.float64
+    assert r.parent.dtype.kind == "i" and r.parent[0] == -1 and np.all(r.parent[1:] >= 0)
+    assert np.all(r.parent[1:] < np.arange(1, n))  # parents come first
+    assert r.phi[0] == 0.0 and np.all(r.phi >= 0)
+    assert np.all(np.isfinite(r.z)) and np.all(np.isfinite(r.W))
+    assert np.all(r.u >= np.asarray(task.u_low) - 1e-12) and np.all(r.u <= np.asarray(task.u_high) + 1e-12)
+    # every node on the manifold
+    Wz = np.max(np.abs(np.asarray(jax.vmap(lambda z, u: jax.grad(task.W3)(z, u, task.params))(r.z, r.u))), axis=1)
+    assert Wz[~r.dead_end].max() <= 1e-8 * task.force_scale
+    assert Wz.max() <= dead_end_tol * task.force_scale
+    # every node stable, or flagged as a dead end
+    stable = np.asarray(jax.vmap(lambda z, u: h.is_stable(task, z, u))(r.z, r.u))
+    assert np.all(stable | r.dead_end)
+    # the cost is the sum of phi along the tree
+    np.testing.assert_allclose(r.cost[1:], r.cost[r.parent[1:]] + r.phi[1:], rtol=1e-12)

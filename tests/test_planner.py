@@ -10,28 +10,9 @@ import pytest
 
 import hapticrrt_jax as h
 from hapticrrt_jax import _planner
-from conftest import LAMBDA_FOLD, fold_dead_u0, nan_region
+from conftest import LAMBDA_FOLD, check_tree_invariants as _check_tree_invariants, fold_dead_u0, nan_region
 
 S = h.Status
-
-
-def _check_tree_invariants(task, r):
-    n = r.n
-    assert r.z.shape == (n, task.N) and r.u.shape == (n, task.K)
-    assert r.z.dtype == np.float64 and r.u.dtype == np.float64
-    assert r.parent.dtype.kind == "i" and r.parent[0] == -1 and np.all(r.parent[1:] >= 0)
-    assert np.all(r.parent[1:] < np.arange(1, n))  # parents come first
-    assert r.phi[0] == 0.0 and np.all(r.phi >= 0)
-    assert np.all(np.isfinite(r.z)) and np.all(np.isfinite(r.W))
-    assert np.all(r.u >= np.asarray(task.u_low) - 1e-12) and np.all(r.u <= np.asarray(task.u_high) + 1e-12)
-    # every node on the manifold
-    Wz = jax.vmap(lambda z, u: jax.grad(task.W3)(z, u, task.params))(r.z, r.u)
-    assert float(jnp.max(jnp.abs(Wz))) <= 1e-8 * task.force_scale
-    # every node stable, or flagged as a dead end
-    stable = np.asarray(jax.vmap(lambda z, u: h.is_stable(task, z, u))(r.z, r.u))
-    assert np.all(stable | r.dead_end)
-    # the cost is the sum of phi along the tree
-    np.testing.assert_allclose(r.cost[1:], r.cost[r.parent[1:]] + r.phi[1:], rtol=1e-12)
 
 
 @pytest.mark.parametrize("which", ["pendulum", "fold", "coupled"])

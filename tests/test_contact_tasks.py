@@ -1,0 +1,132 @@
+"""The contact tasks: pendulum_push and clip (paper Sec. IV-V) planned, their branches and forces."""
+
+import jax
+import numpy as np
+import pytest
+
+import hapticrrt_jax as h
+from conftest import check_tree_invariants
+
+S = h.Status
+
+
+@pytest.fixture(scope="module")
+def push_plans():
+    """Both masses, one compiled program (the mass is a traced parameter)."""
+    out = {}
+    for v in ("light", "heavy"):
+        task = h.load_task("pendulum_push", v)
+        out[v] = (task, h.plan(task, key=jax.random.key(0), max_nodes=1500))
+    return out
+
+
+@pytest.mark.parametrize("variant", ["light", "heavy"])
+def test_pendulum_push_reaches_the_goal_on_the_manifold(push_plans, variant):
+    task, r = push_plans[variant]
+    assert r.goal_reached
+    # a few dead ends stop within 1e-6 (not 1e-8) force_scale of the manifold (measured:
+    # up to 4.4e-7): there det Wzz is at the threshold and the guarded Newton polish
+    # cannot improve; live nodes meet 1e-8
+    check_tree_invariants(task, r, dead_end_tol=1e-6)
+    theta_end = r.object_path[-1, 0]
+    assert abs(theta_end - np.pi / 4) <= 0.05
+    # contact only: the finger must stay on the rod while lifting it, so the
+    # path's final contact force holds the rod's weight against gravity:
+    # torque balance about the hinge, |F| * lever >= m g (L/2) cos(theta)
+    F = r.forces[-1]
+    p = task.params
+    assert np.linalg.norm(F) * np.linalg.norm(r.control_path[-1]) >= (
+        0.99 * float(p["m"] * p["g"] * 0.5 * p["L"] * np.cos(theta_end)))
+
+
+def test_pendulum_push_dead_ends_mark_lost_contact_or_lost_equilibrium(push_plans):
+    task, r = push_plans["heavy"]
+    obstacle = r.status == S.HAPTIC_OBSTACLE
+    assert obstacle.sum() >= 5
+    # the event stops on the threshold: det Wzz within 10 % of lambda (measured: down to
+    # 5 % below it with the stiff contact; the event's margin is one Newton step ahead)
+    lam = np.log(task.haptic_threshold)
+    assert np.all(r.logdet[obstacle] >= lam - 0.1)
+    assert np.all(r.logdet[obstacle] <= lam + 0.1)
+    assert np.all(r.dead_end[obstacle])
+    # the heavier rod hits more of them than the light one (same seed)
+    assert obstacle.sum() > (push_plans["light"][1].status == S.HAPTIC_OBSTACLE).sum()
+
+
+# --- clip ----------------------------------------------------------------------------------
+
+def _lin(a, b, n):
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    return [a + (b - a) * s for s in np.linspace(0, 1, n)]
+
+
+def _path(*vertices, n=6):
+    pts = [np.asarray(vertices[0], float)]
+    for a, b in zip(vertices[:-1], vertices[1:]):
+        pts += _lin(a, b, n)[1:]
+    return np.array(pts)
+
+
+@pytest.fixture(scope="module")
+def clip_task():
+    return h.load_task("clip")
+
+
+@pytest.fixture(scope="module")
+def clip_branches(clip_task):
+    """Two histories ending at the same control: push first (stuck) vs open, insert, release."""
+    u0 = np.asarray(clip_task.u0)
+    u_end = np.array([0.002, -0.02])
+    # both paths have 22 vertices: one compiled rollout
+    stuck = h.rollout(clip_task, _path(u0, u_end, n=22))
+    success = h.rollout(clip_task, _path(u0, [-0.03, 0.02], [-0.03, -0.02], u_end, n=8))
+    return stuck, success, u_end
+
+
+def test_clip_has_a_stuck_and_a_success_branch_at_the_same_control(clip_task, clip_branches):
+    stuck, success, u_end = clip_branches
+    assert not stuck.lost and not success.lost
+    np.testing.assert_allclose(stuck.u_end, u_end)
+    np.testing.assert_allclose(success.u_end, u_end)
+    th0 = float(clip_task.params["theta0"])
+    zs, zo = stuck.z_end, success.z_end
+    for z in (zs, zo):
+        assert bool(clip_task.is_stable(z, u_end))
+        assert float(np.max(np.abs(np.asarray(clip_task.Wz(z, u_end))))) <= 1e-8 * clip_task.force_scale
+    # stuck: clip closed, the object held at the nose; success: inserted past the goal depth, jaw on it
+    assert zs[0] < th0 + 0.05 and zs[2] > -0.002
+    assert zo[0] > th0 + 0.1 and zo[2] < -float(clip_task.params["depth"])
+    assert stuck.W[-1] > 5 * success.W[-1]
+    # the success end is a goal state, the stuck end is not
+    assert clip_task.goal.contains(zo, u_end) and not clip_task.goal.contains(zs, u_end)
+    # stuck: W keeps rising while u_rx pushes on
+    W_push = stuck.W[np.asarray(stuck.z)[:, 2] > -0.002][-4:]
+    assert np.all(np.diff(W_push) > 0)
+
+
+@pytest.fixture(scope="module")
+def clip_plan(clip_task):
+    # seed 9 reaches the goal within 1500 nodes; the success rate over seeds is a benchmark
+    # matter (benchmarks/planner_speed.py), this test checks what a found path looks like
+    return h.plan(clip_task, key=jax.random.key(9), max_nodes=1500)
+
+
+def test_clip_plan_on_the_manifold_and_reaches_the_goal(clip_task, clip_plan):
+    r = clip_plan
+    assert r.goal_reached
+    # dead ends (det Wzz at the threshold) stop up to ~2e-7 force_scale off the manifold
+    check_tree_invariants(clip_task, r, dead_end_tol=1e-6)
+    z_end = r.object_path[-1]
+    assert z_end[2] <= -float(clip_task.params["depth"])
+
+
+def test_clip_left_arm_force_near_zero_far_away_and_large_at_the_nose(clip_plan):
+    r = clip_plan
+    F_left = r.forces[:, 0]            # -dW/du_ly: the left arm's pushing force (N)
+    z_rx = r.object_path[:, 2]
+    assert abs(F_left[0]) < 0.05       # the object far away: the arm hardly pushes
+    first_in = int(np.argmax(z_rx < 0.0))
+    assert z_rx[first_in] < 0.0
+    # passing the nose the jaw is open by >= ~0.2 rad: k_theta * 0.2 / (s_L Ll) ~ 4 N at the finger
+    assert F_left[first_in] > 3.0
+    assert F_left[first_in] > 100 * abs(F_left[0])
