@@ -144,6 +144,25 @@ def _as_points(task, z, u):
     return z, u
 
 
+# The public helpers below call these jitted kernels (the potential is static,
+# keyed by the hashable W3 wrapper of the Task), so that a call outside jit is
+# one compiled program, not an op-by-op evaluation of the Hessian (seconds for
+# a contact potential). Inside jit or vmap they inline as usual.
+
+
+@functools.partial(jax.jit, static_argnums=0)
+def _local_jit(W3: Potential3, z: Array, u: Array, params: Any):
+    """``(Local, L, log det Wzz, G)`` at one point."""
+    loc = split_hessian(W3, z, u, params)
+    L, logdet = cholesky_logdet(loc.Wzz)
+    return loc, L, logdet, haptic_from_local(loc, L)
+
+
+@functools.partial(jax.jit, static_argnums=(0, 1))
+def _grad_jit(W3: Potential3, argnum: int, z: Array, u: Array, params: Any) -> Array:
+    return jax.grad(W3, argnums=argnum)(z, u, params)
+
+
 def derivatives(task, z, u) -> Local:
     """All first and second derivatives of ``task``'s potential at ``(z, u)``.
 
@@ -151,7 +170,7 @@ def derivatives(task, z, u) -> Local:
     Works under ``jit`` and ``vmap`` (over ``z`` and ``u``).
     """
     z, u = _as_points(task, z, u)
-    return split_hessian(task.W3, z, u, task.params)
+    return _local_jit(task.W3, z, u, task.params)[0]
 
 
 def Wz(task, z, u) -> Array:
@@ -160,13 +179,13 @@ def Wz(task, z, u) -> Array:
     Zero exactly on the equilibrium manifold.
     """
     z, u = _as_points(task, z, u)
-    return jax.grad(task.W3, argnums=0)(z, u, task.params)
+    return _grad_jit(task.W3, 0, z, u, task.params)
 
 
 def control_force(task, z, u) -> Array:
     """Force the robot feels, ``-dW/du`` at ``(z, u)``, shape ``(K,)``."""
     z, u = _as_points(task, z, u)
-    return -jax.grad(task.W3, argnums=1)(z, u, task.params)
+    return -_grad_jit(task.W3, 1, z, u, task.params)
 
 
 def haptic_matrix(task, z, u) -> Array:
@@ -177,9 +196,8 @@ def haptic_matrix(task, z, u) -> Array:
     with a Cholesky solve, never an inverse; NaN where ``Wzz`` is not positive
     definite.
     """
-    loc = derivatives(task, z, u)
-    L, _ = cholesky_logdet(loc.Wzz)
-    return haptic_from_local(loc, L)
+    z, u = _as_points(task, z, u)
+    return _local_jit(task.W3, z, u, task.params)[3]
 
 
 def haptic_metric(task, z, u) -> Array:
@@ -195,8 +213,8 @@ def stability_margin(task, z, u, lam=None) -> Array:
     finite sentinel ``-1000 - log(lambda)`` when ``Wzz`` is not positive
     definite.
     """
-    loc = derivatives(task, z, u)
-    _, logdet = cholesky_logdet(loc.Wzz)
+    z, u = _as_points(task, z, u)
+    logdet = _local_jit(task.W3, z, u, task.params)[2]
     lam = task.haptic_threshold if lam is None else lam
     return logdet - jnp.log(jnp.asarray(lam, dtype=jnp.float64))
 

@@ -293,17 +293,16 @@ class Task:
         if out.dtype != jnp.float64:
             raise ValueError(f"W returned {out.dtype}; hapticrrt_jax computes in float64 only "
                              "(do not cast inside the potential)")
-        W_start = float(W3(z0, u0, params))
-        if not math.isfinite(W_start):
-            raise ValueError(f"W is not finite at the start (W(z0, u0) = {W_start})")
-
-        z_proj, res = _project_jit(W3, z0, u0, params, newton_iters)
-        loc = _d.split_hessian(W3, z_proj, u0, params)
-        _, logdet = _d.cholesky_logdet(loc.Wzz)
+        # One compiled program for the whole start check (W at the given z0, the
+        # Newton projection, the derivatives there, log det Wzz and G).
+        W_given, z_proj, res, loc, logdet, G_start = _start_jit(W3, z0, u0, params, newton_iters)
+        W_given = float(W_given)
+        if not math.isfinite(W_given):
+            raise ValueError(f"W is not finite at the start (W(z0, u0) = {W_given})")
         if force_scale is None:
-            fs = float(jnp.linalg.norm(loc.Wzu) * jnp.linalg.norm(u_high - u_low))
+            fs = float(np.linalg.norm(np.asarray(loc.Wzu)) * np.linalg.norm(np.asarray(u_high - u_low)))
             if not (fs > 0 and math.isfinite(fs)):
-                fs = float(jnp.linalg.norm(loc.Wzz))
+                fs = float(np.linalg.norm(np.asarray(loc.Wzz)))
             if not (fs > 0 and math.isfinite(fs)):
                 fs = 1.0
             force_scale = fs
@@ -367,7 +366,7 @@ class Task:
         self.u_names = None if u_names is None else [str(x) for x in u_names]
         self.W_start = float(loc.W)
         self.logdet_start = logdet  # log det Wzz at the projected start
-        self.G_start = np.asarray(_d.haptic_from_local(loc, _d.cholesky_logdet(loc.Wzz)[0]))
+        self.G_start = np.asarray(G_start)
         self._init_kwargs = dict(potential=potential, z0=z0, u0=u0, u_low=u_low, u_high=u_high,
                                  goal=goal, params=params, haptic_threshold=explicit_threshold,
                                  force_scale=explicit_force_scale, name=name, options=options,
@@ -469,3 +468,10 @@ class Task:
 @functools.partial(jax.jit, static_argnums=(0, 4))
 def _project_jit(W3, z, u, params, iters):
     return newton_project(W3, z, u, params, iters=iters)
+
+
+@functools.partial(jax.jit, static_argnums=(0, 4))
+def _start_jit(W3, z0, u0, params, iters):
+    z, res = newton_project(W3, z0, u0, params, iters=iters)
+    loc, _, logdet, G = _d._local_jit(W3, z, u0, params)
+    return W3(z0, u0, params), z, res, loc, logdet, G
