@@ -14,6 +14,8 @@ box-like superellipses, ``shape <= 1``, that contact models use).
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 
@@ -55,11 +57,16 @@ def inside_outside(q, a1, a2, shape):
     ``F = (|x|/a1)^(2/shape) + (|y|/a2)^(2/shape) - 1``: negative inside,
     zero on the surface, positive outside. Dimensionless; grows like
     ``(r/a)^(2/shape)`` far away, which is why contacts use
-    :func:`radial_distance` instead.
+    :func:`surface_distance` instead.
     """
     q = jnp.asarray(q)
     e = 1.0 / shape
     return safe_pow((q[0] / a1) ** 2, e) + safe_pow((q[1] / a2) ** 2, e) - 1.0
+
+
+def gauge(q, a1, a2, shape):
+    """``lam = (F + 1)^(shape / 2)``: 1 on the surface, homogeneous of degree 1 (a norm)."""
+    return safe_pow(inside_outside(q, a1, a2, shape) + 1.0, 0.5 * shape)
 
 
 def radial_distance(q, a1, a2, shape):
@@ -72,14 +79,9 @@ def radial_distance(q, a1, a2, shape):
     Smooth except at the centre itself (deep inside any contact).
     """
     q = jnp.asarray(q)
-    lam = safe_pow(inside_outside(q, a1, a2, shape) + 1.0, 0.5 * shape)
+    lam = gauge(q, a1, a2, shape)
     r = safe_pow(jnp.sum(q * q), 0.5)
     return jnp.where(lam > 0, r - r / jnp.where(lam > 0, lam, 1.0), -jnp.sqrt(a1 * a2))
-
-
-def gauge(q, a1, a2, shape):
-    """``lam = (F + 1)^(shape / 2)``: 1 on the surface, homogeneous of degree 1 (a norm)."""
-    return safe_pow(inside_outside(q, a1, a2, shape) + 1.0, 0.5 * shape)
 
 
 def surface_distance(q, a1, a2, shape):
@@ -129,7 +131,8 @@ def tanh_stiffness(d, k_min, k_max, d0):
     ``d`` is a signed distance (m, positive = separated), ``d0`` the transition
     width (m), ``k_min``, ``k_max`` in N/m (``k_max >> k_min``). Note the
     penalty ``k(g) g^2 / 2`` built from it is not convex for ``g / d0`` between
-    about 0.4 and 1.8; check the contact energy's second derivative when using it.
+    about 0.4 and 1.8; :func:`proxy_energy` shifts its argument by an onset
+    to avoid that.
     """
     return k_min + 0.5 * (1.0 - jnp.tanh(d / d0)) * k_max
 
@@ -182,15 +185,18 @@ def proxy_energy(c, gamma, pose, a1, a2, shape, k_min, k_max, d0, onset=None):
 
 
 def closest_gamma(c, pose, a1, a2, shape, n=2048):
-    """Proxy parameter of the surface point closest to ``c``, for initial states.
+    """Proxy parameter (rad, a scalar array) of the surface point closest to ``c``, for start states.
 
     A dense search over ``n`` parameters (accurate to ``pi / n``); a Task
     refines it with Newton when it projects its start onto the manifold.
-    Not differentiable (use the proxy state for that).
+    Not differentiable (use the proxy state for that). Compiled once per
+    ``n``; usable inside ``jit`` (compute a whole start state in one program).
     """
-    import numpy as np
+    return _closest_gamma(c, pose, a1, a2, shape, n)
 
-    g = np.linspace(-np.pi, np.pi, n, endpoint=False)
-    pts = np.asarray(jax.vmap(lambda a: surface_point(a, a1, a2, shape))(jnp.asarray(g)))
-    q = np.asarray(to_body(jnp.asarray(c, dtype=jnp.float64), jnp.asarray(pose, dtype=jnp.float64)))
-    return float(g[np.argmin(np.sum((pts - q) ** 2, axis=1))])
+
+@functools.partial(jax.jit, static_argnums=5)
+def _closest_gamma(c, pose, a1, a2, shape, n):
+    g = jnp.linspace(-jnp.pi, jnp.pi, n, endpoint=False)
+    pts = jax.vmap(lambda a: surface_point(a, a1, a2, shape))(g)
+    return g[jnp.argmin(jnp.sum((pts - to_body(c, pose)) ** 2, axis=1))]

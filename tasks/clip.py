@@ -87,6 +87,7 @@ hinge, pressing it horizontally, ``e_L = (1, 0)``, instead of pressing a
 lever down).
 """
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -152,25 +153,33 @@ def potential(z, u, p):
     return ctrl + clip + e1 + e2 + e3
 
 
+@jax.jit
+def _start(p, u0):
+    """Start state at control ``u0``: clip closed, proxies at the closest points (one compiled program)."""
+    theta0 = p["theta0"]
+    jaw, lev, obj = jaw_pose(theta0, p), lever_pose(theta0, p), object_pose(u0[1], p)
+    c1 = jnp.stack([u0[1], p["delta"] + p["t"]])
+    c2 = to_world(jnp.stack([0.5 * p["Lj"], -0.5 * p["tj"]]), jaw)
+    g1 = closest_gamma(c1, jaw, 0.5 * p["Lj"], 0.5 * p["tj"], p["shape"])
+    g2 = closest_gamma(c2, obj, p["ao"], 0.5 * p["t"], p["shape"])
+    g3 = closest_gamma(finger(u0[0], p), lev, 0.5 * p["Ll"] + p["r"], 0.5 * p["tl"] + p["r"], p["shape"])
+    return jnp.stack([jnp.asarray(theta0), u0[0], u0[1], g1, g2, g3])
+
+
 def make_task(name="clip", **overrides):
     """The clip task with some parameters replaced (a plain function of the parameters)."""
     p = dict(PARAMS, **overrides)
     jp = {k: (jnp.asarray(v, dtype=jnp.float64)) for k, v in p.items()}
+    u0 = jnp.array([0.002, 0.02])
+    z0 = _start(jp, u0)
     theta0 = p["theta0"]
-    u0 = np.array([0.002, 0.02])
-    jaw, lev, obj = jaw_pose(theta0, jp), lever_pose(theta0, jp), object_pose(u0[1], jp)
-    c1 = jnp.array([u0[1], p["delta"] + p["t"]])
-    c2 = to_world(jnp.array([0.5 * p["Lj"], -0.5 * p["tj"]]), jaw)
-    g1 = closest_gamma(c1, jaw, 0.5 * p["Lj"], 0.5 * p["tj"], p["shape"])
-    g2 = closest_gamma(c2, obj, p["ao"], 0.5 * p["t"], p["shape"])
-    g3 = closest_gamma(finger(u0[0], jp), lev, 0.5 * p["Ll"] + p["r"], 0.5 * p["tl"] + p["r"], p["shape"])
     t, Lj = p["t"], p["Lj"]
     goal = Goal.around(z=[theta0 + 0.5 * t / Lj + 0.5, np.nan, -p["depth"] - 0.5, np.nan, np.nan, np.nan],
                        z_tol=[0.5, 0, 0.5, 0, 0, 0], u=[0.005, np.nan], u_tol=[0.005, 0])
     return Task(
         potential,
-        z0=jnp.array([theta0, u0[0], u0[1], g1, g2, g3]),
-        u0=jnp.asarray(u0),
+        z0=z0,
+        u0=u0,
         u_low=jnp.array([-0.035, -0.03]),
         u_high=jnp.array([0.01, 0.03]),
         goal=goal,

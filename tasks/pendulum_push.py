@@ -53,6 +53,7 @@ towards ``k_min``),
 and where the rod is about to slip off the finger past its tip.
 """
 
+import jax
 import jax.numpy as jnp
 
 from hapticrrt_jax import Goal, Task
@@ -77,17 +78,19 @@ def potential(z, u, p):
     return grav + contact
 
 
+@jax.jit
 def _start(p):
+    """Start state and control, one compiled program (not dozens of eager ops at import)."""
     theta0 = -jnp.pi / 2
     pose = rod_pose(theta0, p)
     a1, a2 = 0.5 * p["L"] + p["r"], 0.5 * p["w"] + p["r"]
     # on the rod's left face (body -y side), 2/3 of the way from the hinge
     u0 = to_world(jnp.array([2.0 * p["L"] / 3 - 0.5 * p["L"], -a2]), pose)
     gamma0 = closest_gamma(u0, pose, a1, a2, p["shape"])
-    return jnp.array([theta0, gamma0]), u0
+    return jnp.stack([jnp.asarray(theta0), gamma0]), u0
 
 
-_z0, _u0 = _start(PARAMS)
+_z0, _u0 = _start({k: jnp.asarray(v, dtype=jnp.float64) for k, v in PARAMS.items()})
 
 task = Task(
     potential,
