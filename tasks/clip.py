@@ -139,31 +139,31 @@ def finger(z_ly, p):
     return finger_base(p) + z_ly * jnp.asarray(p["e_L"])
 
 
-def potential(z, u, p):
-    theta, z_ly, z_rx, g1, g2, g3 = z[0], z[1], z[2], z[3], z[4], z[5]
-    k = (p["k_min"], p["k_max"], p["d0"])
-    ctrl = 0.5 * p["Kc_l"] * (u[0] - z_ly) ** 2 + 0.5 * p["Kc_r"] * (u[1] - z_rx) ** 2
-    clip = 0.5 * p["k_theta"] * (theta - p["theta0"]) ** 2
+def contacts(theta, z_ly, z_rx, p):
+    """The three proxy contacts ``(point, body pose, a1, a2)`` at jaw angle ``theta``."""
     jaw, lev, obj = jaw_pose(theta, p), lever_pose(theta, p), object_pose(z_rx, p)
     c1 = jnp.stack([z_rx, p["delta"] + p["t"]])                              # object front-top corner
     c2 = to_world(jnp.stack([0.5 * p["Lj"], -0.5 * p["tj"]]), jaw)            # jaw's lower nose corner
-    e1 = proxy_energy(c1, g1, jaw, 0.5 * p["Lj"], 0.5 * p["tj"], p["shape"], *k)
-    e2 = proxy_energy(c2, g2, obj, p["ao"], 0.5 * p["t"], p["shape"], *k)
-    e3 = proxy_energy(finger(z_ly, p), g3, lev, 0.5 * p["Ll"] + p["r"], 0.5 * p["tl"] + p["r"], p["shape"], *k)
-    return ctrl + clip + e1 + e2 + e3
+    return ((c1, jaw, 0.5 * p["Lj"], 0.5 * p["tj"]),                          # ... on the jaw
+            (c2, obj, p["ao"], 0.5 * p["t"]),                                 # ... on the object
+            (finger(z_ly, p), lev, 0.5 * p["Ll"] + p["r"], 0.5 * p["tl"] + p["r"]))  # finger on lever
+
+
+def potential(z, u, p):
+    theta, z_ly, z_rx = z[0], z[1], z[2]
+    ctrl = 0.5 * p["Kc_l"] * (u[0] - z_ly) ** 2 + 0.5 * p["Kc_r"] * (u[1] - z_rx) ** 2
+    clip = 0.5 * p["k_theta"] * (theta - p["theta0"]) ** 2
+    contact = sum(proxy_energy(c, g, pose, a1, a2, p["shape"], p["k_min"], p["k_max"], p["d0"])
+                  for (c, pose, a1, a2), g in zip(contacts(theta, z_ly, z_rx, p), z[3:6]))
+    return ctrl + clip + contact
 
 
 @jax.jit
 def _start(p, u0):
     """Start state at control ``u0``: clip closed, proxies at the closest points (one compiled program)."""
     theta0 = p["theta0"]
-    jaw, lev, obj = jaw_pose(theta0, p), lever_pose(theta0, p), object_pose(u0[1], p)
-    c1 = jnp.stack([u0[1], p["delta"] + p["t"]])
-    c2 = to_world(jnp.stack([0.5 * p["Lj"], -0.5 * p["tj"]]), jaw)
-    g1 = closest_gamma(c1, jaw, 0.5 * p["Lj"], 0.5 * p["tj"], p["shape"])
-    g2 = closest_gamma(c2, obj, p["ao"], 0.5 * p["t"], p["shape"])
-    g3 = closest_gamma(finger(u0[0], p), lev, 0.5 * p["Ll"] + p["r"], 0.5 * p["tl"] + p["r"], p["shape"])
-    return jnp.stack([jnp.asarray(theta0), u0[0], u0[1], g1, g2, g3])
+    g = [closest_gamma(c, pose, a1, a2, p["shape"]) for c, pose, a1, a2 in contacts(theta0, u0[0], u0[1], p)]
+    return jnp.stack([jnp.asarray(theta0), u0[0], u0[1], *g])
 
 
 def make_task(name="clip", **overrides):
@@ -172,10 +172,10 @@ def make_task(name="clip", **overrides):
     jp = {k: (jnp.asarray(v, dtype=jnp.float64)) for k, v in p.items()}
     u0 = jnp.array([0.002, 0.02])
     z0 = _start(jp, u0)
-    theta0 = p["theta0"]
-    t, Lj = p["t"], p["Lj"]
-    goal = Goal.around(z=[theta0 + 0.5 * t / Lj + 0.5, np.nan, -p["depth"] - 0.5, np.nan, np.nan, np.nan],
-                       z_tol=[0.5, 0, 0.5, 0, 0, 0], u=[0.005, np.nan], u_tol=[0.005, 0])
+    inf = np.inf
+    goal = Goal(z_low=[p["theta0"] + 0.5 * p["t"] / p["Lj"], -inf, -inf, -inf, -inf, -inf],
+                z_high=[inf, inf, -p["depth"], inf, inf, inf],
+                u_low=[0.0, -inf], u_high=[inf, inf])
     return Task(
         potential,
         z0=z0,
