@@ -187,10 +187,18 @@ def extend(W3, params, z0, u0, d, ep: ExtendParams, cfg: ExtendConfig = ExtendCo
         """
         u = u0 + t * d
         _, Wz, Wzz = _d.z_grad_hessian(W3, y[:n], u, params)
-        L, _ = _la.cholesky(Wzz)
+        L, logdet0 = _d.cholesky_logdet(Wzz)
         z1 = y[:n] - _la.cho_solve(L, Wz)
         _, _, Wzz1 = _d.z_grad_hessian(W3, z1, u, params)
-        _, logdet = _d.cholesky_logdet(Wzz1)
+        _, logdet1 = _d.cholesky_logdet(Wzz1)
+        # Where the Newton step itself overshoots into a region where Wzz is not
+        # positive definite (a sharp contact transition ahead, while the state is
+        # well clear of any fold), the look-ahead says nothing about this state:
+        # fall back to the state's own log det. Without this, such overshoots
+        # stopped extensions as "haptic obstacles" at states with det Wzz many
+        # orders of magnitude above lambda (clip task).
+        lookahead_pd = logdet1 > _d._LOGDET_NOT_PD
+        logdet = jnp.where(lookahead_pd, logdet1, logdet0)
         return logdet - ep.log_lambda
 
     def phi_margin(y):
