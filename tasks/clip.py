@@ -70,10 +70,15 @@ least half the object's thickness at the nose (``z_theta >= theta0 + 0.5 t /
 Lj``), and the left finger off the lever (``u_ly >= 0``), so that the clip
 holds the object by its own spring.
 
-Planner setting: ``epsilon = 0.5 N`` (``options``). The default, 2 % of
+Planner settings (``options``): ``epsilon = 0.5 N``. The default, 2 % of
 ``|G(start)|`` times the box diagonal, is meaningless here: nothing touches
 at the start, so ``G(start)`` is only the residual contact stiffness; 0.5 N
-is 5 % of the ~10 N the lever needs.
+is 5 % of the ~10 N the lever needs. ``energy_scale = 0.02 J``, the size of
+the energy gap between the branches (stuck ~0.1-0.2 J, success ~0.01 J), so
+that the nearest-node cost ``W~^beta |u - u_rand|`` prefers the low-energy
+branch where the two overlap in ``u``; with the default (1.9 J here) the
+energy term was inert. Measured (10 seeds, 5000 nodes): clothespin5 6/10 ->
+10/10, clothespin3 10/10.
 
 Branches: *stuck* — the object pushed before the clip is opened stops at the
 nose (``z_rx ~ 0``, ``z_theta ~ theta0``) while ``W`` grows with the right
@@ -185,7 +190,7 @@ def make_task(name="clip", **overrides):
         goal=goal,
         params=jp,
         name=name,
-        options={"epsilon": 0.5},
+        options={"epsilon": 0.5, "energy_scale": 0.02},
         z_names=["jaw angle z_theta (rad)", "left finger z_ly (m)", "object front z_rx (m)",
                  "proxy g1, object corner on jaw (rad)", "proxy g2, nose corner on object (rad)",
                  "proxy g3, finger on lever (rad)"],
