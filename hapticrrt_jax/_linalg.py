@@ -5,18 +5,60 @@ LAPACK custom call, and a batch of tiny (N <= 16) matrices under ``vmap`` pays
 a per-call overhead that dominated the whole extension (measured: 17 us for one
 batched vector-field evaluation of 32 one-dimensional lanes). Unrolled in
 ``jax.numpy`` the same factorisation is a few fused elementwise ops that
-vectorise across lanes. Larger matrices use LAPACK (see ``UNROLL_MAX``).
+vectorise across lanes. Larger matrices use the same algorithms as
+``lax.fori_loop`` over columns (see ``UNROLL_MAX``), not LAPACK: batched LAPACK
+Cholesky / triangular solves inside the planner's compiled while-loop gave
+results that differed from the same extension compiled alone (measured on the
+N = 4 impedance pendulum: 291 of 599 tree edges did not reproduce when
+re-extended from their parent; 0-1 with these loops), so a planned path could
+not be re-executed.
 """
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
-import jax.scipy.linalg as jsl
 
-#: Largest size that is unrolled; above it LAPACK is used. Measured on the
-#: N = 9 synthetic task: unrolled, the extension compiled in 40 s instead of
-#: 14 s and ran no faster; for N = 1 unrolling is 2-3x faster at run time.
+#: Largest size that is unrolled; above it the column loops are used. Measured
+#: on the N = 9 synthetic task: unrolled, the extension compiled in 40 s instead
+#: of 14 s and ran no faster; for N = 1 unrolling is 2-3x faster at run time.
 UNROLL_MAX = 3
+
+
+def _cholesky_loop(A):
+    """Column-by-column Cholesky (``lax.fori_loop``, masked vector ops; NaN where not PD)."""
+    n = A.shape[-1]
+    idx = jnp.arange(n)
+
+    def col(j, carry):
+        L, pd = carry
+        lj = jnp.where(idx < j, L[j], 0.0)  # row j left of the diagonal
+        s = A[j, j] - jnp.dot(lj, lj)
+        ok = jnp.isfinite(s) & (s > 0)
+        ljj = jnp.sqrt(jnp.where(ok, s, jnp.nan))
+        below = (A[:, j] - L @ lj) / ljj
+        column = jnp.where(idx > j, below, jnp.where(idx == j, ljj, 0.0))
+        return L.at[:, j].set(column), pd & ok
+
+    return jax.lax.fori_loop(0, n, col, (jnp.zeros_like(A), jnp.asarray(True)))
+
+
+def _cho_solve_loop(L, Bm):
+    """Forward then backward substitution for ``(n, m)`` right-hand sides (``lax.fori_loop``)."""
+    n = L.shape[-1]
+    idx = jnp.arange(n)
+
+    def fwd(i, y):
+        li = jnp.where(idx < i, L[i], 0.0)
+        return y.at[i].set((Bm[i] - li @ y) / L[i, i])
+
+    def bwd(k, x):
+        i = n - 1 - k
+        ci = jnp.where(idx > i, L[:, i], 0.0)
+        return x.at[i].set((y[i] - ci @ x) / L[i, i])
+
+    y = jax.lax.fori_loop(0, n, fwd, jnp.zeros_like(Bm))
+    return jax.lax.fori_loop(0, n, bwd, jnp.zeros_like(Bm))
 
 
 def cholesky(A):
@@ -28,9 +70,8 @@ def cholesky(A):
     """
     n = A.shape[-1]
     if n > UNROLL_MAX:
-        L = jnp.linalg.cholesky(A)
-        d = jnp.diagonal(L)
-        return L, jnp.all(jnp.isfinite(d) & (d > 0))
+        L, pd = _cholesky_loop(A)
+        return jnp.where(pd, L, jnp.nan), pd
     cols = []
     pd = jnp.asarray(True)
     Lrows = [[None] * n for _ in range(n)]
@@ -56,10 +97,11 @@ def cholesky(A):
 def cho_solve(L, B):
     """Solve ``(L L^T) X = B`` for ``B`` of shape ``(n,)`` or ``(n, m)``."""
     n = L.shape[-1]
-    if n > UNROLL_MAX:
-        return jsl.cho_solve((L, True), B)
     vec = B.ndim == 1
     Bm = B[:, None] if vec else B
+    if n > UNROLL_MAX:
+        X = _cho_solve_loop(L, Bm)
+        return X[:, 0] if vec else X
     # forward: L y = b
     y = [None] * n
     for i in range(n):

@@ -317,7 +317,8 @@ def _grow(W3, predicate, batch, cfg: ExtendConfig, has_goal, state: LoopState, t
         d = jnp.where(norm > 0, step / jnp.where(norm > 0, norm, 1.0), rnd)
 
         r = ext(z_near, u_near, d)
-        moved = (r.length > 0) & jnp.all(jnp.isfinite(r.z)) & jnp.isfinite(r.W) & jnp.isfinite(r.phi)
+        # per lane: one lane ending non-finite must not discard the whole batch
+        moved = (r.length > 0) & jnp.all(jnp.isfinite(r.z), axis=1) & jnp.isfinite(r.W) & jnp.isfinite(r.phi)
         if has_goal:
             in_goal = jax.vmap(lambda z, u: _in_goal(pp, predicate, z, u))(r.z, r.u) & ~r.dead_end
         else:

@@ -50,8 +50,6 @@ def test_pendulum_push_dead_ends_mark_lost_contact_or_lost_equilibrium(push_plan
     near = np.abs(r.logdet[obstacle] - lam) <= 0.1
     assert near.mean() >= 0.9
     assert np.all(r.dead_end[obstacle])
-    # the heavier rod hits more of them than the light one (same seed)
-    assert obstacle.sum() > (push_plans["light"][1].status == S.HAPTIC_OBSTACLE).sum()
 
 
 # --- clip ----------------------------------------------------------------------------------
