@@ -25,6 +25,8 @@ from ._registry import load_task as load_task  # noqa: E402
 from ._result import load as load  # noqa: E402
 from ._rollout import RolloutResult as RolloutResult  # noqa: E402
 from ._rollout import rollout as rollout  # noqa: E402
+from ._rollout import Execution as Execution  # noqa: E402
+from ._rollout import execute as execute  # noqa: E402
 from ._task import Goal as Goal  # noqa: E402
 from ._task import Task as Task  # noqa: E402
 

@@ -96,7 +96,8 @@ def rollout(task: Task, u_path, z0=None, *, eta: float | None = None, lam: float
     ``u_path[0]``. Settings default as in :func:`plan` (``eta``, ``lam``:
     the task's haptic threshold, ``rtol``, ``atol``, ``solver``, ``max_steps``);
     each segment may use up to ``max_steps`` solver steps. Compiled once per
-    path shape.
+    bucket of path lengths (``M`` is padded to the next power of two with
+    zero-length segments, which are skipped, and the outputs trimmed back).
     """
     u_path = np.asarray(u_path, dtype=np.float64)
     if u_path.ndim != 2 or u_path.shape[1] != task.K or u_path.shape[0] < 1:
@@ -120,9 +121,14 @@ def rollout(task: Task, u_path, z0=None, *, eta: float | None = None, lam: float
     def fn(z0, u_path, params, eta, log_lambda, rtol, atol):
         return _rollout_fn(task.W3, cfg, z0, u_path, params, eta, log_lambda, rtol, atol, iters)
 
-    args = (z0, jnp.asarray(u_path), task.params, eta, log_lambda, rtol, atol)
+    M = u_path.shape[0]
+    m_pad = max(8, 1 << (M - 1).bit_length())
+    padded = np.concatenate([u_path, np.repeat(u_path[-1:], m_pad - M, axis=0)], axis=0)
+    args = (z0, jnp.asarray(padded), task.params, eta, log_lambda, rtol, atol)
     compiled, _ = _compiled("rollout", (task.W3, cfg, iters), fn, *args)
     z_all, forces, Ws, phi, status, lost, z_end, u_end = jax.device_get(compiled(*args))
+    z_all, forces, Ws = z_all[:M], forces[:M], Ws[:M]
+    phi, status = phi[:M - 1], status[:M - 1]
     res0 = float(jnp.max(jnp.abs(task.Wz(jnp.asarray(z_all[0]), jnp.asarray(u_path[0]))))) \
         if np.all(np.isfinite(z_all[0])) else math.inf
     if not res0 <= MANIFOLD_TOL * task.force_scale * 1e3:
@@ -136,3 +142,50 @@ def rollout(task: Task, u_path, z0=None, *, eta: float | None = None, lam: float
                          phi=np.asarray(phi), status=np.asarray(status, dtype=np.int64),
                          haptic_distance=float(np.sum(phi)), lost=lost, lost_segment=lost_segment,
                          z_end=np.asarray(z_end), u_end=np.asarray(u_end), left_box=left)
+
+
+@dataclasses.dataclass
+class Execution:
+    """Outcome of :func:`execute`: how a planner's control path fares under the task's physics.
+
+    ``goal_reached``: the branch was never lost and the final state is in the
+    task's goal region; ``final_error``: Euclidean distance (in the units of
+    ``z``) from the final state to the goal box's centre over the ``z``
+    coordinates the goal bounds on both sides (for the pendulums: the angle
+    error, rad; NaN if the goal bounds none); ``z_end``, ``u_end``: the final
+    tracked state; ``lost``, ``haptic_distance``; ``rollout``: the full
+    :class:`RolloutResult`.
+    """
+
+    goal_reached: bool
+    final_error: float
+    z_end: np.ndarray
+    u_end: np.ndarray
+    lost: bool
+    haptic_distance: float
+    rollout: RolloutResult
+
+
+def execute(task: Task, u_path, z0=None, **rollout_kw) -> Execution:
+    """Judge any control path the same way: execute it quasi-statically and test the goal.
+
+    The one success criterion of the benchmarks, for HapticRRT's own paths
+    (re-executed, not read from the tree) as for the baselines': the path is
+    rolled out from ``z0`` (default the task's start) with :func:`rollout`
+    under the task's potential, and it succeeds when the tracked equilibrium
+    is never lost and its final ``(z, u)`` lies in ``task.goal``.
+    """
+    if task.goal is None:
+        raise ValueError(f"task {task.name!r} has no goal: nothing to execute against")
+    r = rollout(task, u_path, z0, **rollout_kw)
+    g = task.goal
+    reached = (not r.lost) and bool(g.contains(jnp.asarray(r.z_end), jnp.asarray(r.u_end)))
+    both = np.isfinite(g.z_low) & np.isfinite(g.z_high)
+    if np.any(both):
+        centre = 0.5 * (g.z_low[both] + g.z_high[both])
+        final_error = float(np.linalg.norm(np.asarray(r.z_end)[both] - centre))
+    else:
+        final_error = math.nan
+    return Execution(goal_reached=reached, final_error=final_error, z_end=np.asarray(r.z_end),
+                     u_end=np.asarray(r.u_end), lost=r.lost, haptic_distance=r.haptic_distance,
+                     rollout=r)

@@ -1,4 +1,4 @@
-"""Command line: ``hapticrrt plan TASK ...`` and ``hapticrrt tasks``.
+"""Command line: ``hapticrrt plan TASK ...``, ``hapticrrt bench ...`` and ``hapticrrt tasks``.
 
 Errors are one line on stderr and a non-zero exit code; ``--debug`` shows the
 traceback.
@@ -16,8 +16,9 @@ import time
 class _Progress:
     """A one-line progress bar on stderr, shown only once a run passes ``delay`` seconds."""
 
-    def __init__(self, label: str, delay: float = 2.0, stream=None):
+    def __init__(self, label: str, delay: float = 2.0, stream=None, unit: str = "nodes"):
         self.label = label
+        self.unit = unit
         self.delay = delay
         self.stream = stream or sys.stderr
         self.t0 = None
@@ -35,7 +36,7 @@ class _Progress:
         width = 30
         frac = min(1.0, done / max(total, 1))
         bar = "#" * int(round(frac * width))
-        self.stream.write(f"\r{self.label} [{bar:<{width}}] {done}/{total} nodes {elapsed:5.1f}s")
+        self.stream.write(f"\r{self.label} [{bar:<{width}}] {done}/{total} {self.unit} {elapsed:5.1f}s")
         self.stream.flush()
 
     def close(self) -> None:
@@ -88,6 +89,29 @@ def _cmd_plan(args) -> int:
     return 0
 
 
+def _csv(text: str) -> list[str]:
+    return [x.strip() for x in text.split(",") if x.strip()]
+
+
+def _cmd_bench(args) -> int:
+    from . import bench
+
+    seeds = list(range(args.seed0, args.seed0 + args.seeds))
+    masses = [float(m) for m in _csv(args.masses)] if args.masses else None
+    progress = None if args.no_progress else _Progress("benchmark", delay=0.0, unit="runs")
+    records = bench.run(_csv(args.tasks), _csv(args.methods), seeds, masses=masses, json_path=args.json,
+                        resume=args.resume, progress=progress, budget=args.budget, atlas_time=args.atlas_time)
+    if progress is not None:
+        progress.close()
+    print(bench.format_table(bench.summarize(records)))
+    if args.plot:
+        bench.plot(records, args.plot)
+        print(f"plot saved to {args.plot}")
+    if args.json:
+        print(f"records in {args.json}")
+    return 0
+
+
 def _cmd_tasks(args) -> int:
     from ._registry import builtin_tasks, task_variants
 
@@ -130,6 +154,20 @@ def build_parser() -> argparse.ArgumentParser:
     pp.add_argument("--no-progress", action="store_true", help="no progress bar")
     pp.add_argument("--debug", action="store_true", help="show tracebacks on errors")
     pp.set_defaults(func=_cmd_plan)
+
+    pb = sub.add_parser("bench", help="batch benchmark of planners over tasks, seeds and masses")
+    pb.add_argument("--tasks", required=True, help="comma-separated task[:variant] names")
+    pb.add_argument("--methods", default="hapticrrt", help="comma-separated: hapticrrt, atlas-rrt")
+    pb.add_argument("--seeds", type=_positive_int, default=10, help="number of seeds (default 10)")
+    pb.add_argument("--seed0", type=int, default=0, help="first seed (default 0)")
+    pb.add_argument("--masses", default=None, help="comma-separated values of the task parameter m (kg)")
+    pb.add_argument("--budget", type=_positive_int, default=5000, help="HapticRRT node budget (default 5000)")
+    pb.add_argument("--atlas-time", type=_positive_float, default=10.0, help="AtlasRRT time limit, s")
+    pb.add_argument("--json", default=None, help="append one JSON object per run to this .jsonl file")
+    pb.add_argument("--resume", action="store_true", help="skip the runs already in --json")
+    pb.add_argument("--plot", default=None, help="save haptic distance vs run time (PNG)")
+    pb.add_argument("--no-progress", action="store_true", help="no progress bar")
+    pb.set_defaults(func=_cmd_bench)
 
     pt = sub.add_parser("tasks", help="list the built-in tasks")
     pt.set_defaults(func=_cmd_tasks)

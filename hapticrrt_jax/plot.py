@@ -25,6 +25,8 @@ STYLE = {
     "start": "#2ca02c",
     "goal": "#ff7f0e",
     "cmap": "viridis",
+    # one colour per method in benchmark plots
+    "methods": ["#1f77b4", "#ff7f0e", "#2ca02c", "#9467bd"],
 }
 
 

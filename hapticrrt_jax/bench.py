@@ -1,0 +1,261 @@
+"""Batch benchmark: several planners on the same tasks, seeds and masses, judged the same way.
+
+Every run's control path is executed by :func:`hapticrrt_jax.execute` under
+the task's potential (with the run's mass): ``goal_reached`` is that
+executed outcome for every method, HapticRRT's own paths included (its
+tree's claim is kept as ``planned_goal``). ``haptic_distance`` is the
+executed path's pure haptic distance. Times: ``run_s`` is each method's
+time to its own final answer with compilation excluded (``compile_s``
+apart; AtlasRRT's chart setup is ``setup_s``).
+
+Results are appended to a JSON Lines file one object per run as it
+finishes (flushed), so an interrupted benchmark loses nothing, and
+``resume=True`` skips the runs already in the file.
+
+Command line: ``hapticrrt bench --tasks pendulum_impedance --methods hapticrrt,atlas-rrt
+--masses 0.1,0.5 --seeds 10 --json out.jsonl [--resume] [--plot out.png]``
+(also ``python benchmarks/bench.py ...``).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import statistics
+import sys
+import time
+from typing import Callable
+
+import numpy as np
+
+#: The paper's numbers, printed beside the measured table for reference.
+PAPER = {
+    ("pendulum", "atlas-rrt"): "Table I: 4/5 (0.1 kg), 0/5 (0.5 kg), 0.076 s",
+    ("pendulum", "hapticrrt"): "Table I: 5/5 (0.1 kg), 5/5 (0.5 kg), 0.305 s",
+    ("clip", "hapticrrt"): "Table IV: 2.74 s, haptic distance 27.23",
+    ("clip", "dmp-bbo"): "Table IV: 16.14 s, haptic distance 23.92",
+    ("book", "hapticrrt"): "Table VI: 48.71 s, haptic distance 35.78",
+    ("book", "dmp-bbo"): "Table VI: 791.22 s, haptic distance 22.06",
+}
+
+RECORD_FIELDS = ("task", "variant", "method", "seed", "mass", "goal_reached", "planned_goal", "run_s",
+                 "compile_s", "haptic_distance", "final_error", "nodes", "rollouts")
+
+
+def _paper_key(task_name: str) -> str:
+    return "pendulum" if task_name.startswith("pendulum") else task_name.split("-")[0]
+
+
+def load_spec(spec: str):
+    """``name`` or ``name:variant`` -> (task, name, variant)."""
+    from . import load_task
+
+    name, _, variant = spec.partition(":")
+    return load_task(name, variant or None), name, (variant or None)
+
+
+# ----------------------------------------------------------------------------
+# Methods: each maps (task, seed, options) to the fields of one record.
+# ----------------------------------------------------------------------------
+
+
+def _executed(task, control_path) -> dict:
+    from . import execute
+
+    if control_path is None or len(control_path) == 0:
+        return {"goal_reached": False, "haptic_distance": None, "final_error": None}
+    ex = execute(task, control_path)
+    return {"goal_reached": bool(ex.goal_reached), "haptic_distance": float(ex.haptic_distance),
+            "final_error": None if not math.isfinite(ex.final_error) else float(ex.final_error)}
+
+
+def run_hapticrrt(task, seed: int, *, budget: int = 5000, **_) -> dict:
+    import jax
+
+    from . import plan
+
+    r = plan(task, key=jax.random.key(int(seed)), max_nodes=budget)
+    out = {"planned_goal": bool(r.goal_reached), "run_s": float(r.run_s), "compile_s": float(r.compile_s),
+           "nodes": int(r.n), "rollouts": None}
+    out.update(_executed(task, r.control_path if r.goal_reached else None))
+    return out
+
+
+def run_atlas(task, seed: int, *, atlas_time: float = 10.0, **_) -> dict:
+    from .baselines import atlas
+
+    r = atlas.plan(task, seed=int(seed), time_limit=atlas_time)
+    out = {"planned_goal": bool(r.solved), "run_s": float(r.plan_s), "compile_s": 0.0,
+           "setup_s": float(r.setup_s), "nodes": int(len(r.theta_path)), "rollouts": None,
+           "max_violation": None if not math.isfinite(r.max_violation) else float(r.max_violation)}
+    out.update(_executed(task, r.control_path if r.solved else None))
+    return out
+
+
+METHODS: dict[str, Callable] = {"hapticrrt": run_hapticrrt, "atlas-rrt": run_atlas}
+
+
+# ----------------------------------------------------------------------------
+# The batch
+# ----------------------------------------------------------------------------
+
+
+def _key(rec) -> tuple:
+    mass = rec.get("mass")
+    return (rec["task"], rec.get("variant"), rec["method"], int(rec["seed"]),
+            None if mass is None else round(float(mass), 12))
+
+
+def read_jsonl(path) -> list[dict]:
+    """The records of a JSON Lines file (a torn last line, from an interrupted write, is skipped)."""
+    out = []
+    if path is None or not os.path.exists(path):
+        return out
+    with open(path) as fh:
+        for line in fh:
+            line = line.strip()
+            if not line:
+                continue
+            try:
+                out.append(json.loads(line))
+            except json.JSONDecodeError:
+                continue
+    return out
+
+
+def run(tasks, methods, seeds, *, masses=None, json_path=None, resume: bool = False, progress=None,
+        budget: int = 5000, atlas_time: float = 10.0) -> list[dict]:
+    """Run every (task, mass, method, seed); returns all records (those resumed from the file too).
+
+    ``tasks``: specs ``name[:variant]``; ``methods``: names in :data:`METHODS`;
+    ``seeds``: an int (0..seeds-1) or a list; ``masses``: None or values of
+    the task parameter ``m`` (kg). A method that raises becomes a record
+    with ``error`` set and ``goal_reached`` false.
+    """
+    unknown = [m for m in methods if m not in METHODS]
+    if unknown:
+        raise ValueError(f"unknown methods {unknown}; known: {sorted(METHODS)}")
+    seeds = list(range(seeds)) if isinstance(seeds, int) else list(seeds)
+    loaded = [load_spec(t) for t in tasks]
+    if masses:
+        for task, name, _ in loaded:
+            if "m" not in (task.params or {}):
+                raise ValueError(f"--masses needs a task with a mass parameter 'm'; {name!r} has none")
+    old = read_jsonl(json_path) if resume else []
+    done = {_key(r) for r in old}
+    if json_path is not None and not resume and os.path.exists(json_path):
+        raise FileExistsError(f"{json_path} exists: pass resume=True (--resume) to continue it, "
+                              "or choose another file")
+    jobs = []
+    for task, name, variant in loaded:
+        for mass in (masses or [None]):
+            t = task if mass is None else task.with_params(m=float(mass))
+            for method in methods:
+                for seed in seeds:
+                    rec_key = (name, variant, method, int(seed), None if mass is None else round(float(mass), 12))
+                    if rec_key not in done:
+                        jobs.append((t, name, variant, mass, method, int(seed)))
+    records = list(old)
+    fh = open(json_path, "a") if json_path is not None else None
+    try:
+        for i, (t, name, variant, mass, method, seed) in enumerate(jobs):
+            rec = {"task": name, "variant": variant, "method": method, "seed": seed,
+                   "mass": None if mass is None else float(mass)}
+            t0 = time.perf_counter()
+            try:
+                rec.update(METHODS[method](t, seed, budget=budget, atlas_time=atlas_time))
+            except Exception as exc:  # noqa: BLE001 - a failed run is a record, not a crash
+                rec.update({"goal_reached": False, "planned_goal": False, "run_s": None, "compile_s": None,
+                            "haptic_distance": None, "final_error": None, "nodes": None, "rollouts": None,
+                            "error": f"{type(exc).__name__}: {exc}"})
+            rec["wall_s"] = time.perf_counter() - t0
+            records.append(rec)
+            if fh is not None:
+                fh.write(json.dumps(rec) + "\n")
+                fh.flush()
+                os.fsync(fh.fileno())
+            if progress is not None:
+                progress(i + 1, len(jobs))
+    finally:
+        if fh is not None:
+            fh.close()
+    return records
+
+
+# ----------------------------------------------------------------------------
+# Summaries
+# ----------------------------------------------------------------------------
+
+
+def _med(values) -> str:
+    v = [x for x in values if x is not None and math.isfinite(x)]
+    if not v:
+        return "-"
+    return f"{statistics.median(v):.4g} ({min(v):.3g}-{max(v):.3g})"
+
+
+def summarize(records) -> list[dict]:
+    """One row per (task, variant, mass, method): successes, medians (min-max) over the successful runs."""
+    groups: dict = {}
+    for r in records:
+        groups.setdefault((r["task"], r.get("variant"), r.get("mass"), r["method"]), []).append(r)
+    rows = []
+    for (task, variant, mass, method), rs in sorted(groups.items(), key=lambda kv: tuple(map(str, kv[0]))):
+        ok = [r for r in rs if r.get("goal_reached")]
+        rows.append({
+            "task": task, "variant": variant, "mass": mass, "method": method,
+            "success": f"{len(ok)}/{len(rs)}",
+            "planned": f"{sum(bool(r.get('planned_goal')) for r in rs)}/{len(rs)}",
+            "run_s": _med([r.get("run_s") for r in ok]),
+            "run_s_all": _med([r.get("run_s") for r in rs]),
+            "compile_s": _med([r.get("compile_s") for r in rs if r.get("compile_s")]),
+            "final_error": _med([r.get("final_error") for r in rs]),
+            "haptic_distance": _med([r.get("haptic_distance") for r in ok]),
+            "nodes": _med([r.get("nodes") for r in ok]),
+            "paper": PAPER.get((_paper_key(task), method), ""),
+        })
+    return rows
+
+
+def format_table(rows) -> str:
+    cols = ["task", "variant", "mass", "method", "success", "planned", "run_s", "run_s_all", "compile_s",
+            "final_error", "haptic_distance", "nodes", "paper"]
+    head = {"run_s": "run s (successful)", "run_s_all": "run s (all)", "planned": "planner claimed"}
+    cells = [[head.get(c, c) for c in cols]] + [["-" if r[c] is None else str(r[c]) for c in cols] for r in rows]
+    widths = [max(len(row[i]) for row in cells) for i in range(len(cols))]
+    lines = ["  ".join(row[i].ljust(widths[i]) for i in range(len(cols))) for row in cells]
+    lines.insert(1, "  ".join("-" * w for w in widths))
+    return "\n".join(lines)
+
+
+def plot(records, path=None):
+    """Haptic distance against run time, one panel per task, one marker per method (successful runs)."""
+    from .plot import STYLE, plt
+
+    tasks = sorted({r["task"] for r in records})
+    methods = sorted({r["method"] for r in records})
+    fig, axes = plt.subplots(1, max(1, len(tasks)), figsize=(4.5 * max(1, len(tasks)), 3.6), squeeze=False)
+    colors = STYLE["methods"]
+    for ax, task in zip(axes[0], tasks):
+        for j, m in enumerate(methods):
+            ok = [r for r in records if r["task"] == task and r["method"] == m and r.get("goal_reached")]
+            if ok:
+                ax.scatter([r["run_s"] for r in ok], [r["haptic_distance"] for r in ok],
+                           color=colors[j % len(colors)], label=f"{m} ({len(ok)} solved)", s=18)
+        ax.set_xscale("log")
+        ax.set_xlabel("run time to the answer (s, compile excluded)")
+        ax.set_ylabel("haptic distance of the executed path (N)")
+        ax.set_title(task)
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    if path is not None:
+        fig.savefig(path, dpi=110)
+    return fig
+
+
+def main(argv=None) -> int:
+    from .cli import main as cli_main
+
+    return cli_main(["bench", *(sys.argv[1:] if argv is None else argv)])
+

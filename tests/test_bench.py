@@ -1,0 +1,76 @@
+"""The batch benchmark: one JSON object per run, resume, the summary table, the CLI."""
+
+import json
+
+import pytest
+
+from hapticrrt_jax import bench
+from hapticrrt_jax.cli import main
+
+FIELDS = ("task", "method", "seed", "goal_reached", "run_s", "compile_s", "haptic_distance", "mass",
+          "final_error")
+
+
+def test_records_resume_and_summary(tmp_path):
+    out = tmp_path / "runs.jsonl"
+    recs = bench.run(["pendulum"], ["hapticrrt"], 2, json_path=str(out), budget=1000)
+    lines = [json.loads(x) for x in out.read_text().splitlines()]
+    assert len(recs) == len(lines) == 2
+    for rec in lines:
+        for f in FIELDS:
+            assert f in rec
+        assert rec["goal_reached"] is True and rec["planned_goal"] is True
+        assert rec["haptic_distance"] > 0 and rec["run_s"] > 0 and rec["nodes"] <= 1000
+    assert [r["seed"] for r in lines] == [0, 1]
+    with pytest.raises(FileExistsError, match="resume"):
+        bench.run(["pendulum"], ["hapticrrt"], 2, json_path=str(out), budget=1000)
+    # resume: the two done runs are skipped, one new seed is appended
+    calls = []
+    recs = bench.run(["pendulum"], ["hapticrrt"], [0, 1, 2], json_path=str(out), resume=True, budget=1000,
+                     progress=lambda i, n: calls.append((i, n)))
+    assert calls == [(1, 1)]
+    assert len(out.read_text().splitlines()) == 3 and len(recs) == 3
+    rows = bench.summarize(recs)
+    assert len(rows) == 1 and rows[0]["success"] == "3/3" and "Table I" in rows[0]["paper"]
+    text = bench.format_table(rows)
+    assert "hapticrrt" in text and "3/3" in text
+
+
+def test_torn_last_line_is_skipped(tmp_path):
+    f = tmp_path / "x.jsonl"
+    f.write_text(json.dumps({"task": "t", "method": "m", "seed": 0}) + "\n{\"task\": \"t\", \"meth")
+    assert len(bench.read_jsonl(str(f))) == 1
+
+
+def test_bad_requests_are_errors():
+    with pytest.raises(ValueError, match="unknown methods"):
+        bench.run(["pendulum"], ["nope"], 1)
+    with pytest.raises(ValueError, match="mass parameter"):
+        bench.run([_massless()], ["hapticrrt"], 1, masses=[0.1])
+
+
+def _massless(tmp=[]):  # noqa: B006 - a task file without a parameter m, written once
+    import tempfile
+    import textwrap
+
+    if not tmp:
+        f = tempfile.NamedTemporaryFile("w", suffix=".py", delete=False)
+        f.write(textwrap.dedent("""
+            import jax.numpy as jnp
+            from hapticrrt_jax import Task
+            task = Task(lambda z, u: 0.5 * (z[0] - u[0]) ** 2, z0=[0.0], u0=[0.0], u_low=[-1.0], u_high=[1.0])
+        """))
+        f.close()
+        tmp.append(f.name)
+    return tmp[0]
+
+
+def test_cli_bench_prints_the_table_and_plots(tmp_path, capsys):
+    out, png = tmp_path / "b.jsonl", tmp_path / "b.png"
+    rc = main(["bench", "--tasks", "pendulum", "--methods", "hapticrrt", "--seeds", "1", "--budget", "1000",
+               "--json", str(out), "--plot", str(png), "--no-progress"])
+    assert rc == 0
+    text = capsys.readouterr().out
+    assert "success" in text and "1/1" in text
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert json.loads(out.read_text().splitlines()[0])["method"] == "hapticrrt"
