@@ -93,7 +93,17 @@ def run_atlas(task, seed: int, *, atlas_time: float = 10.0, **_) -> dict:
     return out
 
 
-METHODS: dict[str, Callable] = {"hapticrrt": run_hapticrrt, "atlas-rrt": run_atlas}
+def run_dmp_bbo(task, seed: int, **_) -> dict:
+    from .baselines import dmp_bbo
+
+    r = dmp_bbo.optimize(task, key=int(seed))
+    out = {"planned_goal": bool(r.goal_reached), "run_s": float(r.run_s), "compile_s": float(r.compile_s),
+           "nodes": None, "rollouts": int(r.rollouts), "updates": int(r.updates)}
+    out.update(_executed(task, r.control_path))
+    return out
+
+
+METHODS: dict[str, Callable] = {"hapticrrt": run_hapticrrt, "atlas-rrt": run_atlas, "dmp-bbo": run_dmp_bbo}
 
 
 # ----------------------------------------------------------------------------
@@ -213,6 +223,7 @@ def summarize(records) -> list[dict]:
             "final_error": _med([r.get("final_error") for r in rs]),
             "haptic_distance": _med([r.get("haptic_distance") for r in ok]),
             "nodes": _med([r.get("nodes") for r in ok]),
+            "rollouts": _med([r.get("rollouts") for r in ok]),
             "paper": PAPER.get((_paper_key(task), method), ""),
         })
     return rows
@@ -220,7 +231,7 @@ def summarize(records) -> list[dict]:
 
 def format_table(rows) -> str:
     cols = ["task", "variant", "mass", "method", "success", "planned", "run_s", "run_s_all", "compile_s",
-            "final_error", "haptic_distance", "nodes", "paper"]
+            "final_error", "haptic_distance", "nodes", "rollouts", "paper"]
     head = {"run_s": "run s (successful)", "run_s_all": "run s (all)", "planned": "planner claimed"}
     cells = [[head.get(c, c) for c in cols]] + [["-" if r[c] is None else str(r[c]) for c in cols] for r in rows]
     widths = [max(len(row[i]) for row in cells) for i in range(len(cols))]

@@ -112,6 +112,36 @@ def _cmd_bench(args) -> int:
     return 0
 
 
+def _cmd_optimize(args) -> int:
+    from . import load_task
+    from .baselines import dmp_bbo
+
+    task = load_task(args.task, args.variant)
+    r = dmp_bbo.optimize(task, key=args.seed, samples=args.samples, max_updates=args.updates)
+    summary = r.summary()
+    summary["seed"] = args.seed
+    if args.plot:
+        from .plot import plt
+
+        fig, ax = plt.subplots(figsize=(5, 3.5))
+        ax.plot(r.learning_curve, marker=".")
+        ax.set_xlabel("update")
+        ax.set_ylabel("cost of the mean (haptic distance + penalties, N)")
+        ax.set_yscale("log")
+        ax.set_title(f"DMP-BBO on {task.name}")
+        fig.tight_layout()
+        fig.savefig(args.plot, dpi=110)
+        summary["plot"] = args.plot
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        print(f"task {task.name}: goal {'reached' if r.goal_reached else 'NOT reached'}, haptic distance "
+              f"{r.haptic_distance:.4g}, {r.updates} updates ({r.rollouts} rollouts), "
+              f"{'converged' if r.converged else 'stopped at the update limit'}")
+        print(f"compile {r.compile_s:.2f} s, run {r.run_s:.2f} s")
+    return 0
+
+
 def _cmd_tasks(args) -> int:
     from ._registry import builtin_tasks, task_variants
 
@@ -155,9 +185,19 @@ def build_parser() -> argparse.ArgumentParser:
     pp.add_argument("--debug", action="store_true", help="show tracebacks on errors")
     pp.set_defaults(func=_cmd_plan)
 
+    po = sub.add_parser("optimize", help="DMP-BBO baseline on a task")
+    po.add_argument("task", help="built-in task name or path of a task file")
+    po.add_argument("--variant", default=None)
+    po.add_argument("--seed", type=int, default=0)
+    po.add_argument("--samples", type=_positive_int, default=16, help="rollouts per update (default 16)")
+    po.add_argument("--updates", type=_positive_int, default=100, help="maximum updates (default 100)")
+    po.add_argument("--plot", default=None, help="save the learning curve (PNG)")
+    po.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    po.set_defaults(func=_cmd_optimize)
+
     pb = sub.add_parser("bench", help="batch benchmark of planners over tasks, seeds and masses")
     pb.add_argument("--tasks", required=True, help="comma-separated task[:variant] names")
-    pb.add_argument("--methods", default="hapticrrt", help="comma-separated: hapticrrt, atlas-rrt")
+    pb.add_argument("--methods", default="hapticrrt", help="comma-separated: hapticrrt, atlas-rrt, dmp-bbo")
     pb.add_argument("--seeds", type=_positive_int, default=10, help="number of seeds (default 10)")
     pb.add_argument("--seed0", type=int, default=0, help="first seed (default 0)")
     pb.add_argument("--masses", default=None, help="comma-separated values of the task parameter m (kg)")

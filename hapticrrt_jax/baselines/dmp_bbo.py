@@ -1,0 +1,210 @@
+"""DMP-BBO: DMP control trajectories tuned by black-box optimisation of the haptic distance.
+
+The paper's baseline (its authors' earlier method; Tables IV and VI). One
+DMP per control dimension (:mod:`.dmp`) maps a parameter vector ``theta``
+(RBF weights, and optionally the goal ``g``) to a control polyline from the
+task's start control; the core's quasi-static rollout (the same model and
+ODE as the planner, :func:`hapticrrt_jax.rollout`) executes it; the cost is::
+
+    c = phi + w_goal * d_goal + w_lost * lost + w_box * v_box
+
+``phi`` the pure haptic distance ``integral |G u'|`` (up to where the branch
+was lost), ``d_goal`` :meth:`hapticrrt_jax.Goal.distance` of the final state
+(dimensionless: each coordinate in units of the goal's half-width), ``lost``
+1 if the tracked equilibrium was lost (a haptic obstacle: the real system
+would jump), ``v_box`` the mean distance of the path's vertices outside the
+control box in box widths (the path is clipped to the box before it is
+executed). The weights are in units of the haptic distance, relative to the
+task's extension length ``epsilon`` (its haptic distance per planner
+extension): ``w_goal = 50 epsilon``, ``w_lost = 100 epsilon``, ``w_box = 100
+epsilon`` by default, so missing the goal by one half-width costs as much as
+50 planner extensions. Reported haptic distances are always the pure ``phi``.
+
+Each update samples ``K`` parameter vectors (:mod:`.bbo`), evaluates them
+and the current mean in one ``vmap`` of ``K + 1`` rollouts, and updates the
+mean and covariance. The whole optimisation is one compiled
+``lax.while_loop``. Stopping rule: after at least ``window`` updates, stop
+when the mean's rollout reaches the goal and its cost changed by less than
+``tol`` (relative) over the last ``window`` updates; else after
+``max_updates``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from .. import _planner
+from .._extend import ExtendConfig
+from .._rollout import _rollout_fn
+from .._task import Task
+from . import bbo as _bbo
+from . import dmp as _dmp
+
+
+@dataclasses.dataclass
+class DMPBBOResult:
+    """What :func:`optimize` returns (the fields a :class:`~hapticrrt_jax.PlanResult` user reads first).
+
+    ``control_path (M, K)``: the final mean's DMP trajectory (clipped to the
+    box); ``object_path (M, N)``: its rollout (NaN after a loss);
+    ``forces (M, K)``: ``-Wu`` along it; ``haptic_distance``: its pure
+    haptic distance; ``goal_reached``: not lost and the final state in the
+    goal; ``cost``: its full cost; ``learning_curve (updates,)``: the mean's
+    cost before each update; ``best_cost``; ``updates``; ``rollouts``
+    (``updates * (K + 1) + 1``); ``converged``; ``theta`` the final mean;
+    ``compile_s``, ``run_s`` (compilation excluded); ``config``.
+    """
+
+    control_path: np.ndarray
+    object_path: np.ndarray
+    forces: np.ndarray
+    haptic_distance: float
+    goal_reached: bool
+    cost: float
+    learning_curve: np.ndarray
+    updates: int
+    rollouts: int
+    converged: bool
+    theta: np.ndarray
+    compile_s: float
+    run_s: float
+    config: dict
+
+    def summary(self) -> dict:
+        return {"task": self.config.get("task"), "goal_reached": bool(self.goal_reached),
+                "haptic_distance": float(self.haptic_distance), "cost": float(self.cost),
+                "updates": int(self.updates), "rollouts": int(self.rollouts),
+                "converged": bool(self.converged), "compile_s": float(self.compile_s),
+                "run_s": float(self.run_s)}
+
+
+_COMPILED: dict = {}
+
+
+def optimize(task: Task, *, key, samples: int = 16, max_updates: int = 100, n_basis: int = 10,
+             n_points: int = 33, sigma: float = 0.1, learn_goal: bool = True, weighting: str = "pi-bb",
+             h: float = 10.0, covariance: str = "decay", decay: float = 0.95,
+             optimizer: optax.GradientTransformation | None = None, tol: float = 1e-3, window: int = 5,
+             w_goal: float | None = None, w_lost: float | None = None, w_box: float | None = None,
+             epsilon: float | None = None) -> DMPBBOResult:
+    """Tune a DMP for ``task`` by black-box optimisation; see the module docstring.
+
+    ``samples`` (K) per update; ``sigma``: initial exploration standard
+    deviation of every parameter (weights in box widths, the goal in box
+    widths); ``learn_goal``: the DMP goal is a free parameter (initialised at
+    the goal's ``u_target`` where the task's goal bounds ``u``, else at the
+    start control); ``weighting`` / ``h`` / ``covariance`` / ``decay`` /
+    ``optimizer``: :func:`hapticrrt_jax.baselines.bbo.bbo`; ``tol`` /
+    ``window``: the stopping rule; ``w_*``: cost weights (default relative to
+    ``epsilon``, the task's planner setting).
+    """
+    if not isinstance(task, Task):
+        raise TypeError("optimize() needs a hapticrrt_jax.Task")
+    if task.goal is None:
+        raise ValueError(f"task {task.name!r} has no goal: DMP-BBO needs one for its cost")
+    if samples < 2 or max_updates < 1 or window < 1:
+        raise ValueError("samples must be >= 2, max_updates >= 1, window >= 1")
+    if not (sigma > 0 and math.isfinite(sigma)):
+        raise ValueError(f"sigma must be positive, got {sigma}")
+    key = _planner._as_key(key)
+    s = _planner.resolve_settings(task, 2, epsilon=epsilon)
+    eps = float(s.epsilon)
+    w_goal = 50.0 * eps if w_goal is None else float(w_goal)
+    w_lost = 100.0 * eps if w_lost is None else float(w_lost)
+    w_box = 100.0 * eps if w_box is None else float(w_box)
+
+    K_u = task.K
+    cfg = _dmp.DMPConfig(n_dims=K_u, n_basis=n_basis, n_points=n_points)
+    lo, hi = np.asarray(task.u_low), np.asarray(task.u_high)
+    scale = jnp.asarray(hi - lo)
+    u0 = jnp.asarray(task.u0)
+    tgt = task.goal.u_target
+    g0 = jnp.asarray(np.where(np.isfinite(tgt), tgt, np.asarray(task.u0)))
+    n_w = K_u * n_basis
+    D = n_w + (K_u if learn_goal else 0)
+    ecfg = ExtendConfig(max_steps=4 * s.max_steps, polish_iters=s.polish_iters, solver=s.solver)
+    iters = task.newton_iters
+    goal = task.goal
+    opt = _bbo.bbo(weighting=weighting, h=h, covariance=covariance, decay=decay, optimizer=optimizer)
+    f64 = lambda x: jnp.asarray(x, jnp.float64)  # noqa: E731
+    consts = dict(eta=f64(s.eta), log_lambda=f64(math.log(s.lam)), rtol=f64(s.rtol), atol=f64(s.atol),
+                  w_goal=f64(w_goal), w_lost=f64(w_lost), w_box=f64(w_box), tol=f64(tol))
+
+    def path_of(theta):
+        W = theta[:n_w].reshape(K_u, n_basis)
+        g = g0 + (scale * theta[n_w:] if learn_goal else 0.0)
+        u = _dmp.integrate(cfg, W, g, u0, scale)
+        viol = jnp.mean(jnp.sum((jnp.maximum(lo - u, 0.0) + jnp.maximum(u - hi, 0.0)) / scale, axis=1))
+        return jnp.clip(u, lo, hi), viol
+
+    def evaluate(theta, z0, params, c):
+        u, viol = path_of(theta)
+        z_all, forces, Ws, phi, status, lost, z_end, u_end = _rollout_fn(
+            task.W3, ecfg, z0, u, params, c["eta"], c["log_lambda"], c["rtol"], c["atol"], iters)
+        hd = jnp.sum(phi)
+        d_goal = goal.distance(z_end, u_end)
+        cost = hd + c["w_goal"] * d_goal + c["w_lost"] * lost + c["w_box"] * viol
+        reached = ~lost & goal.contains(z_end, u_end)
+        return cost, hd, reached, u, z_all, forces
+
+    def run(key, z0, params, c):
+        state = opt.init(jnp.zeros(D), sigma ** 2)
+        curve = jnp.full((max_updates,), jnp.nan)
+
+        def cond(carry):
+            st, k, i, curve, done = carry
+            return (i < max_updates) & ~done
+
+        def body(carry):
+            st, k, i, curve, done = carry
+            k, sub = jax.random.split(k)
+            thetas = opt.sample(st, sub, samples)
+            allt = jnp.concatenate([st.mean[None], thetas], axis=0)
+            costs, _, reached, _, _, _ = jax.vmap(lambda th: evaluate(th, z0, params, c))(allt)
+            curve = curve.at[i].set(costs[0])
+            past = curve[jnp.maximum(i - window, 0)]
+            flat = jnp.abs(costs[0] - past) <= c["tol"] * jnp.abs(past)
+            done = (i >= window) & reached[0] & flat
+            st_new = opt.update(st, thetas, costs[1:])
+            st = jax.tree_util.tree_map(lambda a, b: jnp.where(done, a, b), st, st_new)
+            return st, k, i + 1, curve, done
+
+        st, _, n, curve, done = jax.lax.while_loop(
+            cond, body, (state, key, jnp.asarray(0, jnp.int32), curve, jnp.asarray(False)))
+        cost, hd, reached, u, z_all, forces = evaluate(st.mean, z0, params, c)
+        return st.mean, n, curve, done, cost, hd, reached, u, z_all, forces
+
+    args = (key, task.z0, task.params, consts)
+    static = (task.W3, cfg, ecfg, iters, samples, max_updates, D, learn_goal, weighting, covariance, h,
+              decay, float(sigma), window, id(optimizer) if optimizer is not None else None,
+              tuple(lo), tuple(hi), tuple(np.asarray(g0)), tuple(np.asarray(u0)), id(goal))
+    k = (static, _planner._abstract(args))
+    compiled = _COMPILED.get(k)
+    compile_s = 0.0
+    if compiled is None:
+        t0 = time.perf_counter()
+        compiled = jax.jit(run).lower(*args).compile()
+        compile_s = time.perf_counter() - t0
+        _COMPILED[k] = compiled
+    t0 = time.perf_counter()
+    out = jax.block_until_ready(compiled(*args))
+    run_s = time.perf_counter() - t0
+    theta, n, curve, done, cost, hd, reached, u, z_all, forces = jax.device_get(out)
+    n = int(n)
+    return DMPBBOResult(
+        control_path=np.asarray(u), object_path=np.asarray(z_all), forces=np.asarray(forces),
+        haptic_distance=float(hd), goal_reached=bool(reached), cost=float(cost),
+        learning_curve=np.asarray(curve)[:n], updates=n, rollouts=n * (samples + 1) + 1,
+        converged=bool(done), theta=np.asarray(theta), compile_s=compile_s, run_s=run_s,
+        config={"task": task.name, "samples": samples, "max_updates": max_updates, "n_basis": n_basis,
+                "n_points": n_points, "sigma": sigma, "learn_goal": learn_goal, "weighting": weighting,
+                "h": h, "covariance": covariance, "decay": decay, "tol": tol, "window": window,
+                "w_goal": w_goal, "w_lost": w_lost, "w_box": w_box, "epsilon": eps,
+                "optimizer": "sgd(1.0)" if optimizer is None else repr(optimizer)})

@@ -1,0 +1,150 @@
+"""DMP-BBO: the DMP (closed form, shapes, vmap), the optax-shaped BBO updater, the optimiser on a task."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+import pytest
+
+import hapticrrt_jax as h
+from hapticrrt_jax.baselines import bbo, dmp, dmp_bbo
+
+
+def _zero(cfg, g, y0):
+    return dmp.integrate(cfg, jnp.zeros((cfg.n_dims, cfg.n_basis)), g, y0, jnp.ones(cfg.n_dims))
+
+
+def test_zero_weight_dmp_is_the_critically_damped_solution_first_order_in_the_step():
+    g, y0 = jnp.array([1.0, -2.0]), jnp.array([0.0, 0.5])
+    errs = []
+    for sub in (10, 20, 40):
+        cfg = dmp.DMPConfig(n_dims=2, n_points=51, substeps=sub)
+        y = _zero(cfg, g, y0)
+        assert y.shape == (51, 2) and y.dtype == jnp.float64
+        ref = dmp.critically_damped(cfg, g, y0, jnp.linspace(0.0, 1.0, 51))
+        errs.append(float(jnp.max(jnp.abs(y - ref))))
+    assert errs[-1] < 0.01 * float(jnp.max(jnp.abs(g - y0)))
+    # semi-implicit Euler: halving the step halves the error
+    assert 1.7 < errs[0] / errs[1] < 2.3 and 1.7 < errs[1] / errs[2] < 2.3
+    np.testing.assert_allclose(y[0], y0)
+
+
+def test_forcing_fades_so_any_weights_end_at_the_goal():
+    cfg = dmp.DMPConfig(n_dims=1, n_points=65, substeps=16)
+    w = jnp.full((1, 10), 0.5)
+    y = dmp.integrate(cfg, w, jnp.array([0.3]), jnp.array([0.0]), jnp.array([1.0]))
+    y0 = _zero(cfg, jnp.array([0.3]), jnp.array([0.0]))
+    assert float(jnp.max(jnp.abs(y - y0))) > 0.1  # the weights shape the path ...
+    assert abs(float(y[-1, 0]) - 0.3) < 0.02  # ... but it still converges to g
+
+
+def test_rbf_widths_intersect_at_the_given_height():
+    cfg = dmp.DMPConfig(n_dims=1, n_basis=6, intersection=0.5)
+    c, hw = cfg.centres_widths()
+    mid = 0.5 * (c[0] + c[1])
+    assert float(jnp.exp(-hw[0] * (mid - c[0]) ** 2)) == pytest.approx(0.5, rel=1e-12)
+    assert np.all(np.diff(np.asarray(c)) < 0)  # evenly spaced in time, decreasing in phase
+
+
+def test_integrate_vmaps_over_weights():
+    cfg = dmp.DMPConfig(n_dims=2, n_points=17)
+    ws = jax.random.normal(jax.random.key(0), (5, 2, 10))
+    f = lambda w: dmp.integrate(cfg, w, jnp.ones(2), jnp.zeros(2), jnp.ones(2))  # noqa: E731
+    batched = jax.jit(jax.vmap(f))(ws)
+    for i in range(5):
+        np.testing.assert_allclose(batched[i], f(ws[i]), rtol=1e-12, atol=1e-14)
+
+
+def test_dmp_config_rejects_bad_values():
+    with pytest.raises(ValueError):
+        dmp.DMPConfig(n_dims=0)
+    with pytest.raises(ValueError):
+        dmp.DMPConfig(n_dims=1, s_end=1.5)
+
+
+@pytest.mark.parametrize("weighting", bbo.WEIGHTINGS)
+def test_cost_weights_prefer_low_costs(weighting):
+    costs = jnp.array([3.0, 1.0, 2.0, jnp.nan, 5.0, 4.0, 0.5, 6.0])
+    w = bbo.cost_weights(costs, weighting)
+    assert float(jnp.sum(w)) == pytest.approx(1.0)
+    assert float(w[3]) == 0.0  # non-finite cost
+    assert float(w[6]) == float(jnp.max(w)) > 0  # the best (CEM: tied with the other elite)
+    order = np.argsort(np.asarray(costs)[[0, 1, 2, 4, 5, 6, 7]])
+    wf = np.asarray(w)[[0, 1, 2, 4, 5, 6, 7]]
+    assert np.all(np.diff(wf[order]) <= 1e-15)  # non-increasing with cost
+
+
+def test_pi_bb_weights_formula():
+    c = jnp.array([1.0, 2.0, 3.0])
+    w = bbo.cost_weights(c, "pi-bb", h=10.0)
+    raw = np.exp(-10.0 * (np.array([1.0, 2.0, 3.0]) - 1.0) / 2.0)
+    np.testing.assert_allclose(w, raw / raw.sum(), rtol=1e-12)
+
+
+def test_sgd_one_is_the_classic_reward_weighted_average_and_update_is_pure():
+    opt = bbo.bbo(weighting="pi-bb", covariance="decay", decay=0.5)
+    st = opt.init(jnp.zeros(3), 0.04)
+    samples = opt.sample(st, jax.random.key(1), 8)
+    assert samples.shape == (8, 3)
+    costs = jnp.sum(samples ** 2, axis=1)
+    new = opt.update(st, samples, costs)
+    w = bbo.cost_weights(costs, "pi-bb")
+    np.testing.assert_allclose(new.mean, jnp.sum(w[:, None] * samples, axis=0), rtol=1e-12)
+    np.testing.assert_allclose(new.var, 0.02)
+    assert int(new.count) == 1 and float(jnp.max(jnp.abs(st.mean))) == 0.0
+    adam = bbo.bbo(optimizer=optax.adam(0.05))
+    st2 = adam.update(adam.init(jnp.zeros(3), 0.04), samples, costs)
+    assert not np.allclose(st2.mean, new.mean)
+    adapt = bbo.bbo(covariance="adapt")
+    st3 = adapt.update(adapt.init(jnp.zeros(3), 0.04), samples, costs)
+    np.testing.assert_allclose(st3.var, jnp.sum(w[:, None] * samples ** 2, axis=0), rtol=1e-12)
+
+
+def test_bbo_minimises_a_quadratic():
+    opt = bbo.bbo(covariance="decay", decay=0.97)
+    target = jnp.array([0.7, -0.3, 0.2])
+
+    @jax.jit
+    def run(key):
+        def step(st, k):
+            x = opt.sample(st, k, 16)
+            return opt.update(st, x, jnp.sum((x - target) ** 2, axis=1)), None
+        st, _ = jax.lax.scan(step, opt.init(jnp.zeros(3), 0.25), jax.random.split(key, 150))
+        return st.mean
+
+    assert float(jnp.max(jnp.abs(run(jax.random.key(0)) - target))) < 0.05
+
+
+def test_bad_updater_options():
+    with pytest.raises(ValueError, match="weighting"):
+        bbo.bbo(weighting="x")
+    with pytest.raises(ValueError, match="covariance"):
+        bbo.bbo(covariance="x")
+
+
+@pytest.fixture(scope="module")
+def pendulum_runs():
+    t = h.load_task("pendulum")
+    return t, dmp_bbo.optimize(t, key=0, max_updates=60), dmp_bbo.optimize(t, key=0, max_updates=60)
+
+
+def test_optimize_reaches_the_goal_and_reports_the_pure_haptic_distance(pendulum_runs):
+    t, r, again = pendulum_runs
+    assert r.goal_reached
+    assert r.control_path.shape == (33, t.K) and r.object_path.shape == (33, t.N)
+    assert r.learning_curve.shape == (r.updates,) and r.rollouts == r.updates * 17 + 1
+    assert r.learning_curve[-1] < 0.1 * r.learning_curve[0]
+    ex = h.execute(t, r.control_path)
+    assert ex.goal_reached
+    assert ex.haptic_distance == pytest.approx(r.haptic_distance, rel=1e-6)
+    assert r.cost == pytest.approx(r.haptic_distance, rel=1e-9)  # at the goal, no penalty remains
+    assert again.compile_s == 0.0 and r.compile_s > 0
+    np.testing.assert_array_equal(again.theta, r.theta)  # same key, same answer
+
+
+def test_optimize_rejects_bad_input():
+    t = h.load_task("pendulum")
+    with pytest.raises(ValueError, match="no goal"):
+        dmp_bbo.optimize(t.replace(goal=None), key=0)
+    with pytest.raises(ValueError, match="samples"):
+        dmp_bbo.optimize(t, key=0, samples=1)
