@@ -148,3 +148,14 @@ def test_optimize_rejects_bad_input():
         dmp_bbo.optimize(t.replace(goal=None), key=0)
     with pytest.raises(ValueError, match="samples"):
         dmp_bbo.optimize(t, key=0, samples=1)
+
+
+def test_cli_optimize_json(pendulum_runs, capsys):
+    import json
+
+    from hapticrrt_jax.cli import main
+
+    assert main(["optimize", "pendulum", "--updates", "60", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["goal_reached"] is True and out["compile_s"] == 0.0  # the fixture's program, reused
+    assert out["haptic_distance"] == pytest.approx(pendulum_runs[1].haptic_distance)

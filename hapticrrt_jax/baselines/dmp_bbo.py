@@ -10,7 +10,11 @@ ODE as the planner, :func:`hapticrrt_jax.rollout`) executes it; the cost is::
 
 ``phi`` the pure haptic distance ``integral |G u'|`` (up to where the branch
 was lost), ``d_goal`` :meth:`hapticrrt_jax.Goal.distance` of the final state
-(dimensionless: each coordinate in units of the goal's half-width), ``lost``
+(each coordinate in units of the goal's half-width), divided by
+``min(1, d_goal(start))``: a goal bounded on one side only, like the clip's
+``z_rx <= -depth``, has no half-width and its distance is in metres or
+radians, which would make the term negligible; so the start counts at least
+1. ``lost``
 1 if the tracked equilibrium was lost (a haptic obstacle: the real system
 would jump), ``v_box`` the mean distance of the path's vertices outside the
 control box in box widths (the path is clipped to the box before it is
@@ -89,7 +93,7 @@ _COMPILED: dict = {}
 
 
 def optimize(task: Task, *, key, samples: int = 16, max_updates: int = 100, n_basis: int = 10,
-             n_points: int = 33, sigma: float = 0.1, learn_goal: bool = True, weighting: str = "pi-bb",
+             n_points: int = 33, sigma: float = 0.2, learn_goal: bool = True, weighting: str = "cma-es",
              h: float = 10.0, covariance: str = "decay", decay: float = 0.95,
              optimizer: optax.GradientTransformation | None = None, tol: float = 1e-3, window: int = 5,
              w_goal: float | None = None, w_lost: float | None = None, w_box: float | None = None,
@@ -132,6 +136,9 @@ def optimize(task: Task, *, key, samples: int = 16, max_updates: int = 100, n_ba
     ecfg = ExtendConfig(max_steps=4 * s.max_steps, polish_iters=s.polish_iters, solver=s.solver)
     iters = task.newton_iters
     goal = task.goal
+    d_start = float(goal.distance(task.z0, task.u0))
+    if not d_start > 0:
+        raise ValueError(f"task {task.name!r} starts inside its goal: nothing to optimise")
     opt = _bbo.bbo(weighting=weighting, h=h, covariance=covariance, decay=decay, optimizer=optimizer)
     f64 = lambda x: jnp.asarray(x, jnp.float64)  # noqa: E731
     consts = dict(eta=f64(s.eta), log_lambda=f64(math.log(s.lam)), rtol=f64(s.rtol), atol=f64(s.atol),
@@ -149,7 +156,7 @@ def optimize(task: Task, *, key, samples: int = 16, max_updates: int = 100, n_ba
         z_all, forces, Ws, phi, status, lost, z_end, u_end = _rollout_fn(
             task.W3, ecfg, z0, u, params, c["eta"], c["log_lambda"], c["rtol"], c["atol"], iters)
         hd = jnp.sum(phi)
-        d_goal = goal.distance(z_end, u_end)
+        d_goal = goal.distance(z_end, u_end) / min(1.0, d_start)
         cost = hd + c["w_goal"] * d_goal + c["w_lost"] * lost + c["w_box"] * viol
         reached = ~lost & goal.contains(z_end, u_end)
         return cost, hd, reached, u, z_all, forces
@@ -184,7 +191,7 @@ def optimize(task: Task, *, key, samples: int = 16, max_updates: int = 100, n_ba
     args = (key, task.z0, task.params, consts)
     static = (task.W3, cfg, ecfg, iters, samples, max_updates, D, learn_goal, weighting, covariance, h,
               decay, float(sigma), window, id(optimizer) if optimizer is not None else None,
-              tuple(lo), tuple(hi), tuple(np.asarray(g0)), tuple(np.asarray(u0)), id(goal))
+              tuple(lo), tuple(hi), tuple(np.asarray(g0)), tuple(np.asarray(u0)), id(goal), d_start)
     k = (static, _planner._abstract(args))
     compiled = _COMPILED.get(k)
     compile_s = 0.0
