@@ -146,6 +146,9 @@ def run(tasks, methods, seeds, *, masses=None, json_path=None, resume: bool = Fa
     unknown = [m for m in methods if m not in METHODS]
     if unknown:
         raise ValueError(f"unknown methods {unknown}; known: {sorted(METHODS)}")
+    if json_path is not None and not resume and os.path.exists(json_path):
+        raise FileExistsError(f"{json_path} exists: pass resume=True (--resume) to continue it, "
+                              "or choose another file")
     seeds = list(range(seeds)) if isinstance(seeds, int) else list(seeds)
     loaded = [load_spec(t) for t in tasks]
     if masses:
@@ -154,9 +157,6 @@ def run(tasks, methods, seeds, *, masses=None, json_path=None, resume: bool = Fa
                 raise ValueError(f"--masses needs a task with a mass parameter 'm'; {name!r} has none")
     old = read_jsonl(json_path) if resume else []
     done = {_key(r) for r in old}
-    if json_path is not None and not resume and os.path.exists(json_path):
-        raise FileExistsError(f"{json_path} exists: pass resume=True (--resume) to continue it, "
-                              "or choose another file")
     jobs = []
     for task, name, variant in loaded:
         for mass in (masses or [None]):

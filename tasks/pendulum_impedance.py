@@ -38,46 +38,33 @@ Goal: ``theta = pi/4`` within ``+- 0.05 rad`` (as :mod:`pendulum_push`).
 Variants: ``light`` (0.1 kg, the default) and ``heavy`` (0.5 kg).
 """
 
-import jax
 import jax.numpy as jnp
 
 from hapticrrt_jax import Goal, Task
-from hapticrrt_jax.contact import closest_gamma, proxy_energy, to_world
-from hapticrrt_jax.tasks.pendulum_push import PARAMS as _PUSH_PARAMS
-from hapticrrt_jax.tasks.pendulum_push import THETA_GOAL, THETA_TOL, rod_pose
+from hapticrrt_jax.tasks import pendulum_push as _push
 
-PARAMS = dict(_PUSH_PARAMS, Kc=200.0)
+PARAMS = dict(_push.PARAMS, Kc=200.0)
 
 
 def potential(z, u, p):
-    theta, gamma, f = z[0], z[1], z[2:4]
-    grav = 0.5 * p["m"] * p["g"] * p["L"] * jnp.sin(theta)
-    ctrl = 0.5 * p["Kc"] * jnp.sum((f - u) ** 2)
-    contact = proxy_energy(f, gamma, rod_pose(theta, p), 0.5 * p["L"] + p["r"], 0.5 * p["w"] + p["r"],
-                           p["shape"], p["k_min"], p["k_max"], p["d0"])
-    return grav + ctrl + contact
+    # the finger's actual centre f = z[2:4] plays the part of pendulum_push's
+    # commanded centre; the impedance spring pulls it towards the set-point u
+    f = z[2:4]
+    return _push.potential(z[:2], f, p) + 0.5 * p["Kc"] * jnp.sum((f - u) ** 2)
 
 
-@jax.jit
-def _start(p):
-    theta0 = -jnp.pi / 2
-    pose = rod_pose(theta0, p)
-    a1, a2 = 0.5 * p["L"] + p["r"], 0.5 * p["w"] + p["r"]
-    u0 = to_world(jnp.array([2.0 * p["L"] / 3 - 0.5 * p["L"], -a2]), pose)
-    gamma0 = closest_gamma(u0, pose, a1, a2, p["shape"])
-    return jnp.concatenate([jnp.stack([jnp.asarray(theta0), gamma0]), u0]), u0
-
-
-_z0, _u0 = _start({k: jnp.asarray(v, dtype=jnp.float64) for k, v in PARAMS.items()})
+# the finger starts at its set-point, touching the rod without force
+_zr, _u0 = _push.start_state({k: jnp.asarray(v, dtype=jnp.float64) for k, v in _push.PARAMS.items()})
+_z0 = jnp.concatenate([_zr, _u0])
 
 task = Task(
     potential,
     z0=_z0,
     u0=_u0,
-    u_low=jnp.array([-0.45, -0.45]),
-    u_high=jnp.array([0.45, 0.45]),
-    goal=Goal.around(z=[THETA_GOAL, float("nan"), float("nan"), float("nan")],
-                     z_tol=[THETA_TOL, 0.0, 0.0, 0.0], K=2),
+    u_low=_push.task.u_low,
+    u_high=_push.task.u_high,
+    goal=Goal.around(z=[_push.THETA_GOAL, float("nan"), float("nan"), float("nan")],
+                     z_tol=[_push.THETA_TOL, 0.0, 0.0, 0.0], K=2),
     params=PARAMS,
     name="pendulum_impedance",
     z_names=["rod angle theta (rad)", "proxy gamma (rad)", "finger x f_x (m)", "finger y f_y (m)"],

@@ -79,8 +79,11 @@ def potential(z, u, p):
 
 
 @jax.jit
-def _start(p):
-    """Start state and control, one compiled program (not dozens of eager ops at import)."""
+def start_state(p):
+    """Start ``(z0 = [theta, gamma], u0)``: hanging, the finger touching the left face.
+
+    One compiled program (not dozens of eager ops at import).
+    """
     theta0 = -jnp.pi / 2
     pose = rod_pose(theta0, p)
     a1, a2 = 0.5 * p["L"] + p["r"], 0.5 * p["w"] + p["r"]
@@ -90,7 +93,7 @@ def _start(p):
     return jnp.stack([jnp.asarray(theta0), gamma0]), u0
 
 
-_z0, _u0 = _start({k: jnp.asarray(v, dtype=jnp.float64) for k, v in PARAMS.items()})
+_z0, _u0 = start_state({k: jnp.asarray(v, dtype=jnp.float64) for k, v in PARAMS.items()})
 
 task = Task(
     potential,

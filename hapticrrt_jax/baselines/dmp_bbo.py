@@ -89,7 +89,6 @@ class DMPBBOResult:
                 "run_s": float(self.run_s)}
 
 
-_COMPILED: dict = {}
 
 
 def optimize(task: Task, *, key, samples: int = 16, max_updates: int = 100, n_basis: int = 10,
@@ -189,17 +188,13 @@ def optimize(task: Task, *, key, samples: int = 16, max_updates: int = 100, n_ba
         return st.mean, n, curve, done, cost, hd, reached, u, z_all, forces
 
     args = (key, task.z0, task.params, consts)
+    # Everything baked into the program as a constant is part of the key; the
+    # goal by its bounds (not its id, which a later object may reuse).
+    goal_key = (tuple(goal.z_low), tuple(goal.z_high), tuple(goal.u_low), tuple(goal.u_high), goal.predicate)
     static = (task.W3, cfg, ecfg, iters, samples, max_updates, D, learn_goal, weighting, covariance, h,
-              decay, float(sigma), window, id(optimizer) if optimizer is not None else None,
-              tuple(lo), tuple(hi), tuple(np.asarray(g0)), tuple(np.asarray(u0)), id(goal), d_start)
-    k = (static, _planner._abstract(args))
-    compiled = _COMPILED.get(k)
-    compile_s = 0.0
-    if compiled is None:
-        t0 = time.perf_counter()
-        compiled = jax.jit(run).lower(*args).compile()
-        compile_s = time.perf_counter() - t0
-        _COMPILED[k] = compiled
+              decay, float(sigma), window, optimizer, tuple(lo), tuple(hi), tuple(np.asarray(g0)),
+              tuple(np.asarray(u0)), goal_key, d_start)
+    compiled, compile_s = _planner._compiled("dmp_bbo", static, run, *args)
     t0 = time.perf_counter()
     out = jax.block_until_ready(compiled(*args))
     run_s = time.perf_counter() - t0
