@@ -6,6 +6,11 @@ import jax as _jax
 # stiffness ratios of contact tasks: every computation of this package is float64.
 _jax.config.update("jax_enable_x64", True)
 
+from ._branches import Branch as Branch  # noqa: E402
+from ._branches import Branches as Branches  # noqa: E402
+from ._branches import BranchTrace as BranchTrace  # noqa: E402
+from ._branches import branches as branches  # noqa: E402
+from ._branches import continue_branch as continue_branch  # noqa: E402
 from ._derivatives import Local as Local  # noqa: E402
 from ._derivatives import control_force as control_force  # noqa: E402
 from ._derivatives import derivatives as derivatives  # noqa: E402

@@ -234,6 +234,10 @@ class Task:
         Newton iterations allowed to project ``z0`` (default 50).
     z_names, u_names : sequence of str or None
         Axis labels with units, e.g. ``["angle (rad)"]``, used by plots.
+    branch_z : sequence of int or None
+        The coordinates of ``z`` that tell branches of the manifold apart
+        (:func:`~hapticrrt_jax.branches`); default all. Leave out internal
+        states such as contact proxies.
 
     Raises
     ------
@@ -247,7 +251,7 @@ class Task:
     def __init__(self, potential: Callable, z0, u0, u_low, u_high, goal=None, params=None,
                  *, haptic_threshold: float | None = None, force_scale: float | None = None,
                  name: str = "task", options: Mapping[str, Any] | None = None,
-                 newton_iters: int = 50, z_names=None, u_names=None):
+                 newton_iters: int = 50, z_names=None, u_names=None, branch_z=None):
         if not callable(potential):
             raise TypeError("potential must be a callable W(z, u) or W(z, u, params)")
         arity = _positional_arity(potential)
@@ -364,13 +368,19 @@ class Task:
                 raise ValueError(f"{what} must have {n} entries, got {len(names)}")
         self.z_names = None if z_names is None else [str(x) for x in z_names]
         self.u_names = None if u_names is None else [str(x) for x in u_names]
+        if branch_z is not None:
+            branch_z = [int(i) for i in branch_z]
+            if not branch_z or min(branch_z) < 0 or max(branch_z) >= N or len(set(branch_z)) != len(branch_z):
+                raise ValueError(f"branch_z must be distinct indices into the {N} coordinates of z, got {branch_z}")
+        self.branch_z = branch_z
         self.W_start = float(loc.W)
         self.logdet_start = logdet  # log det Wzz at the projected start
         self.G_start = np.asarray(G_start)
         self._init_kwargs = dict(potential=potential, z0=z0, u0=u0, u_low=u_low, u_high=u_high,
                                  goal=goal, params=params, haptic_threshold=explicit_threshold,
                                  force_scale=explicit_force_scale, name=name, options=options,
-                                 newton_iters=newton_iters, z_names=z_names, u_names=u_names)
+                                 newton_iters=newton_iters, z_names=z_names, u_names=u_names,
+                                 branch_z=branch_z)
 
     # -- shapes -------------------------------------------------------------
     @property
@@ -452,7 +462,7 @@ class Task:
         """JSON-serialisable description (saved with every result)."""
         return {
             "name": self.name, "N": self.N, "K": self.K,
-            "z_names": self.z_names, "u_names": self.u_names,
+            "z_names": self.z_names, "u_names": self.u_names, "branch_z": self.branch_z,
             "z0": np.asarray(self.z0).tolist(), "u0": np.asarray(self.u0).tolist(),
             "u_low": np.asarray(self.u_low).tolist(), "u_high": np.asarray(self.u_high).tolist(),
             "haptic_threshold": self.haptic_threshold, "force_scale": self.force_scale,

@@ -195,6 +195,7 @@ def make_task(name="clip", **overrides):
                  "proxy g1, object corner on jaw (rad)", "proxy g2, nose corner on object (rad)",
                  "proxy g3, finger on lever (rad)"],
         u_names=["left finger u_ly (m)", "object u_rx (m)"],
+        branch_z=[0, 1, 2],  # the proxies are internal states, not what tells stuck from success
     )
 
 

@@ -68,6 +68,7 @@ task = Task(
     params=PARAMS,
     name="pendulum_impedance",
     z_names=["rod angle theta (rad)", "proxy gamma (rad)", "finger x f_x (m)", "finger y f_y (m)"],
+    branch_z=[0, 2, 3],
     u_names=["set-point x u_x (m)", "set-point y u_y (m)"],
 )
 

@@ -105,6 +105,7 @@ task = Task(
     params=PARAMS,
     name="pendulum_push",
     z_names=["rod angle theta (rad)", "proxy gamma (rad)"],
+    branch_z=[0],
     u_names=["finger x u_x (m)", "finger y u_y (m)"],
 )
 

@@ -3,6 +3,15 @@
 import os
 
 os.environ.setdefault("MPLBACKEND", "Agg")
+# One persistent XLA compilation cache for the session and the processes it starts (the
+# notebooks' kernels, the CLI subprocess): a notebook that plans on the clip then loads the
+# planner the clip fixture compiled instead of compiling it again (~100 s). Equinox's runtime
+# error checks are host callbacks, which make a program uncacheable; with EQX_ON_ERROR=nan
+# they are not compiled in (the planner handles non-finite values as a status anyway).
+os.environ.setdefault("EQX_ON_ERROR", "nan")
+os.environ.setdefault("JAX_COMPILATION_CACHE_DIR",
+                      os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
+                                   ".pytest_cache", "jax-compilation-cache"))
 
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
@@ -111,3 +120,45 @@ def check_tree_invariants(task, r, dead_end_tol=1e-8):
     assert np.all(stable | r.dead_end)
     # the cost is the sum of phi along the tree
     np.testing.assert_allclose(r.cost[1:], r.cost[r.parent[1:]] + r.phi[1:], rtol=1e-12)
+
+
+def cusp(z, u):
+    """The cusp catastrophe W = z^4/4 - u0 z^2/2 - u1 z (N=1, K=2).
+
+    Equilibria: z^3 - u0 z - u1 = 0, stable where 3 z^2 > u0. For u0 > 0 two
+    stable sheets (z > sqrt(u0/3) and z < -sqrt(u0/3)) coexist over the wedge
+    |u1| < 2 (u0/3)^(3/2); each ends in a fold on the wedge's edge. For u0 < 0
+    there is one sheet, through which the tree reaches both.
+    """
+    return 0.25 * z[0] ** 4 - 0.5 * u[0] * z[0] ** 2 - u[1] * z[0]
+
+
+def cusp_wedge(u0):
+    """Half-width in u1 of the bistable wedge at u0 (0 for u0 <= 0)."""
+    return 2.0 * (np.maximum(u0, 0.0) / 3.0) ** 1.5
+
+
+LAMBDA_CUSP = 0.01
+
+
+@pytest.fixture(scope="session")
+def cusp_task():
+    return h.Task(cusp, z0=jnp.array([0.0]), u0=jnp.array([-0.5, 0.0]), u_low=jnp.array([-1.0, -1.0]),
+                  u_high=jnp.array([1.5, 1.0]), haptic_threshold=LAMBDA_CUSP, name="cusp",
+                  z_names=["z (m)"], u_names=["u0 (m)", "u1 (N)"])
+
+
+@pytest.fixture(scope="session")
+def cusp_trees(cusp_task):
+    return [h.plan(cusp_task, key=jax.random.key(s), max_nodes=1500, stop_at_goal=False) for s in (0, 1)]
+
+
+@pytest.fixture(scope="session")
+def clip_task():
+    return h.load_task("clip")
+
+
+@pytest.fixture(scope="session")
+def clip_trees(clip_task):
+    """Two full clip trees (3000 nodes, seeds 0 and 1): both reach the goal and cover both branches."""
+    return [h.plan(clip_task, key=jax.random.key(s), max_nodes=3000, stop_at_goal=False) for s in (0, 1)]

@@ -67,11 +67,6 @@ def _path(*vertices, n=6):
 
 
 @pytest.fixture(scope="module")
-def clip_task():
-    return h.load_task("clip")
-
-
-@pytest.fixture(scope="module")
 def clip_branches(clip_task):
     """Two histories ending at the same control: push first (stuck) vs open, insert, release."""
     u0 = np.asarray(clip_task.u0)
@@ -104,10 +99,11 @@ def test_clip_has_a_stuck_and_a_success_branch_at_the_same_control(clip_task, cl
 
 
 @pytest.fixture(scope="module")
-def clip_plan(clip_task):
-    # seed 9 reaches the goal after ~1450 nodes (capacity 5000); the success rate over seeds is a benchmark
-    # matter (benchmarks/planner_speed.py), this test checks what a found path looks like
-    return h.plan(clip_task, key=jax.random.key(9), max_nodes=5000)
+def clip_plan(clip_trees):
+    # a full 3000-node tree (seed 0, shared with tests/test_branches.py) that reaches the goal; the
+    # success rate over seeds is a benchmark matter (benchmarks/planner_speed.py), this test checks
+    # what a found path looks like
+    return clip_trees[0]
 
 
 def test_clip_plan_on_the_manifold_and_reaches_the_goal(clip_task, clip_plan):

@@ -1,0 +1,174 @@
+"""Branch discovery and continuation on potentials whose branch structure is known."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import hapticrrt_jax as h
+from conftest import LAMBDA_CUSP, cusp_wedge
+
+
+# --- the cusp: two sheets over a wedge, one sheet elsewhere ---------------------------------
+
+def _in_wedge(r, margin=0.6):
+    u0, u1 = r.u[:, 0], r.u[:, 1]
+    return (u0 > 0.3) & (np.abs(u1) < margin * cusp_wedge(u0))
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_cusp_has_two_branches_split_by_sheet(cusp_trees, seed):
+    r = cusp_trees[seed]
+    b = h.branches(r)
+    assert len(b) == 2
+    assert b.labels.shape == (r.n,) and b.labels.dtype == np.int64
+    assert np.all(b.labels >= 0)
+    assert sum(br.size for br in b) == r.n
+    wedge = _in_wedge(r)
+    up, lo = wedge & (r.z[:, 0] > 0), wedge & (r.z[:, 0] < 0)
+    assert up.sum() >= 1 and lo.sum() >= 1
+    # inside the wedge the label is the sheet: every upper-sheet node on one branch, every lower on the other
+    (l_up,), (l_lo,) = np.unique(b.labels[up]), np.unique(b.labels[lo])
+    assert l_up != l_lo
+    # the two branches coexist, and only where the manifold has two sheets
+    assert b.jumps[0, 1] > 0 and b.jumps[0, 1] == b.jumps[1, 0]
+    co = b.coexisting(0, 1)
+    assert co.shape == (b.jumps[0, 1], 2)
+    p = b.pairs[b.pair_jump]
+    inside = [np.abs(r.u[p[:, k], 1]) < cusp_wedge(r.u[p[:, k], 0]) for k in (0, 1)]
+    assert np.all(inside[0] | inside[1])  # every jump has an end where two sheets exist
+    # extent: the upper branch reaches the top of the upper sheet, the lower the bottom of the lower
+    assert b[l_up].z_max[0] > 1.0 and b[l_lo].z_min[0] < -1.0
+    assert b[0].label == 0 and 0 in b[0].nodes  # the root's branch comes first
+    # W range as reported
+    br = b[l_up]
+    assert br.W_min == pytest.approx(r.W[br.nodes].min()) and br.W_max == pytest.approx(r.W[br.nodes].max())
+    np.testing.assert_array_equal(br.u_min, r.u[br.nodes].min(0))
+
+
+def test_cusp_labels_stable_across_seeds(cusp_trees):
+    """Two seeds: the same number of branches, the same sheet-to-branch structure and extent."""
+    found = []
+    for r in cusp_trees:
+        b = h.branches(r)
+        wedge = _in_wedge(r)
+        l_up = int(np.unique(b.labels[wedge & (r.z[:, 0] > 0)])[0])
+        found.append((len(b), b[l_up].z_max[0] > 1.0, b[1 - l_up].z_min[0] < -1.0))
+    assert found[0] == found[1] == (2, True, True)
+
+
+def test_branches_is_deterministic_and_checks_input(cusp_trees):
+    r = cusp_trees[0]
+    a, b = h.branches(r), h.branches(r)
+    np.testing.assert_array_equal(a.labels, b.labels)
+    # the same data as a plain dict gives the same labels
+    c = h.branches({"z": r.z, "u": r.u, "parent": r.parent, "W": r.W})
+    np.testing.assert_array_equal(a.labels, c.labels)
+    with pytest.raises(ValueError, match="same n"):
+        h.branches({"z": r.z[:5], "u": r.u, "parent": r.parent})
+    with pytest.raises(ValueError, match="max_slope"):
+        h.branches({"z": r.z, "u": r.u})
+    with pytest.raises(ValueError, match="z_dims"):
+        h.branches(r, z_dims=[3])
+    with pytest.raises(ValueError, match="finite"):
+        h.branches({"z": r.z * np.nan, "u": r.u, "parent": r.parent})
+    with pytest.raises(ValueError, match="jump"):
+        h.branches(r, jump=0.0)
+
+
+def test_single_sheet_is_one_branch(pendulum_tree):
+    """The spring pendulum has one stable equilibrium for every control: one branch, no jumps."""
+    b = h.branches(pendulum_tree)
+    assert len(b) == 1 and b.jumps.sum() == 0 and np.all(b.labels == 0)
+
+
+def test_branches_for_three_controls_and_two_states():
+    """N = 2, K = 3 (the book's K): the cusp in (z0; u0, u1) plus a state that follows u2."""
+    def W(z, u):
+        return (0.25 * z[0] ** 4 - 0.5 * u[0] * z[0] ** 2 - u[1] * z[0] + 0.5 * (z[1] - u[2]) ** 2
+                + 0.1 * z[0] * z[1])
+
+    task = h.Task(W, z0=jnp.zeros(2), u0=jnp.array([-0.5, 0.0, 0.0]), u_low=-jnp.ones(3),
+                  u_high=jnp.array([1.5, 1.0, 1.0]), haptic_threshold=LAMBDA_CUSP, name="cusp3")
+    r = h.plan(task, key=jax.random.key(3), max_nodes=2000, stop_at_goal=False)
+    b = h.branches(r)
+    assert len(b) == 2 and b.jumps[0, 1] > 0
+    wedge = (r.u[:, 0] > 0.5) & (np.abs(r.u[:, 1]) < 0.5 * cusp_wedge(r.u[:, 0]))
+    up, lo = wedge & (r.z[:, 0] > 0.3), wedge & (r.z[:, 0] < -0.3)
+    assert up.sum() and lo.sum()
+    assert len(np.unique(b.labels[up])) == 1 and len(np.unique(b.labels[lo])) == 1
+    assert b.labels[up][0] != b.labels[lo][0]
+    assert b[0].u_min.shape == (3,) and b[0].z_min.shape == (2,)
+
+
+# --- continuation ----------------------------------------------------------------------------
+
+def test_continue_branch_ends_at_the_analytic_fold(cusp_task):
+    """At u0 = 1 the upper sheet ends where 3 z^2 - 1 = lambda; the lower one goes on."""
+    path = np.stack([np.ones(40), np.linspace(0.0, -1.0, 40)], 1)
+    upper = h.continue_branch(cusp_task, [1.0], path)
+    zd = np.sqrt((1 + LAMBDA_CUSP) / 3)
+    assert not upper.completed and upper.end_status == "HAPTIC_OBSTACLE"
+    np.testing.assert_allclose(upper.end_z, [zd], atol=1e-6)
+    np.testing.assert_allclose(upper.end_u, [1.0, zd**3 - zd], atol=1e-6)
+    assert upper.end_arc == pytest.approx(-(zd**3 - zd), abs=1e-6)
+    assert upper.end_segment == int(np.searchsorted(-path[:, 1], upper.end_arc)) - 1
+    assert np.all(np.isnan(upper.z[upper.end_segment + 1:]))
+    lower = h.continue_branch(cusp_task, [-1.0], path)
+    assert lower.completed and lower.end_status == "COMPLETED" and lower.end_segment == -1
+    assert lower.end_arc == pytest.approx(1.0)
+    # the two branches coexist up to the fold, in clearly different states
+    k = upper.end_segment
+    assert np.all(upper.z[:k + 1, 0] > 0.5) and np.all(lower.z[:k + 1, 0] < -0.9)
+    np.testing.assert_allclose(upper.z[:k + 1, 0] ** 3 - path[:k + 1, 0] * upper.z[:k + 1, 0],
+                               path[:k + 1, 1], atol=1e-8)
+
+
+# --- the clip: stuck and success ------------------------------------------------------------
+
+def test_clip_tree_has_a_stuck_and_a_success_branch(clip_task, clip_trees):
+    th0 = float(clip_task.params["theta0"])
+    depth = float(clip_task.params["depth"])
+    sizes = []
+    for r in clip_trees:
+        assert r.config["task"]["branch_z"] == [0, 1, 2]
+        b = h.branches(r)  # the task's branch_z: the proxies do not count
+        assert len(b) == 2
+        (g,) = [br.label for br in b if br.goal]
+        s = 1 - g
+        # success: the jaw opened, the object inserted past the goal depth
+        assert b[g].z_min[0] > th0 + 0.1 and b[g].z_min[2] <= -depth
+        # stuck: pushed in with the clip closed, held at the nose; all such nodes on the other branch
+        stuck = (r.u[:, 1] < -0.005) & (r.z[:, 2] > -0.002) & (r.z[:, 0] < th0 + 0.05)
+        assert stuck.sum() >= 20 and np.all(b.labels[stuck] == s)
+        assert not b[s].goal
+        # they coexist, and where they do the stuck state stores far more energy
+        assert b.jumps[g, s] >= 20
+        p = b.pairs[b.pair_jump]
+        la, lb = b.labels[p[:, 0]], b.labels[p[:, 1]]
+        p = p[((la == g) & (lb == s)) | ((la == s) & (lb == g))]
+        succ = np.where(b.labels[p[:, 0]] == g, p[:, 0], p[:, 1])
+        stk = np.where(b.labels[p[:, 0]] == g, p[:, 1], p[:, 0])
+        assert np.mean(r.W[stk] > r.W[succ]) > 0.95
+        assert np.median(r.W[stk] / r.W[succ]) > 3.0
+        sizes.append(b[g].size / r.n)
+    assert all(0.02 < f < 0.6 for f in sizes)
+
+
+def test_clip_branches_coexist_by_continuation(clip_task, clip_trees):
+    """From a stuck node and a success node near it, both branches persist along the same controls."""
+    r = clip_trees[0]
+    b = h.branches(r)
+    (g,) = [br.label for br in b if br.goal]
+    co = b.coexisting(g, 1 - g)
+    u_mid = co[np.argmin(co[:, 1])]  # the deepest push where both exist
+    near = np.argsort(np.linalg.norm((r.u - u_mid) / np.ptp(r.u, 0), axis=1))
+    i_g = next(i for i in near if b.labels[i] == g)
+    i_s = next(i for i in near if b.labels[i] == 1 - g)
+    path = np.linspace(r.u[i_g], r.u[i_s], 20)  # 20 vertices: the rollout program of test_contact_tasks
+    a = h.continue_branch(clip_task, r.z[i_g], path)
+    c = h.continue_branch(clip_task, r.z[i_s], path[::-1])
+    assert a.completed and c.completed
+    # at both ends of the path, two stable states that differ by more than 5 mm in the object's position
+    assert abs(a.z[-1, 2] - c.z[0, 2]) > 0.005 and abs(a.z[0, 2] - c.z[-1, 2]) > 0.005
+    assert a.W[-1] < c.W[0]
