@@ -63,6 +63,41 @@ def load_task(name_or_path: str, variant: str | None = None) -> Task:
     return task
 
 
+def _literal_variant_names(path: str) -> list[str] | None:
+    """The string keys of a module-level ``variants = {...}`` dict literal, read without running the file."""
+    import ast
+
+    try:
+        with open(path, encoding="utf-8") as fh:
+            tree = ast.parse(fh.read(), filename=path)
+    except (OSError, SyntaxError):
+        return None
+    found = None
+    for node in tree.body:
+        targets = node.targets if isinstance(node, ast.Assign) else \
+            [node.target] if isinstance(node, ast.AnnAssign) and node.value is not None else []
+        if any(isinstance(t, ast.Name) and t.id == "variants" for t in targets):
+            if not isinstance(node.value, ast.Dict):
+                return None  # computed: only running the file tells
+            keys = node.value.keys
+            if not all(isinstance(k, ast.Constant) and isinstance(k.value, str) for k in keys):
+                return None
+            found = [k.value for k in keys]
+    return [] if found is None else found
+
+
 def task_variants(name_or_path: str) -> list[str]:
-    """Names of the variants a task file defines (may be empty)."""
+    """Names of the variants a task file defines (may be empty).
+
+    Read from the file's ``variants = {"name": ..., ...}`` literal when it is
+    one (no import: a contact task's import compiles its start check, ~10-30
+    s); otherwise the file is imported.
+    """
+    if name_or_path in builtin_tasks():
+        path = os.fspath(importlib.resources.files("hapticrrt_jax.tasks") / f"{name_or_path}.py")
+    else:
+        path = os.path.abspath(name_or_path)
+    names = _literal_variant_names(path) if os.path.isfile(path) else None
+    if names is not None:
+        return sorted(names)
     return sorted(getattr(_load_module(name_or_path), "variants", {}) or {})

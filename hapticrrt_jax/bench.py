@@ -241,25 +241,10 @@ def format_table(rows) -> str:
 
 
 def plot(records, path=None):
-    """Haptic distance against run time, one panel per task, one marker per method (successful runs)."""
-    from .plot import STYLE, plt
+    """Haptic distance against run time (:func:`hapticrrt_jax.plot.plot_benchmark`), saved to ``path``."""
+    from .plot import plot_benchmark
 
-    tasks = sorted({r["task"] for r in records})
-    methods = sorted({r["method"] for r in records})
-    fig, axes = plt.subplots(1, max(1, len(tasks)), figsize=(4.5 * max(1, len(tasks)), 3.6), squeeze=False)
-    colors = STYLE["methods"]
-    for ax, task in zip(axes[0], tasks):
-        for j, m in enumerate(methods):
-            ok = [r for r in records if r["task"] == task and r["method"] == m and r.get("goal_reached")]
-            if ok:
-                ax.scatter([r["run_s"] for r in ok], [r["haptic_distance"] for r in ok],
-                           color=colors[j % len(colors)], label=f"{m} ({len(ok)} solved)", s=18)
-        ax.set_xscale("log")
-        ax.set_xlabel("run time to the answer (s, compile excluded)")
-        ax.set_ylabel("haptic distance of the executed path (N)")
-        ax.set_title(task)
-        ax.legend(fontsize=7)
-    fig.tight_layout()
+    fig = plot_benchmark(records)
     if path is not None:
         fig.savefig(path, dpi=110)
     return fig

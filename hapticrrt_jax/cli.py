@@ -1,4 +1,4 @@
-"""Command line: ``hapticrrt plan TASK ...``, ``hapticrrt bench ...`` and ``hapticrrt tasks``.
+"""Command line: ``hapticrrt plan | optimize | bench | branches | plot | tasks``.
 
 Errors are one line on stderr and a non-zero exit code; ``--debug`` shows the
 traceback.
@@ -60,6 +60,11 @@ def _cmd_plan(args) -> int:
                   stop_at_goal=not args.full, progress=progress, **overrides)
     if progress is not None:
         progress.close()
+    # how to load the task again (hapticrrt plot / branches need the potential for some pictures)
+    import os
+
+    src = os.path.abspath(args.task) if (args.task.endswith(".py") or os.path.exists(args.task)) else args.task
+    result.config["source"] = {"task": src, "variant": args.variant}
     if args.out:
         result.save(args.out)
     if args.plot:
@@ -121,15 +126,9 @@ def _cmd_optimize(args) -> int:
     summary = r.summary()
     summary["seed"] = args.seed
     if args.plot:
-        from .plot import plt
+        from .plot import plot_learning_curve
 
-        fig, ax = plt.subplots(figsize=(5, 3.5))
-        ax.plot(r.learning_curve, marker=".")
-        ax.set_xlabel("update")
-        ax.set_ylabel("cost of the mean (haptic distance + penalties, N)")
-        ax.set_yscale("log")
-        ax.set_title(f"DMP-BBO on {task.name}")
-        fig.tight_layout()
+        fig = plot_learning_curve(r, title=f"DMP-BBO on {task.name}")
         fig.savefig(args.plot, dpi=110)
         summary["plot"] = args.plot
     if args.json:
@@ -139,6 +138,83 @@ def _cmd_optimize(args) -> int:
               f"{r.haptic_distance:.4g}, {r.updates} updates ({r.rollouts} rollouts), "
               f"{'converged' if r.converged else 'stopped at the update limit'}")
         print(f"compile {r.compile_s:.2f} s, run {r.run_s:.2f} s")
+    return 0
+
+
+def _ints(text: str) -> list[int]:
+    return [int(x) for x in _csv(text)]
+
+
+def _cmd_branches(args) -> int:
+    from . import load
+    from ._branches import branches
+
+    r = load(args.tree)
+    kw = {"z_dims": _ints(args.z_dims)} if args.z_dims else {}
+    b = branches(r, neighbours=args.neighbours, jump=args.jump, **kw)
+    if args.json:
+        print(json.dumps(b.summary()))
+        return 0
+    zn = (r.config.get("task") or {}).get("z_names") or [f"z[{i}]" for i in range(r.z.shape[1])]
+    print(f"{r.n} nodes, {len(b)} branches ({int((b.labels < 0).sum())} nodes unlabelled)")
+    for br in b:
+        co = [int(j) for j in range(len(b)) if j != br.label and b.jumps[br.label, j] > 0]
+        zr = ", ".join(f"{zn[i].split(' (')[0]} [{lo:.4g}, {hi:.4g}]"
+                       for i, (lo, hi) in enumerate(zip(br.z_min, br.z_max)))
+        print(f"branch {br.label}: {br.size} nodes, W [{br.W_min:.4g}, {br.W_max:.4g}], "
+              f"goal {'yes' if br.goal else 'no'}, {br.dead_ends} dead ends"
+              + (f", coexists with {co}" if co else "") + f"; {zr}")
+    return 0
+
+
+_PLOT_KINDS = ("tree", "manifold", "ellipses", "mesh", "forces", "object")
+
+
+def _source_task(r, args):
+    from . import load_task
+
+    if args.task:
+        return load_task(args.task, args.variant)
+    src = r.config.get("source")
+    if not src:
+        return None
+    return load_task(src["task"], src.get("variant"))
+
+
+def _cmd_plot(args) -> int:
+    from . import load
+    from . import plot as P
+    from ._branches import branches
+
+    r = load(args.tree)
+    u_dims = tuple(_ints(args.u_dims)) if args.u_dims else (0, 1)
+    k = args.kind
+    if k == "tree":
+        fig = P.plot_tree(r, u_dims=u_dims, color_by=args.z_dim)
+    elif k == "manifold":
+        task = _source_task(r, args) if r.z.shape[1] == 1 else None
+        fig = P.plot_manifold(r, task, z_dim=args.z_dim, u_dims=u_dims, branches=branches(r))
+    elif k == "ellipses":
+        task = _source_task(r, args)
+        if task is None:
+            raise ValueError("ellipses need the task's potential: pass --task (the tree was not saved by "
+                             "`hapticrrt plan`)")
+        b = branches(r)
+        nodes = None
+        if args.branch is not None:
+            if not 0 <= args.branch < len(b):
+                raise ValueError(f"--branch must be in 0..{len(b) - 1}")
+            nodes = b[args.branch].nodes[~r.dead_end[b[args.branch].nodes]]
+        fig = P.plot_metric_ellipses(task, r, nodes=nodes, u_dims=u_dims)
+    elif k == "mesh":
+        fig = P.plot_branch_mesh(r, branches(r), z_dim=args.z_dim, u_dims=u_dims)
+    elif k == "forces":
+        fig = P.plot_forces(r)
+    else:
+        xy = tuple(_ints(args.xy)) if args.xy else (0, 1)
+        fig = P.plot_object_path(r, xy=xy, theta=args.theta)
+    fig.savefig(args.out, dpi=args.dpi)
+    print(f"{k} picture of {args.tree} saved to {args.out}")
     return 0
 
 
@@ -208,6 +284,32 @@ def build_parser() -> argparse.ArgumentParser:
     pb.add_argument("--plot", default=None, help="save haptic distance vs run time (PNG)")
     pb.add_argument("--no-progress", action="store_true", help="no progress bar")
     pb.set_defaults(func=_cmd_bench)
+
+    pr = sub.add_parser("branches", help="label the nodes of a saved tree with manifold branches")
+    pr.add_argument("tree", help="a tree saved by `hapticrrt plan --out`")
+    pr.add_argument("--json", action="store_true", help="one JSON list on stdout, an object per branch")
+    pr.add_argument("--neighbours", type=_positive_int, default=10, help="neighbours per node (default 10)")
+    pr.add_argument("--jump", type=_positive_float, default=0.1,
+                    help="least normalised state difference of a jump (default 0.1)")
+    pr.add_argument("--z-dims", default=None, help="comma-separated z coordinates that tell branches apart")
+    pr.set_defaults(func=_cmd_branches)
+
+    pq = sub.add_parser("plot", help="pictures of a saved tree")
+    pq.add_argument("tree", help="a tree saved by `hapticrrt plan --out`")
+    pq.add_argument("--kind", choices=_PLOT_KINDS, default="tree",
+                    help="tree (control space), manifold (3-D tree), ellipses (haptic metric), mesh "
+                         "(branch surfaces of z and W), forces (-Wu along the path), object (object path)")
+    pq.add_argument("--out", required=True, help="PNG file to write")
+    pq.add_argument("--task", default=None, help="task to load the potential from (default: the one "
+                                                  "`hapticrrt plan` recorded)")
+    pq.add_argument("--variant", default=None)
+    pq.add_argument("--z-dim", type=int, default=0, help="z coordinate drawn (default 0)")
+    pq.add_argument("--u-dims", default=None, help="two comma-separated control coordinates (default 0,1)")
+    pq.add_argument("--branch", type=int, default=None, help="ellipses on this branch only")
+    pq.add_argument("--xy", default=None, help="object path: z coordinates of x and y (default 0,1)")
+    pq.add_argument("--theta", type=int, default=None, help="object path: z coordinate of the angle")
+    pq.add_argument("--dpi", type=_positive_int, default=110)
+    pq.set_defaults(func=_cmd_plot)
 
     pt = sub.add_parser("tasks", help="list the built-in tasks")
     pt.set_defaults(func=_cmd_tasks)

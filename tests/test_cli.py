@@ -73,3 +73,47 @@ def test_builtin_tasks_listed():
     t = h.load_task("pendulum", "heavy")
     assert float(t.params["m"]) == 0.5
     assert np.isclose(float(h.load_task("pendulum").params["m"]), 0.1)
+
+
+def test_branches_and_plot_on_a_saved_tree(tmp_path, capsys):
+    tree = tmp_path / "tree.npz"
+    assert main(["plan", "pendulum", "--nodes", "400", "--full", "--out", str(tree), "--no-progress"]) == 0
+    capsys.readouterr()
+    r = h.load(tree)
+    assert r.config["source"] == {"task": "pendulum", "variant": None}
+    assert main(["branches", str(tree), "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert isinstance(out, list) and len(out) == 1  # the spring pendulum has one branch
+    b = out[0]
+    assert b["nodes"] == r.n and b["goal"] is True
+    for k in ("z_min", "z_max"):
+        assert len(b[k]) == 1
+    assert b["W_min"] == min(r.W) and b["W_max"] == max(r.W)
+    assert main(["branches", str(tree)]) == 0
+    text = capsys.readouterr().out
+    assert text.startswith(f"{r.n} nodes, 1 branches") and "branch 0:" in text
+    # every picture; ellipses and the manifold backdrop load the task recorded by `plan`
+    for kind in ("tree", "manifold", "ellipses", "mesh", "forces", "object"):
+        png = tmp_path / f"{kind}.png"
+        extra = ["--xy", "0,0"] if kind == "object" else []
+        assert main(["plot", str(tree), "--kind", kind, "--out", str(png), *extra]) == 0, kind
+        assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 5_000
+    assert main(["plot", str(tree), "--kind", "ellipses", "--branch", "3", "--out", str(tmp_path / "x.png")]) == 1
+    assert "--branch must be in 0..0" in capsys.readouterr().err
+
+
+def test_variants_listed_without_importing(tmp_path):
+    from hapticrrt_jax._registry import task_variants
+    from hapticrrt_jax.tasks import pendulum
+
+    assert task_variants("pendulum") == sorted(pendulum.variants)
+    # a computed variants dict is found by importing the file
+    f = tmp_path / "computed.py"
+    f.write_text(textwrap.dedent("""
+        import jax.numpy as jnp
+        from hapticrrt_jax import Task
+        task = Task(lambda z, u: 0.5 * (z[0] - u[0]) ** 2, z0=jnp.zeros(1), u0=jnp.zeros(1),
+                    u_low=-jnp.ones(1), u_high=jnp.ones(1))
+        variants = {name: task.replace(name=name) for name in ("a", "b")}
+    """))
+    assert task_variants(str(f)) == ["a", "b"]

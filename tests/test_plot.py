@@ -4,9 +4,15 @@ import matplotlib
 
 matplotlib.use("Agg")
 
+import jax  # noqa: E402
 import numpy as np  # noqa: E402
+import pytest  # noqa: E402
 from matplotlib.collections import LineCollection, PathCollection  # noqa: E402
 
+from matplotlib.patches import Ellipse  # noqa: E402
+
+import hapticrrt_jax as h  # noqa: E402
+from hapticrrt_jax import plot as P  # noqa: E402
 from hapticrrt_jax.plot import plot_tree  # noqa: E402
 
 
@@ -34,3 +40,100 @@ def test_dead_ends_marked(fold_tree):
     crosses = [c for c in ax.collections if isinstance(c, PathCollection)][1]
     assert crosses.get_offsets().shape[0] == int(fold_tree.dead_end.sum())
     assert ax.get_xlabel() == "u[0]"
+
+
+# --- manifold, ellipses, meshes, paths ------------------------------------------------------
+
+
+def test_manifold_picture_with_backdrop(cusp_task, cusp_trees):
+    r = cusp_trees[0]
+    b = h.branches(r)
+    fig = P.plot_manifold(r, cusp_task, branches=b)
+    ax = fig.axes[0]
+    assert ax.name == "3d"
+    assert ax.get_xlabel() == "u0 (m)" and ax.get_ylabel() == "u1 (N)" and ax.get_zlabel() == "z (m)"
+    labels = [t.get_text() for t in ax.get_legend().get_texts()]
+    assert labels[:3] == ["stable equilibria (grid)", "branch 0", "branch 1"]
+    assert any(t.startswith("dead ends (") for t in labels)
+    # backdrop points are stable equilibria: on both sheets inside the wedge
+    bd = P.manifold_backdrop(cusp_task, ((-1, 1.5), (-1, 1)), (-2, 2), grid=20)
+    u0, u1, z = bd.T
+    np.testing.assert_allclose(z**3 - u0 * z - u1, 0.0, atol=2e-3)
+    assert np.all(3 * z**2 - u0 > 0)
+    at = (np.abs(u0 - 1.5) < 1e-9) & (np.abs(u1) < 0.06)
+    assert (z[at] > 1).any() and (z[at] < -1).any()  # two sheets at u = (1.5, +-0.05)
+    with pytest.raises(ValueError, match="N = 1 and K = 2"):
+        P.manifold_backdrop(h.Task(lambda z, u: 0.5 * ((z - u[:2]) ** 2).sum() + u[2] ** 2, z0=np.zeros(2),
+                                   u0=np.zeros(3), u_low=-np.ones(3), u_high=np.ones(3)), ((0, 1),) * 2, (0, 1))
+
+
+def test_metric_ellipses_to_scale(pendulum_task, pendulum_tree):
+    r = pendulum_tree
+    fig = P.plot_metric_ellipses(pendulum_task, r, grid=5)
+    ax = fig.axes[0]
+    ells = [p for p in ax.patches if isinstance(p, Ellipse)]
+    pts = ax.collections[0].get_offsets()
+    assert 5 <= len(ells) == pts.shape[0] <= 25
+    c = fig.metric_scale
+    # each unclipped ellipse's semi-axes are c / sqrt(eig(G^2)) at its node
+    checked = 0
+    for e in ells:
+        if e.get_linestyle() != "-":
+            continue
+        i = int(np.argmin(np.linalg.norm(r.u - np.asarray(e.center), axis=1)))
+        G = np.asarray(h.haptic_matrix(pendulum_task, r.z[i], r.u[i]))
+        lam = np.linalg.eigvalsh(G @ G)
+        np.testing.assert_allclose(sorted([e.width / 2, e.height / 2]), sorted(c / np.sqrt(lam)), rtol=1e-9)
+        # a boundary point v satisfies |G v| = c
+        th = np.radians(e.angle)
+        v = e.width / 2 * np.array([np.cos(th), np.sin(th)])
+        assert np.linalg.norm(G @ v) == pytest.approx(c, rel=1e-9)
+        checked += 1
+    assert checked >= 3
+    assert ax.get_xlabel() == "robot x u_x (m)"
+
+
+def test_branch_mesh_one_surface_per_branch(cusp_trees):
+    r = cusp_trees[0]
+    b = h.branches(r)
+    fig = P.plot_branch_mesh(r, b)
+    assert len(fig.axes) == 2 and all(a.name == "3d" for a in fig.axes)
+    assert set(fig.surfaces) == {"z", "W"}
+    for q in ("z", "W"):
+        assert set(fig.surfaces[q]) == {0, 1} and all(n > 50 for n in fig.surfaces[q].values())
+    assert fig.axes[1].get_zlabel() == "W(z*, u) (J)"
+    for ax in fig.axes:
+        assert len(ax.collections) == 2  # one Poly3DCollection per branch
+    # the z panel's surfaces span the nodes' z range
+    zs = np.concatenate([np.asarray(c._faces)[..., 2].ravel() for c in fig.axes[0].collections])
+    assert zs.min() == pytest.approx(r.z[:, 0].min()) and zs.max() == pytest.approx(r.z[:, 0].max())
+
+
+def test_force_profile_and_object_path(pendulum_task):
+    r = h.plan(pendulum_task, key=jax.random.key(0), max_nodes=400)
+    assert r.goal_reached
+    fig = P.plot_forces(r)
+    ax = fig.axes[0]
+    lines = [ln for ln in ax.get_lines() if ln.get_label().startswith("-dW/d")]
+    assert len(lines) == 2
+    np.testing.assert_allclose(lines[0].get_ydata(), r.forces[:, 0])
+    s = np.concatenate([[0], np.cumsum(np.linalg.norm(np.diff(r.control_path, axis=0), axis=1))])
+    np.testing.assert_allclose(lines[1].get_xdata(), s)
+    # an object path with orientation ticks: a body moving right while turning
+    t = np.linspace(0, 1, 30)
+    path = h.RolloutResult(u=np.zeros((30, 1)), z=np.stack([t, 0.2 * t, np.pi / 2 * t], 1),
+                           forces=np.zeros((30, 1)), W=np.zeros(30), phi=np.zeros(29),
+                           status=np.zeros(29, np.int64), haptic_distance=0.0, lost=False, lost_segment=-1,
+                           z_end=np.zeros(3), u_end=np.zeros(1), left_box=False)
+    fig = P.plot_object_path(path, xy=(0, 1), theta=2, ticks=7)
+    ax = fig.axes[0]
+    (ticks,) = [c for c in ax.collections if isinstance(c, LineCollection)]
+    segs = np.asarray(ticks.get_segments())
+    assert segs.shape == (7, 2, 2)
+    d = segs[:, 1] - segs[:, 0]
+    ang = np.arctan2(d[:, 1], d[:, 0])
+    k = np.unique(np.linspace(0, 29, 7).round().astype(int))
+    np.testing.assert_allclose(ang, np.pi / 2 * t[k], atol=1e-12)
+    assert ax.get_xlabel() == "z[0]"
+    with pytest.raises(ValueError, match="empty"):
+        P.plot_forces(h.plan(pendulum_task, key=jax.random.key(0), max_nodes=2))
