@@ -1,4 +1,7 @@
-"""Inserting a book into a crowded shelf (paper Sec. VI, Eq. 16), top view.
+"""DRAFT, not a built-in task yet: inserting a book into a crowded shelf (paper Sec. VI, Eq. 16), top view.
+
+Status: the stuck and wedge-in branches exist (checked by continuation), but HapticRRT does
+not reach the goal within 3000 nodes (the tree stays in front of the slot); see the issue notes.
 
 The shelf's depth runs along +y; books stand side by side along x. Two
 neighbouring books (superellipses of width ``wn`` and depth ``D``) rest with
@@ -9,56 +12,73 @@ spring ``K_i = diag(kx, ky, kth)`` (the books beyond it and the shelf's back).
 The robot holds the book with an impedance ``Kc = diag(kc, kc, kc_th)`` about
 the commanded pose ``u``. Potential (paper Eq. 16)::
 
-    W = 1/2 (u - z_b)^T Kc (u - z_b) + sum_i 1/2 (z_i - z_i0)^T K_i (z_i - z_i0)
-      + sum_j E_j
+    W = 1/2 (u - z_b)^T Kc (u - z_b)                                   (W_ctrl)
+      + sum_i 1/2 (z_i - z_i0)^T K_i (z_i - z_i0)                      (W_resist)
+      + sum_j E_j                                                      (W_contact)
 
-with four proxy contacts ``E_j`` (:func:`hapticrrt_jax.contact.proxy_energy`):
-the book's two front corners against the left and the right neighbour, and
-each neighbour's front inner corner against the book.
+with ``E_j`` = :func:`hapticrrt_jax.contact.point_energy` of a corner against
+a body: each of the book's four corners against each neighbour and against
+the fixed rest of the shelf beyond each neighbour (a block of width ``wo``),
+and each neighbour's two inner corners (front and back) against the book: 20
+contacts, no proxy states (a corner is the point of the body's own surface on its
+diagonal, ``2^(-shape/2)`` of the semi-axes from the centre).
 
-==============  =====  =====  ====================================================
-symbol          shape  unit   meaning
-==============  =====  =====  ====================================================
-``z[0:3]``      (13,)  m,m,rad book pose z_b = (zx, zy, ztheta) of its centre;
-                              zy = 0 is fully inserted
-``z[3:6]``             m,m,rad left neighbour pose z_1
-``z[6:9]``             m,m,rad right neighbour pose z_2
-``z[9:13]``            rad    proxies: book front-left corner on z_1, book
-                              front-right corner on z_2, z_1's corner on the
-                              book, z_2's corner on the book
-``u``           (3,)   m,m,rad commanded book pose (ux, uy, utheta)
-``w1``          ()     m      0.03, book width (``big`` variant: 0.036)
-``w2``          ()     m      0.024, slot width (6 mm short)
-``wn``          ()     m      0.03, neighbour width
-``D``           ()     m      0.1, depth of every book
-``shape``       ()     1      0.2, superellipse exponent (square-ish corners,
-                              rounded over ~7 % of each semi-axis)
-``kx, ky, kth`` ()     N/m,   500, 5000, 5: the neighbours give way sideways,
-                       N/m,   hardly backwards (the shelf's back), and tilt
-                       N m    (per rad)
-``kc, kc_th``   ()     N/m,   2000, 20: the gripper's impedance
-                       N m
-``k_max``       ()     N/m    20000; ``k_min`` 1 N/m; ``d0`` 0.0002 m
-``x0``          ()     m      0.0, the book's initial x offset from the slot
-``tol``         ()     m      0.005, goal tolerance on zy
-==============  =====  =====  ====================================================
+==============  =====  =======  ==================================================
+symbol          shape  unit     meaning
+==============  =====  =======  ==================================================
+``z[0:3]``      (9,)   m,m,rad  book pose z_b = (zx, zy, ztheta) of its centre;
+                                zy = 0: fully inserted, level with the neighbours
+``z[3:6]``             m,m,rad  left neighbour pose z_1
+``z[6:9]``             m,m,rad  right neighbour pose z_2
+``u``           (3,)   m,m,rad  commanded book pose (ux, uy, utheta)
+``w1``          ()     m        0.03, book width (variant ``big``: 0.036)
+``w2``          ()     m        0.024, slot width: 6 mm narrower than the book
+``wn``          ()     m        0.03, neighbour width
+``wo``          ()     m        0.1, width of the fixed block beyond each
+                                neighbour (the rest of the shelf: without it
+                                the book goes round the neighbours)
+``D``           ()     m        0.1, depth of every book
+``shape``       ()     1        0.05, superellipse exponent: nearly square
+                                corners, so that a straight push meets the
+                                neighbours' flat front faces (normal within
+                                0.1 deg of +y) and cannot wedge them apart:
+                                with 0.1 the corners are round enough (normal
+                                ~6 deg) that a straight push always slid the
+                                neighbours aside, and there was no stuck branch
+``kx, ky, kth`` ()     N/m,     500, 5000, 50: the neighbours give way
+                       N/m,     sideways (1.2 N to open the slot by 2.4 mm
+                       N m/rad  each side), much less backwards (the shelf's
+                                back), and tilt
+``kc, kc_th``   ()     N/m,     1000, 20: the gripper's impedance (a 30 mm
+                       N m/rad  lag of the set-point pushes with 30 N)
+``k_max``       ()     N/m      1e5: a 50 N contact penetrates ~0.7 mm
+``k_min``       ()     N/m      0.01: the far-field stiffness, small enough
+                                that the bodies hardly attract (< 2 mN at the
+                                start)
+``d0``          ()     m        0.0002, width of the tanh transition
+``x0``          ()     m        0.0, the book's initial x offset from the slot
+``tol``         ()     m        0.005, goal tolerance on zy
+==============  =====  =======  ==================================================
 
-Start: the book straight (``theta = 0``) with its front face 10 mm in front of
-the shelf (``zy = -D - 0.01``), at ``x = x0``; the neighbours at rest;
+Start: the book straight (``ztheta = 0``) with its front face 10 mm in front
+of the shelf (``zy = -D - 0.01``), at ``zx = x0``; the neighbours at rest;
 nothing in contact. Control box: ``ux`` in ``[-0.08, 0.08]`` m, ``uy`` in
-``[-D - 0.03, 0.02]`` m, ``utheta`` in ``[-0.6, 0.6]`` rad.
-Goal: fully inserted, ``|zy| <= tol``.
+``[-D - 0.03, 0.01]`` m, ``utheta`` in ``[-0.6, 0.6]`` rad.
+Goal: fully inserted, ``|zy| <= tol``, the book within 0.1 rad of straight
+and between the neighbours (``|zx| <= 0.01`` m).
 
 Planner setting: ``epsilon = 0.5 N`` (``options``): nothing touches at the
-start, so the default derived from ``G(start)`` is meaningless.
+start, so the default derived from ``G(start)`` (the bare gripper) does not
+measure contact work.
 
-Branches: *stuck* — pushing straight, the book's front face meets both
-neighbours' front faces, ``zy`` plateaus near ``-D`` while ``W`` keeps rising
-with the gripper's spring; *wedge-in* — the book tilted and one corner put
-into the slot first, the neighbours pushed aside, ``zy`` reaches 0 and ``W``
-falls after insertion. The successful force profile ``-Wu`` has the paper's
-three phases: push aside (lateral force and torque), push forward (rising
-forward force), slide in.
+Branches (both stable at the same control, tests/test_book.py): *stuck* —
+pushing straight, the book's front corners meet both neighbours' front
+faces, ``zy`` plateaus near ``-D + 0.01`` (the neighbours pushed back a few
+mm) while ``W`` keeps rising with the gripper's spring (4 J at 86 N), until
+the symmetric stuck state buckles; *wedge-in* — the book tilted so that one
+front corner leads into the slot, its slanted front face pushes the left
+neighbour aside, then straightened and pushed in: ``zy`` reaches 0 and ``W``
+falls to the squeeze of the two neighbours (~3 mJ).
 
 Variants (paper Table V): ``x-0.05``, ``x-0.025``, ``x0`` (default),
 ``x+0.025``, ``x+0.05`` (initial x offset, m) and ``big`` (``w1 = 0.036``).
@@ -68,77 +88,72 @@ import jax.numpy as jnp
 import numpy as np
 
 from hapticrrt_jax import Goal, Task
-from hapticrrt_jax.contact import closest_gamma, proxy_energy, to_world
+from hapticrrt_jax.contact import point_energy, to_world
 
 PARAMS = {
-    "w1": 0.03, "w2": 0.024, "wn": 0.03, "D": 0.1, "shape": 0.1,
-    "kx": 500.0, "ky": 5000.0, "kth": 50.0, "kc": 2000.0, "kc_th": 20.0,
-    "k_max": 20000.0, "k_min": 1.0, "d0": 0.0002, "x0": 0.0, "tol": 0.005,
+    "w1": 0.03, "w2": 0.024, "wn": 0.03, "wo": 0.1, "D": 0.1, "shape": 0.05,
+    "kx": 500.0, "ky": 5000.0, "kth": 50.0, "kc": 1000.0, "kc_th": 20.0,
+    "k_max": 1e5, "k_min": 0.01, "d0": 0.0002, "x0": 0.0, "tol": 0.005,
 }
 
 
 def rest_poses(p):
     """Rest poses ``(2, 3)`` of the left and right neighbour."""
     x = 0.5 * (p["w2"] + p["wn"])
-    return jnp.array([[-1.0, 0.0, 0.0], [1.0, 0.0, 0.0]]) * jnp.array([x, 0.0, 0.0])
-
-
-def corners(p):
-    """Body-frame contact corners: book front-left, front-right; z_1's and z_2's front inner corner."""
-    h1, hn, hD = 0.5 * p["w1"], 0.5 * p["wn"], 0.5 * p["D"]
-    return (jnp.stack([-h1, hD]), jnp.stack([h1, hD]), jnp.stack([hn, -hD]), jnp.stack([-hn, -hD]))
+    zero = 0.0 * x
+    return jnp.stack([jnp.stack([-x, zero, zero]), jnp.stack([x, zero, zero])])
 
 
 def potential(z, u, p):
-    zb, z1, z2, g = z[0:3], z[3:6], z[6:9], z[9:13]
+    zb, z1, z2 = z[0:3], z[3:6], z[6:9]
     kc = jnp.stack([p["kc"], p["kc"], p["kc_th"]])
     kn = jnp.stack([p["kx"], p["ky"], p["kth"]])
     rest = rest_poses(p)
-    ctrl = 0.5 * jnp.sum(kc * (u - zb) ** 2)
-    resist = 0.5 * jnp.sum(kn * (z1 - rest[0]) ** 2) + 0.5 * jnp.sum(kn * (z2 - rest[1]) ** 2)
+    w_ctrl = 0.5 * jnp.sum(kc * (u - zb) ** 2)
+    w_resist = 0.5 * jnp.sum(kn * (z1 - rest[0]) ** 2) + 0.5 * jnp.sum(kn * (z2 - rest[1]) ** 2)
+    t = 2.0 ** (-0.5 * p["shape"])  # a superellipse's diagonal point, in semi-axes
+    ab, an, hD, ao = 0.5 * p["w1"], 0.5 * p["wn"], 0.5 * p["D"], 0.5 * p["wo"]
+    outer = jnp.stack([0.5 * p["w2"] + p["wn"] + ao, 0.0 * ao, 0.0 * ao])
     k = (p["k_min"], p["k_max"], p["d0"])
-    hb = (0.5 * p["w1"], 0.5 * p["D"])
-    hn = (0.5 * p["wn"], 0.5 * p["D"])
-    cFL, cFR, c1, c2 = corners(p)
-    e = (proxy_energy(to_world(cFL, zb), g[0], z1, *hn, p["shape"], *k)
-         + proxy_energy(to_world(cFR, zb), g[1], z2, *hn, p["shape"], *k)
-         + proxy_energy(to_world(c1, z1), g[2], zb, *hb, p["shape"], *k)
-         + proxy_energy(to_world(c2, z2), g[3], zb, *hb, p["shape"], *k))
-    return ctrl + resist + e
+    w_contact = 0.0
+    for sx in (-1.0, 1.0):
+        for sy in (-1.0, 1.0):
+            c = to_world(jnp.stack([sx * t * ab, sy * t * hD]), zb)
+            w_contact = (w_contact + point_energy(c, z1, an, hD, p["shape"], *k)
+                         + point_energy(c, z2, an, hD, p["shape"], *k))
+        for side in (-1.0, 1.0):  # the rest of the shelf: fixed blocks beyond the neighbours
+            w_contact = w_contact + point_energy(c, side * outer, ao, hD, p["shape"], *k)
+    for sy in (-1.0, 1.0):  # the neighbours' inner corners against the book
+        w_contact = w_contact + point_energy(to_world(jnp.stack([t * an, sy * t * hD]), z1), zb, ab, hD,
+                                             p["shape"], *k)
+        w_contact = w_contact + point_energy(to_world(jnp.stack([-t * an, sy * t * hD]), z2), zb, ab, hD,
+                                             p["shape"], *k)
+    return w_ctrl + w_resist + w_contact
 
 
 def make_task(name="book", **overrides):
-    """The book task with some parameters replaced."""
+    """The book task with some parameters replaced (plain data: a benchmark can sweep them)."""
     p = dict(PARAMS, **overrides)
     jp = {k: jnp.asarray(v, dtype=jnp.float64) for k, v in p.items()}
     D = p["D"]
     zb = jnp.array([p["x0"], -D - 0.01, 0.0])
-    rest = rest_poses(jp)
-    hb = (0.5 * p["w1"], 0.5 * D)
-    hn = (0.5 * p["wn"], 0.5 * D)
-    cFL, cFR, c1, c2 = corners(jp)
-    g = [closest_gamma(to_world(cFL, zb), rest[0], *hn, p["shape"]),
-         closest_gamma(to_world(cFR, zb), rest[1], *hn, p["shape"]),
-         closest_gamma(to_world(c1, rest[0]), zb, *hb, p["shape"]),
-         closest_gamma(to_world(c2, rest[1]), zb, *hb, p["shape"])]
-    z0 = jnp.concatenate([zb, rest[0], rest[1], jnp.asarray(g)])
+    z0 = jnp.concatenate([zb, rest_poses(jp).ravel()])
     nan = np.nan
     return Task(
         potential,
         z0=z0,
         u0=zb,
         u_low=jnp.array([-0.08, -D - 0.03, -0.6]),
-        u_high=jnp.array([0.08, 0.02, 0.6]),
-        goal=Goal.around(z=[nan, 0.0] + [nan] * 11, z_tol=[0.0, p["tol"]] + [0.0] * 11),
+        u_high=jnp.array([0.08, 0.01, 0.6]),
+        goal=Goal.around(z=[0.0, 0.0, 0.0] + [nan] * 6, z_tol=[0.01, p["tol"], 0.1] + [0.0] * 6),
         params=jp,
         name=name,
         options={"epsilon": 0.5},
         z_names=["book zx (m)", "book zy (m)", "book ztheta (rad)",
                  "left z1x (m)", "left z1y (m)", "left z1theta (rad)",
-                 "right z2x (m)", "right z2y (m)", "right z2theta (rad)",
-                 "proxy book FL on z1 (rad)", "proxy book FR on z2 (rad)",
-                 "proxy z1 corner on book (rad)", "proxy z2 corner on book (rad)"],
+                 "right z2x (m)", "right z2y (m)", "right z2theta (rad)"],
         u_names=["ux (m)", "uy (m)", "utheta (rad)"],
+        branch_z=[0, 1, 2],
     )
 
 
