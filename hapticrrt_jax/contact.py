@@ -184,6 +184,23 @@ def proxy_energy(c, gamma, pose, a1, a2, shape, k_min, k_max, d0, onset=None):
     return 0.5 * tanh_stiffness(d + onset, k_min, k_max, d0) * jnp.sum((q - p) ** 2)
 
 
+def point_energy(c, pose, a1, a2, shape, k_min, k_max, d0, onset=None):
+    """Contact energy (J) of point ``c`` against a superellipse, without a proxy state.
+
+    ``1/2 k(d + onset) d^2`` with ``d`` the :func:`surface_distance` of ``c``
+    (m, negative inside): :func:`proxy_energy` with the proxy already at the
+    closest point, to first order in the distance. It adds no state to ``z``
+    (a 13-state potential with four proxies becomes a 9-state one), at the
+    price of a normal that is the gradient of the inside-outside function
+    rather than the exact closest-point normal (the same at the surface).
+    ``onset`` as in :func:`proxy_energy` (default ``2 d0``: convex inside,
+    curvature outside never below ``-0.004 k_max``). Arguments as there.
+    """
+    d = surface_distance(to_body(c, pose), a1, a2, shape)
+    onset = 2.0 * d0 if onset is None else onset
+    return 0.5 * tanh_stiffness(d + onset, k_min, k_max, d0) * d * d
+
+
 def closest_gamma(c, pose, a1, a2, shape, n=2048):
     """Proxy parameter (rad, a scalar array) of the surface point closest to ``c``, for start states.
 

@@ -202,3 +202,20 @@ def test_proxy_energy_finite_over_a_grid_with_every_gamma():
     X = jnp.asarray(np.array([[x, y, g] for x, y in pts for g in gs]))
     H = jax.vmap(jax.hessian(lambda v: _energy(v, 0.3)))(X)
     assert np.all(np.isfinite(np.asarray(H)))
+
+
+@pytest.mark.parametrize("shape", [0.3, 0.05])
+@pytest.mark.parametrize("s", [-0.0005, 0.0, 0.0004, 0.003])
+def test_point_energy_derivatives_across_contact_onset(shape, s):
+    """The proxy-free contact: value by its definition, derivatives in (c, pose) against finite differences."""
+    for alpha in (0.3, np.arctan2(A2, A1), 1.4):  # side, corner, top
+        p = C.to_world(C.surface_point(alpha, A1, A2, shape), POSE)
+        n = jax.grad(lambda c: C.surface_distance(C.to_body(c, POSE), A1, A2, shape))(p)
+        c = p + s * n / jnp.linalg.norm(n)
+        d = float(C.surface_distance(C.to_body(c, POSE), A1, A2, shape))
+        k = float(C.tanh_stiffness(d + 2 * D0, K_MIN, K_MAX, D0))
+        e = float(C.point_energy(c, POSE, A1, A2, shape, K_MIN, K_MAX, D0))
+        assert e == pytest.approx(0.5 * k * d * d, rel=1e-12, abs=1e-300)
+        # derivatives in the point and in the body's pose, as a potential's Hessian sees them
+        fn = lambda v: C.point_energy(v[:2], v[2:], A1, A2, shape, K_MIN, K_MAX, D0)  # noqa: E731
+        check_derivatives(fn, np.r_[np.asarray(c), np.asarray(POSE)], rtol=2e-3, atol=1e-4 * K_MAX * 1e-4)
