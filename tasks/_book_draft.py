@@ -1,7 +1,28 @@
 """DRAFT, not a built-in task yet: inserting a book into a crowded shelf (paper Sec. VI, Eq. 16), top view.
 
-Status: the stuck and wedge-in branches exist (checked by continuation), but HapticRRT does
-not reach the goal within 3000 nodes (the tree stays in front of the slot); see the issue notes.
+Status (what was measured, for whoever continues):
+
+* The straight push has the stuck branch (Newton continuation along u = (0, uy, 0)):
+  zy plateaus at -0.098 .. -0.089 (the neighbours pushed back up to 9 mm), W rises
+  to 4 J at 86 N, and the symmetric stuck state finally loses stability (a
+  pitchfork: the book would slip to one side).
+* With the superellipse exponent 0.1 (rounder corners) the same push slid both
+  neighbours aside and the book went straight in: no stuck branch. Hence 0.05.
+* Geometry: the book's front face only fits into the slot when tilted by
+  ``w1 cos(theta) < w2``, i.e. ``|theta| > 0.64 rad`` here, so the control box
+  allows +-0.9 rad. At a smaller tilt the trailing front corner lands on the
+  neighbour's flat front face: the leading corner enters, the trailing one blocks,
+  and going on is a snap (a fold, which HapticRRT never crosses).
+* At theta = 0.7 rad, x = +32 mm the tilted front enters the slot pushing the right
+  neighbour aside (zy -0.095 -> -0.082, 4 N); pushed further, a neighbour's corner
+  penetrates the book deeply and the first-order corner contact pushes it out
+  through the wrong face (the left neighbour is drawn 15 mm into the slot, Wzz
+  becomes indefinite). Corner-point contacts are not enough here: a body-body
+  contact (e.g. the deepest point of one superellipse in another, or several
+  points along each face) is the next thing to try.
+* HapticRRT, 3000 nodes, seeds 0 and 1 (before the +-0.9 rad box): no goal; the
+  tree stayed in front of the slot (zy <= -0.081). Planner compile 229-326 s, run
+  59-94 s per 3000 nodes on 2 cores.
 
 The shelf's depth runs along +y; books stand side by side along x. Two
 neighbouring books (superellipses of width ``wn`` and depth ``D``) rest with
@@ -63,9 +84,11 @@ symbol          shape  unit     meaning
 Start: the book straight (``ztheta = 0``) with its front face 10 mm in front
 of the shelf (``zy = -D - 0.01``), at ``zx = x0``; the neighbours at rest;
 nothing in contact. Control box: ``ux`` in ``[-0.08, 0.08]`` m, ``uy`` in
-``[-D - 0.03, 0.01]`` m, ``utheta`` in ``[-0.6, 0.6]`` rad.
+``[-D - 0.03, 0.01]`` m, ``utheta`` in ``[-0.9, 0.9]`` rad.
 Goal: fully inserted, ``|zy| <= tol``, the book within 0.1 rad of straight
-and between the neighbours (``|zx| <= 0.01`` m).
+and between the neighbours (``|zx| <= 0.01`` m), the gripper's set-point there
+too (``|ux| <= 0.01``, ``|uy| <= 0.01``, ``|utheta| <= 0.1``; bounding ``u``
+turns on the planner's goal bias).
 
 Planner setting: ``epsilon = 0.5 N`` (``options``): nothing touches at the
 start, so the default derived from ``G(start)`` (the bare gripper) does not
@@ -143,9 +166,10 @@ def make_task(name="book", **overrides):
         potential,
         z0=z0,
         u0=zb,
-        u_low=jnp.array([-0.08, -D - 0.03, -0.6]),
-        u_high=jnp.array([0.08, 0.01, 0.6]),
-        goal=Goal.around(z=[0.0, 0.0, 0.0] + [nan] * 6, z_tol=[0.01, p["tol"], 0.1] + [0.0] * 6),
+        u_low=jnp.array([-0.08, -D - 0.03, -0.9]),
+        u_high=jnp.array([0.08, 0.01, 0.9]),
+        goal=Goal.around(z=[0.0, 0.0, 0.0] + [nan] * 6, z_tol=[0.01, p["tol"], 0.1] + [0.0] * 6,
+                         u=[0.0, 0.0, 0.0], u_tol=[0.01, 0.01, 0.1]),
         params=jp,
         name=name,
         options={"epsilon": 0.5},
