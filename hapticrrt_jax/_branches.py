@@ -277,19 +277,18 @@ def branches(tree, *, neighbours: int = 10, jump: float = 0.1, slope_quantile: f
     ids, counts = np.unique(roots, return_counts=True)
     size = dict(zip(ids.tolist(), counts.tolist()))
     # small groups: join the group they share most links with, if allowed
-    for r in sorted((r for r in size if size[r] < min_size), key=lambda r: size[r]):
-        r = comp.find(r)
+    for r in sorted((r for r in size if size[r] < min_size), key=lambda r: (size[r], r)):
         members = roots == r
-        if not members.any():
-            continue
         touch = members[l_i] ^ members[l_j]
         other = np.where(members[l_i[touch]], l_j[touch], l_i[touch])
-        cand = [comp.find(int(o)) for o in other]
-        for c, _ in sorted(((c, cand.count(c)) for c in set(cand)), key=lambda t: (-t[1], t[0])):
-            if size.get(c, 0) >= min_size and comp.try_union(r, c):
+        cand, votes = np.unique(roots[other], return_counts=True)
+        for c in cand[np.lexsort((cand, -votes))]:
+            if size.get(int(c), 0) >= min_size and comp.try_union(int(r), int(c)):
+                new = comp.find(int(r))
+                old = int(c) if new == r else r
+                roots[members | (roots == old)] = new
+                size[new] = size.pop(r) + size.pop(int(c)) if new != r else size[r] + size.pop(int(c))
                 break
-        roots = np.array([comp.find(i) for i in range(n)])
-        size = dict(zip(*[a.tolist() for a in np.unique(roots, return_counts=True)]))
 
     labels = np.full(n, -1, np.int64)
     big = sorted((r for r in size if size[r] >= min_size), key=lambda r: int(np.flatnonzero(roots == r)[0]))

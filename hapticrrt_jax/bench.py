@@ -240,6 +240,71 @@ def format_table(rows) -> str:
     return "\n".join(lines)
 
 
+# ----------------------------------------------------------------------------
+# The anytime picture: answer quality against compute time
+# ----------------------------------------------------------------------------
+
+
+def anytime_hapticrrt(task, seed: int, *, budget: int = 5000, chunks: int = 20) -> dict:
+    """HapticRRT's best haptic distance to the goal so far against run time, over a full tree.
+
+    The tree grows all ``budget`` nodes (``stop_at_goal=False``) in ``chunks``
+    compiled calls; at each chunk boundary the time (compilation excluded) and
+    the least tree cost among the goal nodes grown so far (the path the
+    planner would return if stopped there; RRT never rewires, so a node's cost
+    is final when it is inserted). ``hd`` is None before the first goal node.
+    """
+    import jax
+
+    from . import plan
+
+    stamps = []
+    r = plan(task, key=jax.random.key(int(seed)), max_nodes=budget, stop_at_goal=False,
+             progress=lambda n, cap: stamps.append((time.perf_counter(), int(n))), progress_chunks=chunks)
+    t0 = stamps[0][0]  # the first call comes after compilation
+    goal = np.flatnonzero(r.goal)
+    t, hd = [], []
+    for ts, n in stamps[1:]:
+        g = goal[goal < n]
+        t.append(ts - t0)
+        hd.append(float(r.cost[g].min()) if g.size else None)
+    return {"t": t, "hd": hd, "compile_s": float(r.compile_s), "nodes": [n for _, n in stamps[1:]]}
+
+
+def anytime_dmp_bbo(task, seed: int, **_) -> dict:
+    """DMP-BBO's current answer against run time: the mean's pure haptic distance after each update.
+
+    One compiled loop gives no per-update clock: update ``k`` is placed at
+    ``run_s * (k + 1) / updates`` (every update costs the same K + 1
+    rollouts). ``hd`` is None while the mean does not reach the goal.
+    """
+    from .baselines import dmp_bbo
+
+    r = dmp_bbo.optimize(task, key=int(seed))
+    n = max(int(r.updates), 1)
+    t = [float(r.run_s) * (k + 1) / n for k in range(int(r.updates))]
+    hd = [float(h) if ok else None for h, ok in zip(r.haptic_curve, r.reached_curve)]
+    return {"t": t, "hd": hd, "compile_s": float(r.compile_s), "updates": int(r.updates)}
+
+
+ANYTIME: dict[str, Callable] = {"hapticrrt": anytime_hapticrrt, "dmp-bbo": anytime_dmp_bbo}
+
+
+def anytime(tasks, methods, seeds, *, budget: int = 5000) -> list[dict]:
+    """Anytime curves ``{task, variant, method, seed, t, hd, ...}`` for every task, method and seed."""
+    unknown = [m for m in methods if m not in ANYTIME]
+    if unknown:
+        raise ValueError(f"no anytime curve for {unknown}; available: {sorted(ANYTIME)}")
+    out = []
+    for spec in tasks:
+        task, name, variant = load_spec(spec)
+        for m in methods:
+            for seed in seeds:
+                c = ANYTIME[m](task, seed, budget=budget)
+                out.append({"task": task.name, "variant": variant, "method": m, "seed": int(seed), **c})
+    return out
+
+
 def plot(records, path=None):
     """Haptic distance against run time (:func:`hapticrrt_jax.plot.plot_benchmark`), saved to ``path``."""
     from .plot import plot_benchmark

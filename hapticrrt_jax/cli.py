@@ -114,6 +114,18 @@ def _cmd_bench(args) -> int:
         print(f"plot saved to {args.plot}")
     if args.json:
         print(f"records in {args.json}")
+    if args.anytime:
+        from .plot import plot_anytime
+
+        methods = [m for m in _csv(args.methods) if m in bench.ANYTIME]
+        curves = bench.anytime(_csv(args.tasks), methods, seeds, budget=args.budget)
+        for c in curves:
+            done = [(t, h) for t, h in zip(c["t"], c["hd"]) if h is not None]
+            print(f"anytime {c['task']} {c['method']} seed {c['seed']}: "
+                  + (f"first answer at {done[0][0]:.3g} s (haptic distance {done[0][1]:.4g}), "
+                     f"last {done[-1][1]:.4g} at {c['t'][-1]:.3g} s" if done else "no answer"))
+        plot_anytime(curves).savefig(args.anytime, dpi=110)
+        print(f"anytime plot saved to {args.anytime}")
     return 0
 
 
@@ -282,6 +294,9 @@ def build_parser() -> argparse.ArgumentParser:
     pb.add_argument("--json", default=None, help="append one JSON object per run to this .jsonl file")
     pb.add_argument("--resume", action="store_true", help="skip the runs already in --json")
     pb.add_argument("--plot", default=None, help="save haptic distance vs run time (PNG)")
+    pb.add_argument("--anytime", default=None,
+                    help="also grow full trees / full DMP-BBO runs and save haptic distance of the current "
+                         "answer against run time (PNG); hapticrrt and dmp-bbo only")
     pb.add_argument("--no-progress", action="store_true", help="no progress bar")
     pb.set_defaults(func=_cmd_bench)
 

@@ -485,14 +485,20 @@ def plot_learning_curve(result, *, ax=None, title: str | None = None):
     return fig
 
 
-def plot_benchmark(records):
-    """Haptic distance against run time, one panel per task, one colour per method (successful runs)."""
+def _task_panels(records, width, height):
+    """One panel per task of ``records``: ``(fig, axes, tasks, methods)``, tasks and methods sorted."""
     tasks = sorted({r["task"] for r in records})
     methods = sorted({r["method"] for r in records})
-    fig, axes = plt.subplots(1, max(1, len(tasks)), figsize=(4.5 * max(1, len(tasks)), 3.6), squeeze=False,
+    fig, axes = plt.subplots(1, max(1, len(tasks)), figsize=(width * max(1, len(tasks)), height), squeeze=False,
                              constrained_layout=True)
+    return fig, list(axes[0]), tasks, methods
+
+
+def plot_benchmark(records):
+    """Haptic distance against run time, one panel per task, one colour per method (successful runs)."""
+    fig, axes, tasks, methods = _task_panels(records, 4.5, 3.6)
     colors = STYLE["methods"]
-    for ax, task in zip(axes[0], tasks):
+    for ax, task in zip(axes, tasks):
         for j, m in enumerate(methods):
             ok = [r for r in records if r["task"] == task and r["method"] == m and r.get("goal_reached")]
             if ok:
@@ -501,6 +507,33 @@ def plot_benchmark(records):
         ax.set_xscale("log")
         ax.set_xlabel("run time to the answer (s, compile excluded)")
         ax.set_ylabel("haptic distance of the executed path (N)")
+        ax.set_title(task)
+        ax.legend(fontsize=7)
+    return fig
+
+
+def plot_anytime(curves):
+    """Answer quality against compute time (the anytime picture), one panel per task.
+
+    ``curves``: dicts with ``task``, ``method``, ``seed``, ``t`` (s, compile
+    excluded) and ``hd`` (haptic distance of the current answer, None where
+    there is none yet), as :func:`hapticrrt_jax.bench.anytime` returns. One
+    step line per run, one colour per method.
+    """
+    fig, axes, tasks, methods = _task_panels(curves, 4.8, 3.8)
+    colors = STYLE["methods"]
+    for ax, task in zip(axes, tasks):
+        for j, m in enumerate(methods):
+            first = True
+            for c in (c for c in curves if c["task"] == task and c["method"] == m):
+                t = np.asarray(c["t"], float)
+                hd = np.asarray([np.nan if v is None else v for v in c["hd"]], float)
+                ax.step(t, hd, where="post", color=colors[j % len(colors)], lw=1.2, alpha=0.8,
+                        label=m if first else None)
+                first = False
+        ax.set_xscale("log")
+        ax.set_xlabel("run time (s, compile excluded)")
+        ax.set_ylabel("haptic distance of the current answer (N)")
         ax.set_title(task)
         ax.legend(fontsize=7)
     return fig

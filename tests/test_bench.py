@@ -74,3 +74,35 @@ def test_cli_bench_prints_the_table_and_plots(tmp_path, capsys):
     assert "success" in text and "1/1" in text
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert json.loads(out.read_text().splitlines()[0])["method"] == "hapticrrt"
+
+
+def test_anytime_curves_and_plot(tmp_path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import numpy as np
+
+    from hapticrrt_jax.plot import plot_anytime
+
+    curves = bench.anytime(["pendulum"], ["hapticrrt", "dmp-bbo"], [0], budget=600)
+    (rrt,) = [c for c in curves if c["method"] == "hapticrrt"]
+    (dmp,) = [c for c in curves if c["method"] == "dmp-bbo"]
+    for c in (rrt, dmp):
+        assert len(c["t"]) == len(c["hd"]) >= 2 and np.all(np.diff(c["t"]) > 0) and c["t"][0] > 0
+        assert c["hd"][-1] is not None  # both answer the pendulum
+    # HapticRRT's answer only improves as the tree grows (no rewiring), and ends at the full tree's best
+    hd = [h for h in rrt["hd"] if h is not None]
+    assert np.all(np.diff(hd) <= 0)
+    assert rrt["nodes"][-1] == 600
+    import jax
+
+    import hapticrrt_jax as h
+
+    full = h.plan(h.load_task("pendulum"), key=jax.random.key(0), max_nodes=600, stop_at_goal=False)
+    assert hd[-1] == pytest.approx(full.cost[full.goal].min())
+    fig = plot_anytime(curves)
+    ax = fig.axes[0]
+    assert len(ax.get_lines()) == 2 and ax.get_xscale() == "log"
+    assert sorted(t.get_text() for t in ax.get_legend().get_texts()) == ["dmp-bbo", "hapticrrt"]
+    with pytest.raises(ValueError, match="no anytime curve"):
+        bench.anytime(["pendulum"], ["atlas-rrt"], [0])

@@ -61,7 +61,9 @@ class DMPBBOResult:
     ``forces (M, K)``: ``-Wu`` along it; ``haptic_distance``: its pure
     haptic distance; ``goal_reached``: not lost and the final state in the
     goal; ``cost``: its full cost; ``learning_curve (updates,)``: the mean's
-    cost before each update; ``best_cost``; ``updates``; ``rollouts``
+    cost before each update; ``haptic_curve (updates,)``, ``reached_curve
+    (updates,)``: the mean's pure haptic distance there and whether it
+    reaches the goal (the anytime picture); ``best_cost``; ``updates``; ``rollouts``
     (``updates * (K + 1) + 1``); ``converged``; ``theta`` the final mean;
     ``compile_s``, ``run_s`` (compilation excluded); ``config``.
     """
@@ -73,6 +75,8 @@ class DMPBBOResult:
     goal_reached: bool
     cost: float
     learning_curve: np.ndarray
+    haptic_curve: np.ndarray
+    reached_curve: np.ndarray
     updates: int
     rollouts: int
     converged: bool
@@ -163,29 +167,33 @@ def optimize(task: Task, *, key, samples: int = 16, max_updates: int = 100, n_ba
     def run(key, z0, params, c):
         state = opt.init(jnp.zeros(D), sigma ** 2)
         curve = jnp.full((max_updates,), jnp.nan)
+        hd_curve = jnp.full((max_updates,), jnp.nan)
+        ok_curve = jnp.zeros((max_updates,), bool)
 
         def cond(carry):
-            st, k, i, curve, done = carry
+            st, k, i, curve, hd_curve, ok_curve, done = carry
             return (i < max_updates) & ~done
 
         def body(carry):
-            st, k, i, curve, done = carry
+            st, k, i, curve, hd_curve, ok_curve, done = carry
             k, sub = jax.random.split(k)
             thetas = opt.sample(st, sub, samples)
             allt = jnp.concatenate([st.mean[None], thetas], axis=0)
-            costs, _, reached, _, _, _ = jax.vmap(lambda th: evaluate(th, z0, params, c))(allt)
+            costs, hds, reached, _, _, _ = jax.vmap(lambda th: evaluate(th, z0, params, c))(allt)
             curve = curve.at[i].set(costs[0])
+            hd_curve = hd_curve.at[i].set(hds[0])
+            ok_curve = ok_curve.at[i].set(reached[0])
             past = curve[jnp.maximum(i - window, 0)]
             flat = jnp.abs(costs[0] - past) <= c["tol"] * jnp.abs(past)
             done = (i >= window) & reached[0] & flat
             st_new = opt.update(st, thetas, costs[1:])
             st = jax.tree_util.tree_map(lambda a, b: jnp.where(done, a, b), st, st_new)
-            return st, k, i + 1, curve, done
+            return st, k, i + 1, curve, hd_curve, ok_curve, done
 
-        st, _, n, curve, done = jax.lax.while_loop(
-            cond, body, (state, key, jnp.asarray(0, jnp.int32), curve, jnp.asarray(False)))
+        st, _, n, curve, hd_curve, ok_curve, done = jax.lax.while_loop(
+            cond, body, (state, key, jnp.asarray(0, jnp.int32), curve, hd_curve, ok_curve, jnp.asarray(False)))
         cost, hd, reached, u, z_all, forces = evaluate(st.mean, z0, params, c)
-        return st.mean, n, curve, done, cost, hd, reached, u, z_all, forces
+        return st.mean, n, curve, hd_curve, ok_curve, done, cost, hd, reached, u, z_all, forces
 
     args = (key, task.z0, task.params, consts)
     # Everything baked into the program as a constant is part of the key; the
@@ -198,12 +206,13 @@ def optimize(task: Task, *, key, samples: int = 16, max_updates: int = 100, n_ba
     t0 = time.perf_counter()
     out = jax.block_until_ready(compiled(*args))
     run_s = time.perf_counter() - t0
-    theta, n, curve, done, cost, hd, reached, u, z_all, forces = jax.device_get(out)
+    theta, n, curve, hd_curve, ok_curve, done, cost, hd, reached, u, z_all, forces = jax.device_get(out)
     n = int(n)
     return DMPBBOResult(
         control_path=np.asarray(u), object_path=np.asarray(z_all), forces=np.asarray(forces),
         haptic_distance=float(hd), goal_reached=bool(reached), cost=float(cost),
-        learning_curve=np.asarray(curve)[:n], updates=n, rollouts=n * (samples + 1) + 1,
+        learning_curve=np.asarray(curve)[:n], haptic_curve=np.asarray(hd_curve)[:n],
+        reached_curve=np.asarray(ok_curve)[:n], updates=n, rollouts=n * (samples + 1) + 1,
         converged=bool(done), theta=np.asarray(theta), compile_s=compile_s, run_s=run_s,
         config={"task": task.name, "samples": samples, "max_updates": max_updates, "n_basis": n_basis,
                 "n_points": n_points, "sigma": sigma, "learn_goal": learn_goal, "weighting": weighting,
