@@ -23,6 +23,16 @@ Status (what was measured, for whoever continues):
 * HapticRRT, 3000 nodes, seeds 0 and 1 (before the +-0.9 rad box): no goal; the
   tree stayed in front of the slot (zy <= -0.081). Planner compile 229-326 s, run
   59-94 s per 3000 nodes on 2 cores.
+* With the +-0.9 rad box and the goal bounding u (goal bias), seeds 0 and 1:
+  seed 0 no goal in 3000 nodes (zy <= -0.070; its deepest node wedges the book
+  between the left neighbour and the fixed block, pushing the neighbour 10 mm
+  INTO the slot: the neighbours' outer corners are not contact points);
+  seed 1 "reached the goal" in 1044 nodes (17.5 s, executed: yes, haptic
+  distance 15.0) through an unphysical state: the right neighbour's centre
+  ended at x = 10.2 mm, level with the book's (10.1 mm): two equal boxes
+  overlapping almost exactly put every corner near the other's surface, so
+  corner-only contacts let one body pass through the other. A body-body
+  contact (or face sampling) is required before this task can be trusted.
 
 The shelf's depth runs along +y; books stand side by side along x. Two
 neighbouring books (superellipses of width ``wn`` and depth ``D``) rest with
