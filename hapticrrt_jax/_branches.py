@@ -120,20 +120,16 @@ def _scale(x: np.ndarray) -> np.ndarray:
 
 
 def _knn_pairs(us: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
-    """Unique pairs (i < j) of each node with its ``k`` nearest nodes in normalised control."""
+    """Unique pairs (i < j) of each node with its ``k`` nearest other nodes in normalised control."""
+    from scipy.spatial import cKDTree
+
     n = us.shape[0]
     k = min(k, n - 1)
-    out = []
-    block = max(1, 4_000_000 // max(n, 1))
-    for s in range(0, n, block):
-        d2 = ((us[s:s + block, None, :] - us[None, :, :]) ** 2).sum(-1)
-        rows = np.arange(s, min(s + block, n))
-        d2[np.arange(rows.size), rows] = np.inf
-        nn = np.argpartition(d2, k - 1, axis=1)[:, :k] if k < n - 1 else np.argsort(d2, axis=1)[:, :k]
-        out.append(np.stack([np.repeat(rows, k), nn.ravel()], 1))
-    p = np.concatenate(out) if out else np.zeros((0, 2), np.int64)
-    p = np.sort(p, axis=1)
-    p = np.unique(p, axis=0)
+    _, nn = cKDTree(us).query(us, k=k + 1)  # the first hit is mostly the node itself
+    rows = np.repeat(np.arange(n), k + 1)
+    p = np.stack([rows, np.asarray(nn).reshape(-1)], 1)
+    p = p[p[:, 0] != p[:, 1]]
+    p = np.unique(np.sort(p, axis=1), axis=0)
     return p[:, 0], p[:, 1]
 
 
@@ -284,10 +280,10 @@ def branches(tree, *, neighbours: int = 10, jump: float = 0.1, slope_quantile: f
         cand, votes = np.unique(roots[other], return_counts=True)
         for c in cand[np.lexsort((cand, -votes))]:
             if size.get(int(c), 0) >= min_size and comp.try_union(int(r), int(c)):
+                merged = size.pop(r) + size.pop(int(c))
                 new = comp.find(int(r))
-                old = int(c) if new == r else r
-                roots[members | (roots == old)] = new
-                size[new] = size.pop(r) + size.pop(int(c)) if new != r else size[r] + size.pop(int(c))
+                roots[members | (roots == int(c))] = new
+                size[new] = merged
                 break
 
     labels = np.full(n, -1, np.int64)

@@ -7,6 +7,7 @@ backend is kept).
 
 from __future__ import annotations
 
+import functools
 import os
 
 import matplotlib
@@ -132,12 +133,14 @@ def manifold_backdrop(task, u_range, z_range, *, grid: int = 40, z_grid: int = 4
     ub = np.linspace(*u_range[1], grid)
     zz = np.linspace(*z_range, z_grid)
     UA, UB, ZZ = np.meshgrid(ua, ub, zz, indexing="ij")
-    W3, params = task.W3, task.params
-    wz = jax.jit(jax.vmap(lambda z, u: jax.grad(W3)(z, u, params)[0]))
-    wzz = jax.jit(jax.vmap(lambda z, u: jax.hessian(W3)(z, u, params)[0, 0]))
+    # the package's compiled kernels (keyed by the potential): a second call does not retrace
+    from ._derivatives import _grad_jit, _local_jit
+
+    wz = jax.vmap(functools.partial(_grad_jit, task.W3, 0), in_axes=(0, 0, None))
+    local = jax.vmap(functools.partial(_local_jit, task.W3), in_axes=(0, 0, None))
     Zf = jnp.asarray(ZZ.reshape(-1, 1))
     Uf = jnp.asarray(np.stack([UA.ravel(), UB.ravel()], 1))
-    g = np.asarray(wz(Zf, Uf)).reshape(ZZ.shape)
+    g = np.asarray(wz(Zf, Uf, task.params)[:, 0]).reshape(ZZ.shape)
     sign = np.signbit(g)
     cross = sign[..., :-1] != sign[..., 1:]
     i, j, k = np.nonzero(cross & np.isfinite(g[..., :-1]) & np.isfinite(g[..., 1:]))
@@ -146,7 +149,7 @@ def manifold_backdrop(task, u_range, z_range, *, grid: int = 40, z_grid: int = 4
     pts = np.stack([ua[i], ub[j], z_root], 1)
     if pts.size == 0:
         return pts
-    curv = np.asarray(wzz(jnp.asarray(pts[:, 2:3]), jnp.asarray(pts[:, :2])))
+    curv = np.asarray(local(jnp.asarray(pts[:, 2:3]), jnp.asarray(pts[:, :2]), task.params)[0].Wzz[:, 0, 0])
     return pts[curv > 0]
 
 
