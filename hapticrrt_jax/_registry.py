@@ -22,8 +22,17 @@ def builtin_tasks() -> list[str]:
     return sorted(names)
 
 
+def _is_file_spec(name_or_path: str) -> bool:
+    return name_or_path.endswith(".py") or os.sep in name_or_path or os.path.exists(name_or_path)
+
+
+def task_source(name_or_path: str) -> str:
+    """What loads the task again from another folder: a built-in name as is, a task file as its absolute path."""
+    return os.path.abspath(name_or_path) if _is_file_spec(name_or_path) else name_or_path
+
+
 def _load_module(name_or_path: str):
-    if name_or_path.endswith(".py") or os.sep in name_or_path or os.path.exists(name_or_path):
+    if _is_file_spec(name_or_path):
         path = os.path.abspath(name_or_path)
         if not os.path.isfile(path):
             raise FileNotFoundError(f"task file not found: {name_or_path}")

@@ -60,11 +60,10 @@ def _cmd_plan(args) -> int:
                   stop_at_goal=not args.full, progress=progress, **overrides)
     if progress is not None:
         progress.close()
-    # how to load the task again (hapticrrt plot / branches need the potential for some pictures)
-    import os
+    # how to load the task again (hapticrrt plot needs the potential for some pictures)
+    from ._registry import task_source
 
-    src = os.path.abspath(args.task) if (args.task.endswith(".py") or os.path.exists(args.task)) else args.task
-    result.config["source"] = {"task": src, "variant": args.variant}
+    result.config["source"] = {"task": task_source(args.task), "variant": args.variant}
     if args.out:
         result.save(args.out)
     if args.plot:
