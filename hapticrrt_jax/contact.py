@@ -25,10 +25,19 @@ def safe_pow(s, q):
 
     Uses the double-``where`` idiom so that the unused branch never produces
     NaN in reverse mode. For ``q == 1`` (a Python number) it is ``s`` itself,
-    whose derivative at 0 is 1, not 0.
+    whose derivative at 0 is 1, not 0. For a Python integer ``q >= 2`` (or a
+    float within 1e-9 of one) it is an integer power, i.e. multiplications:
+    a superellipse with a Python-number ``shape`` such that ``1 / shape`` is
+    an integer (0.05, 0.1, 0.2, 0.5, 1) then costs no ``exp``/``log`` for its
+    ``|x|^(2/shape)`` terms, which dominate a many-contact Hessian's run time.
     """
-    if isinstance(q, (int, float)) and q == 1:
-        return s
+    if isinstance(q, (int, float)):
+        if q == 1:
+            return s
+        n = round(q)
+        if n >= 2 and abs(q - n) < 1e-9:
+            # integer power: repeated multiplication (no exp/log), exact and smooth at 0
+            return jnp.where(s > 0, s, 0.0) ** n
     pos = s > 0
     return jnp.where(pos, jnp.where(pos, s, 1.0) ** q, 0.0)
 
@@ -107,7 +116,9 @@ def surface_distance(q, a1, a2, shape):
     tiny = 1e-30
     Ss = jnp.where(S > tiny, S, tiny)
     c = 1e-3 / jnp.maximum(a1, a2)
-    return (lam - 1.0) / jnp.sqrt(T * Ss ** (shape - 2.0) + c * c)
+    # S^(shape - 2) = lam^2 / S^2: one power per point instead of two
+    lam_s = jnp.where(S > tiny, lam, tiny ** (0.5 * shape))
+    return (lam - 1.0) / jnp.sqrt(T * (lam_s / Ss) ** 2 + c * c)
 
 
 def surface_point(alpha, a1, a2, shape):
@@ -217,3 +228,66 @@ def _closest_gamma(c, pose, a1, a2, shape, n):
     g = jnp.linspace(-jnp.pi, jnp.pi, n, endpoint=False)
     pts = jax.vmap(lambda a: surface_point(a, a1, a2, shape))(g)
     return g[jnp.argmin(jnp.sum((pts - to_body(c, pose)) ** 2, axis=1))]
+
+
+_FACES = {"+x": (0, 1.0), "-x": (0, -1.0), "+y": (1, 1.0), "-y": (1, -1.0)}
+
+
+def face_points(a1, a2, shape, n, face):
+    """``n`` points ``(n, 2)`` (body frame, m) along one face of a superellipse, on its surface.
+
+    ``face`` is ``"+x"``, ``"-x"``, ``"+y"`` or ``"-y"``: the side whose
+    outward normal is that axis. The points are spaced evenly along the
+    bounding box's side, from corner to corner (both included, ``n >= 2``),
+    and moved onto the surface along the ray from the centre (``q / gauge(q)``),
+    so that the first and last are the body's corners on its diagonals.
+    Contact between two bodies is then the sum of :func:`point_energy` of one
+    body's face points against the other (:func:`points_energy`), in both
+    directions: a flat face pressed on a flat face pushes along their common
+    normal, which corner points alone do not see.
+    """
+    if face not in _FACES:
+        raise ValueError(f"face must be one of {sorted(_FACES)}, got {face!r}")
+    if int(n) < 2:
+        raise ValueError(f"a face needs n >= 2 points, got {n}")
+    axis, sign = _FACES[face]
+    s = jnp.linspace(-1.0, 1.0, int(n))
+    if axis == 0:
+        q = jnp.stack([sign * a1 * jnp.ones_like(s), s * a2], axis=1)
+    else:
+        q = jnp.stack([s * a1, sign * a2 * jnp.ones_like(s)], axis=1)
+    lam = jax.vmap(lambda p: gauge(p, a1, a2, shape))(q)
+    return q / lam[:, None]
+
+
+def points_to_world(q, pose):
+    """Body-frame points ``q (P, 2)`` of a body at ``pose = (x, y, theta)`` in the world, ``(P, 2)``."""
+    pose = jnp.asarray(pose)
+    return jnp.asarray(q) @ rotation(pose[2]).T + pose[:2]
+
+
+def points_energy(c, poses, a1, a2, shape, k_min, k_max, d0, onset=None):
+    """Total contact energy (J) of world points ``c (P, 2)`` against superellipses, one per point.
+
+    The sum of :func:`point_energy` over ``P`` pairs: point ``c[i]`` against
+    the body at ``poses[i]`` (``(P, 3)``, or one ``(3,)`` pose for all) with
+    semi-axes ``a1[i]``, ``a2[i]`` (arrays ``(P,)`` or scalars). Evaluated as
+    one ``vmap``, so a potential with hundreds of contact pairs compiles as
+    fast as one with a single pair (a Python loop over pairs would unroll
+    them all into its Hessian). ``shape``, ``k_min``, ``k_max``, ``d0``,
+    ``onset`` are shared, as in :func:`point_energy`.
+
+    Note on ``onset``: each point outside its body adds a curvature of up to
+    ``-0.004 k_max`` (default ``onset = 2 d0``); when ``m`` points of a face
+    reach a flat face together their sum ``-0.004 m k_max`` can exceed what
+    holds the bodies apart and make a spurious fold at first touch. An onset
+    of ``4 d0`` bounds it by ``-7e-5 k_max`` per point (measured on a 1-D
+    grid, tests/test_contact.py).
+    """
+    c = jnp.asarray(c)
+    P = c.shape[0]
+    poses = jnp.broadcast_to(jnp.asarray(poses), (P, 3))
+    a1 = jnp.broadcast_to(jnp.asarray(a1), (P,))
+    a2 = jnp.broadcast_to(jnp.asarray(a2), (P,))
+    one = jax.vmap(lambda ci, pi, b1, b2: point_energy(ci, pi, b1, b2, shape, k_min, k_max, d0, onset))
+    return jnp.sum(one(c, poses, a1, a2))

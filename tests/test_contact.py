@@ -219,3 +219,75 @@ def test_point_energy_derivatives_across_contact_onset(shape, s):
         # derivatives in the point and in the body's pose, as a potential's Hessian sees them
         fn = lambda v: C.point_energy(v[:2], v[2:], A1, A2, shape, K_MIN, K_MAX, D0)  # noqa: E731
         check_derivatives(fn, np.r_[np.asarray(c), np.asarray(POSE)], rtol=2e-3, atol=1e-4 * K_MAX * 1e-4)
+
+
+def test_safe_pow_integer_path_matches_the_general_power():
+    s = jnp.asarray([0.0, 1e-3, 0.3, 1.0, 2.5])
+    for q in (2, 20.0, 39.0):
+        f = lambda x: C.safe_pow(x, q)  # noqa: E731
+        np.testing.assert_allclose(np.asarray(f(s)), np.asarray(s) ** q, rtol=1e-13)
+        g = np.asarray(jax.vmap(jax.grad(f))(s))
+        np.testing.assert_allclose(g, q * np.asarray(s) ** (q - 1), rtol=1e-12)
+        assert np.all(np.isfinite(np.asarray(jax.vmap(jax.hessian(f))(s))))
+    # a traced exponent and a non-integer Python one keep the general (exp/log) form, with the same value
+    assert float(C.safe_pow(0.3, 20.0)) == pytest.approx(float(C.safe_pow(0.3, jnp.asarray(20.0))), rel=1e-13)
+    assert float(C.safe_pow(0.3, 2.5)) == pytest.approx(0.3**2.5, rel=1e-13)
+    # the static and traced superellipse exponent give the same surface distance and Hessian
+    q = jnp.asarray([0.052, 0.013])
+    for fn in (C.surface_distance, jax.hessian(C.surface_distance)):
+        np.testing.assert_allclose(np.asarray(fn(q, A1, A2, 0.05)), np.asarray(fn(q, A1, A2, jnp.asarray(0.05))),
+                                   rtol=1e-10, atol=1e-12)
+
+
+@pytest.mark.parametrize("shape", [0.05, 0.3])
+def test_face_points_lie_on_the_surface_from_corner_to_corner(shape):
+    t = 2.0 ** (-0.5 * shape)  # the diagonal corner, in semi-axes
+    for face, (axis, sign) in {"+x": (0, 1), "-x": (0, -1), "+y": (1, 1), "-y": (1, -1)}.items():
+        q = np.asarray(C.face_points(A1, A2, shape, 7, face))
+        assert q.shape == (7, 2)
+        F = np.array([float(C.inside_outside(p, A1, A2, shape)) for p in q])
+        np.testing.assert_allclose(F, 0.0, atol=1e-12)
+        assert np.all(np.sign(q[:, axis]) == sign)               # all on that side
+        other = 1 - axis
+        np.testing.assert_allclose(sorted(q[[0, -1], other]), np.array([-1, 1]) * t * (A1, A2)[other], rtol=1e-12)
+        assert np.all(np.diff(q[:, other]) > 0)                  # ordered from corner to corner
+    with pytest.raises(ValueError, match="face"):
+        C.face_points(A1, A2, shape, 5, "front")
+    with pytest.raises(ValueError, match="n >= 2"):
+        C.face_points(A1, A2, shape, 1, "+x")
+
+
+def test_points_energy_is_the_sum_of_point_energies_with_its_derivatives():
+    shape = 0.05
+    src = jnp.asarray([0.01, 0.045, 0.2])     # a body whose -y face presses on the body at POSE
+    qb = C.face_points(0.03, 0.01, shape, 6, "-y")
+
+    def total(x):
+        c = C.points_to_world(qb, x[:3])
+        return C.points_energy(c, x[3:], A1, A2, shape, K_MIN, K_MAX, D0, onset=4 * D0)
+
+    def loop(x):
+        return sum(C.point_energy(C.to_world(q, x[:3]), x[3:], A1, A2, shape, K_MIN, K_MAX, D0, onset=4 * D0)
+                   for q in qb)
+
+    x = np.r_[np.asarray(src), np.asarray(POSE)]
+    for dy in (0.004, 0.0, -0.01, -0.02):   # apart, touching, pressed in
+        xi = x + np.r_[0, dy, 0, 0, 0, 0]
+        assert float(total(jnp.asarray(xi))) == pytest.approx(float(loop(jnp.asarray(xi))), rel=1e-12, abs=1e-300)
+        check_derivatives(total, xi, rtol=2e-3, atol=1e-4 * K_MAX * 1e-4)
+    # per-point poses and semi-axes broadcast like the scalars
+    c = C.points_to_world(qb, src)
+    P = qb.shape[0]
+    a = float(C.points_energy(c, jnp.broadcast_to(POSE, (P, 3)), jnp.full(P, A1), jnp.full(P, A2), shape,
+                              K_MIN, K_MAX, D0))
+    assert a == pytest.approx(float(C.points_energy(c, POSE, A1, A2, shape, K_MIN, K_MAX, D0)), rel=1e-14)
+
+
+def test_a_larger_onset_bounds_the_attracting_band_of_many_points():
+    """The onset in points_energy's note: 4 d0 makes the outside curvature >= -7e-5 k_max per point."""
+    d = np.linspace(0.0, 20 * D0, 4001)
+    curv = np.asarray(jax.vmap(jax.grad(jax.grad(
+        lambda x: 0.5 * C.tanh_stiffness(x + 4 * D0, K_MIN, K_MAX, D0) * x**2)))(jnp.asarray(d)))
+    assert curv.min() >= -7e-5 * K_MAX
+    # the k_max part alone (k_min adds exactly k_min): still a small attracting band, 50x weaker than at 2 d0
+    assert -7e-5 * K_MAX <= (curv - K_MIN).min() < -1e-5 * K_MAX
