@@ -1,38 +1,4 @@
-"""DRAFT, not a built-in task yet: inserting a book into a crowded shelf (paper Sec. VI, Eq. 16), top view.
-
-Status (what was measured, for whoever continues):
-
-* The straight push has the stuck branch (Newton continuation along u = (0, uy, 0)):
-  zy plateaus at -0.098 .. -0.089 (the neighbours pushed back up to 9 mm), W rises
-  to 4 J at 86 N, and the symmetric stuck state finally loses stability (a
-  pitchfork: the book would slip to one side).
-* With the superellipse exponent 0.1 (rounder corners) the same push slid both
-  neighbours aside and the book went straight in: no stuck branch. Hence 0.05.
-* Geometry: the book's front face only fits into the slot when tilted by
-  ``w1 cos(theta) < w2``, i.e. ``|theta| > 0.64 rad`` here, so the control box
-  allows +-0.9 rad. At a smaller tilt the trailing front corner lands on the
-  neighbour's flat front face: the leading corner enters, the trailing one blocks,
-  and going on is a snap (a fold, which HapticRRT never crosses).
-* At theta = 0.7 rad, x = +32 mm the tilted front enters the slot pushing the right
-  neighbour aside (zy -0.095 -> -0.082, 4 N); pushed further, a neighbour's corner
-  penetrates the book deeply and the first-order corner contact pushes it out
-  through the wrong face (the left neighbour is drawn 15 mm into the slot, Wzz
-  becomes indefinite). Corner-point contacts are not enough here: a body-body
-  contact (e.g. the deepest point of one superellipse in another, or several
-  points along each face) is the next thing to try.
-* HapticRRT, 3000 nodes, seeds 0 and 1 (before the +-0.9 rad box): no goal; the
-  tree stayed in front of the slot (zy <= -0.081). Planner compile 229-326 s, run
-  59-94 s per 3000 nodes on 2 cores.
-* With the +-0.9 rad box and the goal bounding u (goal bias), seeds 0 and 1:
-  seed 0 no goal in 3000 nodes (zy <= -0.070; its deepest node wedges the book
-  between the left neighbour and the fixed block, pushing the neighbour 10 mm
-  INTO the slot: the neighbours' outer corners are not contact points);
-  seed 1 "reached the goal" in 1044 nodes (17.5 s, executed: yes, haptic
-  distance 15.0) through an unphysical state: the right neighbour's centre
-  ended at x = 10.2 mm, level with the book's (10.1 mm): two equal boxes
-  overlapping almost exactly put every corner near the other's surface, so
-  corner-only contacts let one body pass through the other. A body-body
-  contact (or face sampling) is required before this task can be trusted.
+"""Inserting a book into a crowded shelf (paper Sec. VI, Eq. 16), top view.
 
 The shelf's depth runs along +y; books stand side by side along x. Two
 neighbouring books (superellipses of width ``wn`` and depth ``D``) rest with
@@ -40,19 +6,29 @@ their centres at ``(-(w2 + wn) / 2, 0)`` and ``((w2 + wn) / 2, 0)``: the slot
 between them is ``w2`` wide, narrower than the book to insert (width ``w1``),
 so it cannot go straight in. Each neighbour is held about its rest pose by a
 spring ``K_i = diag(kx, ky, kth)`` (the books beyond it and the shelf's back).
-The robot holds the book with an impedance ``Kc = diag(kc, kc, kc_th)`` about
-the commanded pose ``u``. Potential (paper Eq. 16)::
+Beyond each neighbour a fixed block of width ``wo`` (the rest of the shelf)
+keeps the book from going round the neighbours. The robot holds the book with
+an impedance ``Kc = diag(kc, kc, kc_th)`` about the commanded pose ``u``.
+Potential (paper Eq. 16)::
 
     W = 1/2 (u - z_b)^T Kc (u - z_b)                                   (W_ctrl)
       + sum_i 1/2 (z_i - z_i0)^T K_i (z_i - z_i0)                      (W_resist)
-      + sum_j E_j                                                      (W_contact)
+      + sum_j 1/2 k(d_j + onset) d_j^2                                 (W_contact)
 
-with ``E_j`` = :func:`hapticrrt_jax.contact.point_energy` of a corner against
-a body: each of the book's four corners against each neighbour and against
-the fixed rest of the shelf beyond each neighbour (a block of width ``wo``),
-and each neighbour's two inner corners (front and back) against the book: 20
-contacts, no proxy states (a corner is the point of the body's own surface on its
-diagonal, ``2^(-shape/2)`` of the semi-axes from the centre).
+``W_contact`` is body-body contact by face sampling
+(:func:`hapticrrt_jax.contact.points_energy`, ``d_j`` the
+:func:`~hapticrrt_jax.contact.surface_distance` of a sample point of one
+body in another, ``k`` the tanh stiffness of Eq. 12): the book's front face
+(``N_FRONT = 5`` points, both front corners included) and its two back
+corners against each neighbour, its front face against each fixed block, and
+each neighbour's inner face (``N_SIDE = 6`` points, its front and back inner
+corners included) against the book: 36 pairs in one ``vmap``, no proxy
+states. Why not the paper's proxies or corners alone: a flat face on a flat
+face (the stuck push) and a face sliding along a corner (the wedge) both
+need points *along* the faces; with the four corners only, two equal boxes
+could pass through each other (an earlier draft of this task "solved" one
+seed that way). Both directions are sampled, so for two convex bodies of
+these sizes any overlap puts a sample of one inside the other.
 
 ==============  =====  =======  ==================================================
 symbol          shape  unit     meaning
@@ -66,68 +42,125 @@ symbol          shape  unit     meaning
 ``w2``          ()     m        0.024, slot width: 6 mm narrower than the book
 ``wn``          ()     m        0.03, neighbour width
 ``wo``          ()     m        0.1, width of the fixed block beyond each
-                                neighbour (the rest of the shelf: without it
-                                the book goes round the neighbours)
+                                neighbour
 ``D``           ()     m        0.1, depth of every book
-``shape``       ()     1        0.05, superellipse exponent: nearly square
-                                corners, so that a straight push meets the
-                                neighbours' flat front faces (normal within
-                                0.1 deg of +y) and cannot wedge them apart:
-                                with 0.1 the corners are round enough (normal
-                                ~6 deg) that a straight push always slid the
-                                neighbours aside, and there was no stuck branch
 ``kx, ky, kth`` ()     N/m,     500, 5000, 50: the neighbours give way
-                       N/m,     sideways (1.2 N to open the slot by 2.4 mm
+                       N/m,     sideways (1.5 N to open the slot by 3 mm
                        N m/rad  each side), much less backwards (the shelf's
                                 back), and tilt
 ``kc, kc_th``   ()     N/m,     1000, 20: the gripper's impedance (a 30 mm
                        N m/rad  lag of the set-point pushes with 30 N)
-``k_max``       ()     N/m      1e5: a 50 N contact penetrates ~0.7 mm
+``k_max``       ()     N/m      1e5 per sample point
 ``k_min``       ()     N/m      0.01: the far-field stiffness, small enough
                                 that the bodies hardly attract (< 2 mN at the
                                 start)
 ``d0``          ()     m        0.0002, width of the tanh transition
 ``x0``          ()     m        0.0, the book's initial x offset from the slot
 ``tol``         ()     m        0.005, goal tolerance on zy
+``SHAPE``       --     1        0.05 (module constant, ``make_task(shape=)``),
+                                superellipse exponent of every body: nearly
+                                square corners, so that a straight push meets
+                                the neighbours' flat front faces and cannot
+                                wedge them apart (with 0.1 on corner contacts
+                                a straight push slid the neighbours aside: no
+                                stuck branch). A Python number, so that
+                                ``|x|^(2/shape)`` is an integer power (cheap
+                                Hessians); hence not in ``params``.
+``ONSET``       --     d0       4: contacts start ``4 d0 = 0.8 mm`` inside the
+                                surface. With the default ``2 d0`` the
+                                attracting band outside each point
+                                (-0.004 k_max = -400 N/m) summed over the
+                                points of a face reaching a flat face made a
+                                spurious fold at first touch of the straight
+                                push; with 4 d0 it is -7 N/m per point.
 ==============  =====  =======  ==================================================
 
 Start: the book straight (``ztheta = 0``) with its front face 10 mm in front
 of the shelf (``zy = -D - 0.01``), at ``zx = x0``; the neighbours at rest;
 nothing in contact. Control box: ``ux`` in ``[-0.08, 0.08]`` m, ``uy`` in
-``[-D - 0.03, 0.01]`` m, ``utheta`` in ``[-0.9, 0.9]`` rad.
+``[-D - 0.03, 0.01]`` m, ``utheta`` in ``[-0.9, 0.9]`` rad (``make_task(u_theta_max=)``).
+Geometry: the book's front face only fits into the unopened slot when
+tilted by ``w1 cos(theta) < w2``, i.e. ``|theta| > 0.64 rad``.
 Goal: fully inserted, ``|zy| <= tol``, the book within 0.1 rad of straight
 and between the neighbours (``|zx| <= 0.01`` m), the gripper's set-point there
 too (``|ux| <= 0.01``, ``|uy| <= 0.01``, ``|utheta| <= 0.1``; bounding ``u``
 turns on the planner's goal bias).
 
 Planner setting: ``epsilon = 0.5 N`` (``options``): nothing touches at the
-start, so the default derived from ``G(start)`` (the bare gripper) does not
-measure contact work.
+start, so the default derived from ``G(start)`` (the bare gripper: G = 0)
+does not measure contact work.
 
-Branches (both stable at the same control, tests/test_book.py): *stuck* —
-pushing straight, the book's front corners meet both neighbours' front
-faces, ``zy`` plateaus near ``-D + 0.01`` (the neighbours pushed back a few
-mm) while ``W`` keeps rising with the gripper's spring (4 J at 86 N), until
-the symmetric stuck state buckles; *wedge-in* — the book tilted so that one
-front corner leads into the slot, its slanted front face pushes the left
-neighbour aside, then straightened and pushed in: ``zy`` reaches 0 and ``W``
-falls to the squeeze of the two neighbours (~3 mJ).
+Branches: *stuck* — pushing straight, the book's front face meets both
+neighbours' front faces, ``zy`` plateaus in front of the shelf (the
+neighbours pushed back a few mm) while ``W`` keeps rising with the
+gripper's spring; *wedge-in* — the book tilted so that one front corner
+leads into the slot, its side pushes a neighbour aside, then it is
+straightened and pushed in: ``zy`` reaches 0 and ``W`` falls to the squeeze
+of the neighbours.
 
 Variants (paper Table V): ``x-0.05``, ``x-0.025``, ``x0`` (default),
 ``x+0.025``, ``x+0.05`` (initial x offset, m) and ``big`` (``w1 = 0.036``).
+
+Status (measured on a 2-core CPU, float64; tests/test_book.py):
+
+* Both branches exist at the same control ``u = (0, -0.07, 0)``: *stuck*,
+  continued from the start along the straight push (``zy = -0.096``, the
+  neighbours pushed back 2.6 mm, ``W = 0.375 J`` and rising), and
+  *wedge-in*, continued from the book placed in the slot with the
+  neighbours 3 mm aside (``zy = -0.070``, ``W = 3.9 mJ``); continued on to
+  ``u = 0`` the wedge-in branch reaches the goal (``W`` = the neighbours'
+  squeeze, 4 mJ).
+* HapticRRT does NOT reach the goal yet: 0 of 4 runs (variant ``x0``, seeds
+  0-2, 3000-6000 nodes, epsilon 0.5 and 2 N, energy_scale default and
+  0.02 J, goal_bias 0.05-0.2). Its trees stay on one branch: the book
+  tilted 0.6-0.8 rad with its leading front corner at most 27 mm past the
+  neighbours' front (``zy <= -0.071``), one neighbour shoved up to 25 mm
+  aside, jammed (W up to 3 J). From the deepest such node, rotating back or
+  pushing straight to the goal both end at a haptic obstacle: the tree has
+  not found the continuous transition from outside the slot to the
+  wedge-in branch. 10-17 % of the extensions in contact end at the solver's
+  step limit (SOLVER_LIMIT dead ends).
+* A hand-made wedge path (shift to ux = -31 mm, tilt to -0.7 rad, push in
+  while moving left and turning back to 0, then straight in; 9 vertices)
+  gets the book to zy = -0.066 with the left neighbour 11 mm aside
+  (W = 0.07 J), then the continuation stalls (SOLVER_LIMIT at the same
+  control with 64 or 512 solver steps, with d0 0.2 or 0.4 mm, and with 21
+  instead of 6 samples per face): a sharp-corner transition. With
+  ``make_task(shape=1/12)`` or ``shape=0.1`` the same path reaches the goal,
+  but the straight push then folds after 5 mm (u_y = -0.0945 / -0.0958, the
+  rounder corners wedge the neighbours apart: the stuck branch's W only
+  reaches 5 mJ against the wedge-in branch's 3 mJ); with ``shape=1/16`` the
+  stuck branch reaches u_y = -0.076 but the hand path meets a haptic
+  obstacle at the same place as with 0.05. HapticRRT with ``shape=1/12``,
+  seed 0, 3000 nodes: no goal either (zy <= -0.077). Hence the default
+  stays 0.05 (the paper's long stuck branch); the planner's failure is a
+  search problem in a narrow corridor of the 3-D control space (the tree
+  reaches the hand path's tilted entry, 80 % of its nodes are in contact at
+  0.5 N steps) as much as a modelling one.
+* Cost: planner compile 44-59 s, 3000 nodes in 135-160 s (target 2 s per
+  solve: MISSED); import ~10 s (six variants, one compiled start check).
 """
+
+import functools
 
 import jax.numpy as jnp
 import numpy as np
 
 from hapticrrt_jax import Goal, Task
-from hapticrrt_jax.contact import point_energy, to_world
+from hapticrrt_jax.contact import face_points, points_energy, points_to_world
 
 PARAMS = {
-    "w1": 0.03, "w2": 0.024, "wn": 0.03, "wo": 0.1, "D": 0.1, "shape": 0.05,
+    "w1": 0.03, "w2": 0.024, "wn": 0.03, "wo": 0.1, "D": 0.1,
     "kx": 500.0, "ky": 5000.0, "kth": 50.0, "kc": 1000.0, "kc_th": 20.0,
     "k_max": 1e5, "k_min": 0.01, "d0": 0.0002, "x0": 0.0, "tol": 0.005,
 }
+
+#: Superellipse exponent of every body (a Python number, see the module docstring).
+SHAPE = 0.05
+#: Contact onset, in units of ``d0`` (see :func:`hapticrrt_jax.contact.points_energy`).
+ONSET = 4.0
+#: Sample points: on the book's front face, on a neighbour's inner face.
+N_FRONT, N_SIDE = 5, 6
 
 
 def rest_poses(p):
@@ -137,47 +170,87 @@ def rest_poses(p):
     return jnp.stack([jnp.stack([-x, zero, zero]), jnp.stack([x, zero, zero])])
 
 
-def potential(z, u, p):
+def block_poses(p):
+    """Poses ``(2, 3)`` of the fixed blocks beyond the left and right neighbour."""
+    x = 0.5 * p["w2"] + p["wn"] + 0.5 * p["wo"]
+    zero = 0.0 * x
+    return jnp.stack([jnp.stack([-x, zero, zero]), jnp.stack([x, zero, zero])])
+
+
+def contact_pairs(z, p, shape=SHAPE):
+    """Every contact pair as arrays: world points ``(P, 2)``, body poses ``(P, 3)``, semi-axes ``(P,)``, ``(P,)``.
+
+    The book's front face (``N_FRONT`` points, both front corners included)
+    and its two back corners against each neighbour; its front face against
+    each fixed block; each neighbour's inner face (``N_SIDE`` points, its
+    front and back inner corners included) against the book.
+    """
     zb, z1, z2 = z[0:3], z[3:6], z[6:9]
-    kc = jnp.stack([p["kc"], p["kc"], p["kc_th"]])
-    kn = jnp.stack([p["kx"], p["ky"], p["kth"]])
-    rest = rest_poses(p)
-    w_ctrl = 0.5 * jnp.sum(kc * (u - zb) ** 2)
-    w_resist = 0.5 * jnp.sum(kn * (z1 - rest[0]) ** 2) + 0.5 * jnp.sum(kn * (z2 - rest[1]) ** 2)
-    t = 2.0 ** (-0.5 * p["shape"])  # a superellipse's diagonal point, in semi-axes
     ab, an, hD, ao = 0.5 * p["w1"], 0.5 * p["wn"], 0.5 * p["D"], 0.5 * p["wo"]
-    outer = jnp.stack([0.5 * p["w2"] + p["wn"] + ao, 0.0 * ao, 0.0 * ao])
-    k = (p["k_min"], p["k_max"], p["d0"])
-    w_contact = 0.0
-    for sx in (-1.0, 1.0):
-        for sy in (-1.0, 1.0):
-            c = to_world(jnp.stack([sx * t * ab, sy * t * hD]), zb)
-            w_contact = (w_contact + point_energy(c, z1, an, hD, p["shape"], *k)
-                         + point_energy(c, z2, an, hD, p["shape"], *k))
-        for side in (-1.0, 1.0):  # the rest of the shelf: fixed blocks beyond the neighbours
-            w_contact = w_contact + point_energy(c, side * outer, ao, hD, p["shape"], *k)
-    for sy in (-1.0, 1.0):  # the neighbours' inner corners against the book
-        w_contact = w_contact + point_energy(to_world(jnp.stack([t * an, sy * t * hD]), z1), zb, ab, hD,
-                                             p["shape"], *k)
-        w_contact = w_contact + point_energy(to_world(jnp.stack([-t * an, sy * t * hD]), z2), zb, ab, hD,
-                                             p["shape"], *k)
-    return w_ctrl + w_resist + w_contact
+    front = points_to_world(face_points(ab, hD, shape, N_FRONT, "+y"), zb)
+    back = points_to_world(face_points(ab, hD, shape, 2, "-y"), zb)
+    book = jnp.concatenate([front, back])
+    left = points_to_world(face_points(an, hD, shape, N_SIDE, "+x"), z1)
+    right = points_to_world(face_points(an, hD, shape, N_SIDE, "-x"), z2)
+    blocks = block_poses(p)
+    nb, nf = book.shape[0], front.shape[0]
+
+    def rep(pose, n):
+        return jnp.broadcast_to(pose, (n, 3))
+
+    pts = jnp.concatenate([book, book, front, front, left, right])
+    poses = jnp.concatenate([rep(z1, nb), rep(z2, nb), rep(blocks[0], nf), rep(blocks[1], nf),
+                             rep(zb, 2 * N_SIDE)])
+    a1 = jnp.concatenate([jnp.full(2 * nb, an), jnp.full(2 * nf, ao), jnp.full(2 * N_SIDE, ab)])
+    return pts, poses, a1, jnp.full(pts.shape[0], hD)
 
 
-def make_task(name="book", **overrides):
-    """The book task with some parameters replaced (plain data: a benchmark can sweep them)."""
+@functools.lru_cache(maxsize=None)
+def potential_for(shape=SHAPE):
+    """The potential ``W(z, u, params)`` for superellipse exponent ``shape`` (one function object per value)."""
+    shape = float(shape)
+
+    def potential(z, u, p):
+        zb, z1, z2 = z[0:3], z[3:6], z[6:9]
+        kc = jnp.stack([p["kc"], p["kc"], p["kc_th"]])
+        kn = jnp.stack([p["kx"], p["ky"], p["kth"]])
+        rest = rest_poses(p)
+        w_ctrl = 0.5 * jnp.sum(kc * (u - zb) ** 2)
+        w_resist = 0.5 * jnp.sum(kn * (z1 - rest[0]) ** 2) + 0.5 * jnp.sum(kn * (z2 - rest[1]) ** 2)
+        pts, poses, a1, a2 = contact_pairs(z, p, shape)
+        w_contact = points_energy(pts, poses, a1, a2, shape, p["k_min"], p["k_max"], p["d0"],
+                                  onset=ONSET * p["d0"])
+        return w_ctrl + w_resist + w_contact
+
+    potential.__name__ = potential.__qualname__ = "book_potential"
+    return potential
+
+
+potential = potential_for(SHAPE)
+
+
+def make_task(name="book", shape=SHAPE, u_theta_max=0.9, **overrides):
+    """The book task with some parameters replaced (plain data: a benchmark can sweep them).
+
+    ``shape`` (the superellipse exponent) and ``u_theta_max`` (rad, the
+    control box's tilt) are keywords of their own: ``shape`` is compiled in
+    (one program per value), the box is not a parameter of ``W``.
+    """
     p = dict(PARAMS, **overrides)
+    unknown = set(p) - set(PARAMS)
+    if unknown:
+        raise ValueError(f"unknown book parameter(s) {sorted(unknown)}; known: {sorted(PARAMS)}")
     jp = {k: jnp.asarray(v, dtype=jnp.float64) for k, v in p.items()}
     D = p["D"]
     zb = jnp.array([p["x0"], -D - 0.01, 0.0])
     z0 = jnp.concatenate([zb, rest_poses(jp).ravel()])
     nan = np.nan
     return Task(
-        potential,
+        potential_for(shape),
         z0=z0,
         u0=zb,
-        u_low=jnp.array([-0.08, -D - 0.03, -0.9]),
-        u_high=jnp.array([0.08, 0.01, 0.9]),
+        u_low=jnp.array([-0.08, -D - 0.03, -u_theta_max]),
+        u_high=jnp.array([0.08, 0.01, u_theta_max]),
         goal=Goal.around(z=[0.0, 0.0, 0.0] + [nan] * 6, z_tol=[0.01, p["tol"], 0.1] + [0.0] * 6,
                          u=[0.0, 0.0, 0.0], u_tol=[0.01, 0.01, 0.1]),
         params=jp,
