@@ -103,7 +103,31 @@ def run_dmp_bbo(task, seed: int, **_) -> dict:
     return out
 
 
-METHODS: dict[str, Callable] = {"hapticrrt": run_hapticrrt, "atlas-rrt": run_atlas, "dmp-bbo": run_dmp_bbo}
+def run_dmp_bbo_batched(task, seeds, **_) -> list[dict]:
+    """DMP-BBO for all ``seeds`` as one compiled batch (``vmap`` over keys): one record per seed.
+
+    ``run_s`` is the batch's run time divided by its size (the amortised
+    time per seed, what batched throughput means); ``batch_run_s`` the
+    batch's total and ``batch`` its size, so per-seed and batched
+    throughput can be compared row by row with ``dmp-bbo``.
+    """
+    from .baselines import dmp_bbo
+
+    rs = dmp_bbo.optimize_batch(task, keys=[int(s) for s in seeds])
+    out = []
+    for r in rs:
+        rec = {"planned_goal": bool(r.goal_reached), "run_s": float(r.run_s), "compile_s": float(r.compile_s),
+               "nodes": None, "rollouts": int(r.rollouts), "updates": int(r.updates),
+               "batch": int(r.config["batch"]), "batch_run_s": float(r.config["batch_run_s"])}
+        rec.update(_executed(task, r.control_path))
+        out.append(rec)
+    return out
+
+
+METHODS: dict[str, Callable] = {"hapticrrt": run_hapticrrt, "atlas-rrt": run_atlas, "dmp-bbo": run_dmp_bbo,
+                                "dmp-bbo-batched": run_dmp_bbo_batched}
+#: Methods that run all seeds of a (task, mass) as one batch: they take a list of seeds, return a list.
+BATCHED = {"dmp-bbo-batched"}
 
 
 # ----------------------------------------------------------------------------
@@ -166,27 +190,44 @@ def run(tasks, methods, seeds, *, masses=None, json_path=None, resume: bool = Fa
                     rec_key = (name, variant, method, int(seed), None if mass is None else round(float(mass), 12))
                     if rec_key not in done:
                         jobs.append((t, name, variant, mass, method, int(seed)))
+    # a batched method's seeds of one (task, mass) become one job
+    grouped: list = []
+    for job in jobs:
+        t, name, variant, mass, method, seed = job
+        if method in BATCHED and grouped and grouped[-1][4] == method and grouped[-1][0] is t:
+            grouped[-1][5].append(seed)
+        else:
+            grouped.append([t, name, variant, mass, method, [seed] if method in BATCHED else seed])
     records = list(old)
     fh = open(json_path, "a") if json_path is not None else None
+    n_done = 0
     try:
-        for i, (t, name, variant, mass, method, seed) in enumerate(jobs):
-            rec = {"task": name, "variant": variant, "method": method, "seed": seed,
-                   "mass": None if mass is None else float(mass)}
+        for t, name, variant, mass, method, seed in grouped:
+            seeds_here = seed if method in BATCHED else [seed]
+            base = [{"task": name, "variant": variant, "method": method, "seed": sd,
+                     "mass": None if mass is None else float(mass)} for sd in seeds_here]
             t0 = time.perf_counter()
             try:
-                rec.update(METHODS[method](t, seed, budget=budget, atlas_time=atlas_time))
+                if method in BATCHED:
+                    results = METHODS[method](t, seeds_here, budget=budget, atlas_time=atlas_time)
+                else:
+                    results = [METHODS[method](t, seed, budget=budget, atlas_time=atlas_time)]
             except Exception as exc:  # noqa: BLE001 - a failed run is a record, not a crash
-                rec.update({"goal_reached": False, "planned_goal": False, "run_s": None, "compile_s": None,
+                results = [{"goal_reached": False, "planned_goal": False, "run_s": None, "compile_s": None,
                             "haptic_distance": None, "final_error": None, "nodes": None, "rollouts": None,
-                            "error": f"{type(exc).__name__}: {exc}"})
-            rec["wall_s"] = time.perf_counter() - t0
-            records.append(rec)
-            if fh is not None:
-                fh.write(json.dumps(rec) + "\n")
-                fh.flush()
-                os.fsync(fh.fileno())
-            if progress is not None:
-                progress(i + 1, len(jobs))
+                            "error": f"{type(exc).__name__}: {exc}"} for _ in seeds_here]
+            wall = (time.perf_counter() - t0) / len(seeds_here)
+            for rec, res in zip(base, results):
+                rec.update(res)
+                rec["wall_s"] = wall
+                records.append(rec)
+                if fh is not None:
+                    fh.write(json.dumps(rec) + "\n")
+                    fh.flush()
+                    os.fsync(fh.fileno())
+                n_done += 1
+                if progress is not None:
+                    progress(n_done, len(jobs))
     finally:
         if fh is not None:
             fh.close()

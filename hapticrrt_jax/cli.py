@@ -284,7 +284,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     pb = sub.add_parser("bench", help="batch benchmark of planners over tasks, seeds and masses")
     pb.add_argument("--tasks", required=True, help="comma-separated task[:variant] names")
-    pb.add_argument("--methods", default="hapticrrt", help="comma-separated: hapticrrt, atlas-rrt, dmp-bbo")
+    pb.add_argument("--methods", default="hapticrrt",
+                    help="comma-separated: hapticrrt, atlas-rrt, dmp-bbo, dmp-bbo-batched (all seeds as one vmap)")
     pb.add_argument("--seeds", type=_positive_int, default=10, help="number of seeds (default 10)")
     pb.add_argument("--seed0", type=int, default=0, help="first seed (default 0)")
     pb.add_argument("--masses", default=None, help="comma-separated values of the task parameter m (kg)")

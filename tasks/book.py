@@ -205,7 +205,7 @@ def contact_pairs(z, p, shape=SHAPE):
     return pts, poses, a1, jnp.full(pts.shape[0], hD)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def potential_for(shape=SHAPE):
     """The potential ``W(z, u, params)`` for superellipse exponent ``shape`` (one function object per value)."""
     shape = float(shape)

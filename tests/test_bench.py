@@ -106,3 +106,24 @@ def test_anytime_curves_and_plot(tmp_path):
     assert sorted(t.get_text() for t in ax.get_legend().get_texts()) == ["dmp-bbo", "hapticrrt"]
     with pytest.raises(ValueError, match="no anytime curve"):
         bench.anytime(["pendulum"], ["atlas-rrt"], [0])
+
+
+def test_batched_dmp_bbo_is_one_program_per_task_with_one_record_per_seed(tmp_path):
+    out = tmp_path / "b.jsonl"
+    calls = []
+    recs = bench.run(["pendulum"], ["dmp-bbo-batched"], [0, 1], json_path=str(out),
+                     progress=lambda i, n: calls.append((i, n)))
+    lines = [json.loads(x) for x in out.read_text().splitlines()]
+    assert len(recs) == len(lines) == 2 and [r["seed"] for r in lines] == [0, 1]
+    assert calls == [(1, 2), (2, 2)]
+    for rec in lines:
+        for f in FIELDS:
+            assert f in rec
+        assert rec["batch"] == 2 and rec["run_s"] == pytest.approx(rec["batch_run_s"] / 2)
+        assert rec["goal_reached"] is True and rec["rollouts"] > 0
+    assert lines[0]["compile_s"] == lines[1]["compile_s"] > 0
+    # resuming with a third seed runs only that one (a batch of one)
+    recs = bench.run(["pendulum"], ["dmp-bbo-batched"], [0, 1, 2], json_path=str(out), resume=True)
+    assert len(recs) == 3 and json.loads(out.read_text().splitlines()[-1])["batch"] == 1
+    row = bench.summarize(recs)[0]
+    assert row["method"] == "dmp-bbo-batched" and row["success"] == "3/3"

@@ -159,3 +159,25 @@ def test_cli_optimize_json(pendulum_runs, capsys):
     out = json.loads(capsys.readouterr().out)
     assert out["goal_reached"] is True and out["compile_s"] == 0.0  # the fixture's program, reused
     assert out["haptic_distance"] == pytest.approx(pendulum_runs[1].haptic_distance)
+
+
+def test_optimize_batch_runs_every_seed_as_one_program_and_matches_single_runs(pendulum_runs):
+    t, r0, _ = pendulum_runs
+    singles = [r0] + [dmp_bbo.optimize(t, key=s, max_updates=60) for s in (1, 2)]
+    batch = dmp_bbo.optimize_batch(t, keys=[0, 1, 2], max_updates=60)
+    assert len(batch) == 3
+    assert batch[0].compile_s > 0 and all(b.compile_s == batch[0].compile_s for b in batch)
+    assert all(b.config["batch"] == 3 for b in batch)
+    assert batch[0].run_s == pytest.approx(batch[0].config["batch_run_s"] / 3)
+    for s, b in zip(singles, batch):
+        # each lane is optimize()'s loop: same number of updates, same answer up to round-off
+        assert b.updates == s.updates and b.goal_reached == s.goal_reached
+        np.testing.assert_allclose(b.theta, s.theta, rtol=1e-6, atol=1e-9)
+        np.testing.assert_allclose(b.learning_curve, s.learning_curve, rtol=1e-6)
+        assert b.haptic_distance == pytest.approx(s.haptic_distance, rel=1e-6)
+    assert len({b.updates for b in batch}) > 1 or not np.allclose(batch[0].theta, batch[1].theta)
+    # a second batch of the same size reuses the program; an empty one is an error
+    again = dmp_bbo.optimize_batch(t, keys=[5, 6, 7], max_updates=60)
+    assert again[0].compile_s == 0.0
+    with pytest.raises(ValueError, match="at least one key"):
+        dmp_bbo.optimize_batch(t, keys=[])

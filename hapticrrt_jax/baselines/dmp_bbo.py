@@ -30,7 +30,8 @@ mean and covariance. The whole optimisation is one compiled
 ``lax.while_loop``. Stopping rule: after at least ``window`` updates, stop
 when the mean's rollout reaches the goal and its cost changed by less than
 ``tol`` (relative) over the last ``window`` updates; else after
-``max_updates``.
+``max_updates``. :func:`optimize_batch` runs that loop for many seeds as one
+program (``vmap`` over the keys).
 """
 
 from __future__ import annotations
@@ -95,23 +96,47 @@ class DMPBBOResult:
 
 
 
-def optimize(task: Task, *, key, samples: int = 16, max_updates: int = 100, n_basis: int = 10,
-             n_points: int = 33, sigma: float = 0.2, learn_goal: bool = True, weighting: str = "cma-es",
-             h: float = 10.0, covariance: str = "decay", decay: float = 0.95,
-             optimizer: optax.GradientTransformation | None = None, tol: float = 1e-3, window: int = 5,
-             w_goal: float | None = None, w_lost: float | None = None, w_box: float | None = None,
-             epsilon: float | None = None) -> DMPBBOResult:
+def optimize(task: Task, *, key, **options) -> DMPBBOResult:
     """Tune a DMP for ``task`` by black-box optimisation; see the module docstring.
 
-    ``samples`` (K) per update; ``sigma``: initial exploration standard
-    deviation of every parameter (weights in box widths, the goal in box
-    widths); ``learn_goal``: the DMP goal is a free parameter (initialised at
-    the goal's ``u_target`` where the task's goal bounds ``u``, else at the
-    start control); ``weighting`` / ``h`` / ``covariance`` / ``decay`` /
-    ``optimizer``: :func:`hapticrrt_jax.baselines.bbo.bbo`; ``tol`` /
-    ``window``: the stopping rule; ``w_*``: cost weights (default relative to
-    ``epsilon``, the task's planner setting).
+    Options (keywords, defaults in brackets): ``samples`` (K) per update
+    [16]; ``max_updates`` [100]; ``n_basis`` [10] and ``n_points`` [33] of
+    the DMP; ``sigma``: initial exploration standard deviation of every
+    parameter (weights in box widths, the goal in box widths) [0.2];
+    ``learn_goal``: the DMP goal is a free parameter (initialised at the
+    goal's ``u_target`` where the task's goal bounds ``u``, else at the start
+    control) [True]; ``weighting`` ["cma-es"] / ``h`` [10] / ``covariance``
+    ["decay"] / ``decay`` [0.95] / ``optimizer`` [sgd(1.0)]:
+    :func:`hapticrrt_jax.baselines.bbo.bbo`; ``tol`` [1e-3] / ``window`` [5]:
+    the stopping rule; ``w_goal``, ``w_lost``, ``w_box``: cost weights
+    (default 50, 100, 100 x ``epsilon``, the task's planner setting).
     """
+    return optimize_batch(task, keys=[key], _single=True, **options)[0]
+
+
+def optimize_batch(task: Task, *, keys, _single: bool = False, **options) -> list[DMPBBOResult]:
+    """:func:`optimize` for several keys (seeds) as ONE compiled batch: the whole optimisation ``vmap``-ed.
+
+    ``keys``: a sequence of keys or int seeds (each as :func:`optimize`'s
+    ``key``). Each lane runs exactly :func:`optimize`'s loop (a finished lane
+    keeps its state while others go on), so lane ``i`` equals
+    ``optimize(task, key=keys[i])`` up to round-off. Every result carries the
+    batch's ``compile_s`` and, as ``run_s``, the batch's run time divided by
+    its size (the amortised time per seed); ``config["batch"]`` holds the
+    size and ``config["batch_run_s"]`` the batch's total run time.
+    """
+    keys = list(keys)
+    if not keys:
+        raise ValueError("optimize_batch needs at least one key")
+    return _optimize(task, keys, single=_single, **options)
+
+
+def _optimize(task: Task, keys, *, single, samples: int = 16, max_updates: int = 100, n_basis: int = 10,
+              n_points: int = 33, sigma: float = 0.2, learn_goal: bool = True, weighting: str = "cma-es",
+              h: float = 10.0, covariance: str = "decay", decay: float = 0.95,
+              optimizer: optax.GradientTransformation | None = None, tol: float = 1e-3, window: int = 5,
+              w_goal: float | None = None, w_lost: float | None = None, w_box: float | None = None,
+              epsilon: float | None = None) -> list[DMPBBOResult]:
     if not isinstance(task, Task):
         raise TypeError("optimize() needs a hapticrrt_jax.Task")
     if task.goal is None:
@@ -120,7 +145,7 @@ def optimize(task: Task, *, key, samples: int = 16, max_updates: int = 100, n_ba
         raise ValueError("samples must be >= 2, max_updates >= 1, window >= 1")
     if not (sigma > 0 and math.isfinite(sigma)):
         raise ValueError(f"sigma must be positive, got {sigma}")
-    key = _planner._as_key(key)
+    keys = [_planner._as_key(k) for k in keys]
     s = _planner.resolve_settings(task, 2, epsilon=epsilon)
     eps = float(s.epsilon)
     w_goal = 50.0 * eps if w_goal is None else float(w_goal)
@@ -195,27 +220,41 @@ def optimize(task: Task, *, key, samples: int = 16, max_updates: int = 100, n_ba
         cost, hd, reached, u, z_all, forces = evaluate(st.mean, z0, params, c)
         return st.mean, n, curve, hd_curve, ok_curve, done, cost, hd, reached, u, z_all, forces
 
-    args = (key, task.z0, task.params, consts)
     # Everything baked into the program as a constant is part of the key; the
     # goal by its bounds (not its id, which a later object may reuse).
     goal_key = (tuple(goal.z_low), tuple(goal.z_high), tuple(goal.u_low), tuple(goal.u_high), goal.predicate)
     static = (task.W3, cfg, ecfg, iters, samples, max_updates, D, learn_goal, weighting, covariance, h,
               decay, float(sigma), window, optimizer, tuple(lo), tuple(hi), tuple(np.asarray(g0)),
               tuple(np.asarray(u0)), goal_key, d_start)
-    compiled, compile_s = _planner._compiled("dmp_bbo", static, run, *args)
+    if single:
+        args = (keys[0], task.z0, task.params, consts)
+        compiled, compile_s = _planner._compiled("dmp_bbo", static, run, *args)
+    else:
+        args = (jnp.stack(keys), task.z0, task.params, consts)
+        compiled, compile_s = _planner._compiled("dmp_bbo_batch", static,
+                                                 jax.vmap(run, in_axes=(0, None, None, None)), *args)
     t0 = time.perf_counter()
     out = jax.block_until_ready(compiled(*args))
     run_s = time.perf_counter() - t0
-    theta, n, curve, hd_curve, ok_curve, done, cost, hd, reached, u, z_all, forces = jax.device_get(out)
-    n = int(n)
-    return DMPBBOResult(
-        control_path=np.asarray(u), object_path=np.asarray(z_all), forces=np.asarray(forces),
-        haptic_distance=float(hd), goal_reached=bool(reached), cost=float(cost),
-        learning_curve=np.asarray(curve)[:n], haptic_curve=np.asarray(hd_curve)[:n],
-        reached_curve=np.asarray(ok_curve)[:n], updates=n, rollouts=n * (samples + 1) + 1,
-        converged=bool(done), theta=np.asarray(theta), compile_s=compile_s, run_s=run_s,
-        config={"task": task.name, "samples": samples, "max_updates": max_updates, "n_basis": n_basis,
-                "n_points": n_points, "sigma": sigma, "learn_goal": learn_goal, "weighting": weighting,
-                "h": h, "covariance": covariance, "decay": decay, "tol": tol, "window": window,
-                "w_goal": w_goal, "w_lost": w_lost, "w_box": w_box, "epsilon": eps,
-                "optimizer": "sgd(1.0)" if optimizer is None else repr(optimizer)})
+    out = jax.device_get(out)
+    B = len(keys)
+    config = {"task": task.name, "samples": samples, "max_updates": max_updates, "n_basis": n_basis,
+              "n_points": n_points, "sigma": sigma, "learn_goal": learn_goal, "weighting": weighting,
+              "h": h, "covariance": covariance, "decay": decay, "tol": tol, "window": window,
+              "w_goal": w_goal, "w_lost": w_lost, "w_box": w_box, "epsilon": eps,
+              "optimizer": "sgd(1.0)" if optimizer is None else repr(optimizer)}
+    if not single:
+        config.update(batch=B, batch_run_s=run_s)
+    results = []
+    for i in range(B):
+        lane = out if single else [a[i] for a in out]
+        theta, n, curve, hd_curve, ok_curve, done, cost, hd, reached, u, z_all, forces = lane
+        n = int(n)
+        results.append(DMPBBOResult(
+            control_path=np.asarray(u), object_path=np.asarray(z_all), forces=np.asarray(forces),
+            haptic_distance=float(hd), goal_reached=bool(reached), cost=float(cost),
+            learning_curve=np.asarray(curve)[:n], haptic_curve=np.asarray(hd_curve)[:n],
+            reached_curve=np.asarray(ok_curve)[:n], updates=n, rollouts=n * (samples + 1) + 1,
+            converged=bool(done), theta=np.asarray(theta), compile_s=compile_s, run_s=run_s / B,
+            config=dict(config)))
+    return results
