@@ -122,8 +122,10 @@ def test_batched_dmp_bbo_is_one_program_per_task_with_one_record_per_seed(tmp_pa
         assert rec["batch"] == 2 and rec["run_s"] == pytest.approx(rec["batch_run_s"] / 2)
         assert rec["goal_reached"] is True and rec["rollouts"] > 0
     assert lines[0]["compile_s"] == lines[1]["compile_s"] > 0
-    # resuming with a third seed runs only that one (a batch of one)
-    recs = bench.run(["pendulum"], ["dmp-bbo-batched"], [0, 1, 2], json_path=str(out), resume=True)
-    assert len(recs) == 3 and json.loads(out.read_text().splitlines()[-1])["batch"] == 1
+    # resuming with two more seeds runs only those, as one batch (the same compiled program)
+    recs = bench.run(["pendulum"], ["dmp-bbo-batched"], [0, 1, 2, 3], json_path=str(out), resume=True)
+    new = [json.loads(x) for x in out.read_text().splitlines()[2:]]
+    assert len(recs) == 4 and [r["seed"] for r in new] == [2, 3]
+    assert all(r["batch"] == 2 and r["compile_s"] == 0.0 for r in new)
     row = bench.summarize(recs)[0]
-    assert row["method"] == "dmp-bbo-batched" and row["success"] == "3/3"
+    assert row["method"] == "dmp-bbo-batched" and row["success"] == "4/4"
