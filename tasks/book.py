@@ -110,9 +110,10 @@ Status (measured on a 2-core CPU, float64; tests/test_book.py):
   neighbours 3 mm aside (``zy = -0.070``, ``W = 3.9 mJ``); continued on to
   ``u = 0`` the wedge-in branch reaches the goal (``W`` = the neighbours'
   squeeze, 4 mJ).
-* HapticRRT does NOT reach the goal yet: 0 of 4 runs (variant ``x0``, seeds
+* HapticRRT does NOT reach the goal yet: 0 of 6 runs (variant ``x0``, seeds
   0-2, 3000-6000 nodes, epsilon 0.5 and 2 N, energy_scale default and
-  0.02 J, goal_bias 0.05-0.2). Its trees stay on one branch: the book
+  0.02 J, goal_bias 0.05-0.2, max_steps 64 and 256; variant ``x+0.025``,
+  seed 0, 3000 nodes: deepest zy -0.078). Its trees stay on one branch: the book
   tilted 0.6-0.8 rad with its leading front corner at most 27 mm past the
   neighbours' front (``zy <= -0.071``), one neighbour shoved up to 25 mm
   aside, jammed (W up to 3 J). From the deepest such node, rotating back or
