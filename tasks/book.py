@@ -164,18 +164,20 @@ ONSET = 4.0
 N_FRONT, N_SIDE = 5, 6
 
 
-def rest_poses(p):
-    """Rest poses ``(2, 3)`` of the left and right neighbour."""
-    x = 0.5 * (p["w2"] + p["wn"])
+def _mirrored(x):
+    """Poses ``(2, 3)`` at ``(-x, 0, 0)`` and ``(x, 0, 0)``."""
     zero = 0.0 * x
     return jnp.stack([jnp.stack([-x, zero, zero]), jnp.stack([x, zero, zero])])
+
+
+def rest_poses(p):
+    """Rest poses ``(2, 3)`` of the left and right neighbour."""
+    return _mirrored(0.5 * (p["w2"] + p["wn"]))
 
 
 def block_poses(p):
     """Poses ``(2, 3)`` of the fixed blocks beyond the left and right neighbour."""
-    x = 0.5 * p["w2"] + p["wn"] + 0.5 * p["wo"]
-    zero = 0.0 * x
-    return jnp.stack([jnp.stack([-x, zero, zero]), jnp.stack([x, zero, zero])])
+    return _mirrored(0.5 * p["w2"] + p["wn"] + 0.5 * p["wo"])
 
 
 def contact_pairs(z, p, shape=SHAPE):
@@ -206,11 +208,14 @@ def contact_pairs(z, p, shape=SHAPE):
     return pts, poses, a1, jnp.full(pts.shape[0], hD)
 
 
-@functools.cache
 def potential_for(shape=SHAPE):
-    """The potential ``W(z, u, params)`` for superellipse exponent ``shape`` (one function object per value)."""
-    shape = float(shape)
+    """The potential ``W(z, u, params)`` for superellipse exponent ``shape`` (one function object per value,
+    however it is passed, so that every task with that value shares one compiled planner)."""
+    return _potential_for(float(shape))
 
+
+@functools.cache
+def _potential_for(shape):
     def potential(z, u, p):
         zb, z1, z2 = z[0:3], z[3:6], z[6:9]
         kc = jnp.stack([p["kc"], p["kc"], p["kc_th"]])

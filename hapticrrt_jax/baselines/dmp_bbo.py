@@ -111,10 +111,10 @@ def optimize(task: Task, *, key, **options) -> DMPBBOResult:
     the stopping rule; ``w_goal``, ``w_lost``, ``w_box``: cost weights
     (default 50, 100, 100 x ``epsilon``, the task's planner setting).
     """
-    return optimize_batch(task, keys=[key], _single=True, **options)[0]
+    return _optimize(task, [key], single=True, **options)[0]
 
 
-def optimize_batch(task: Task, *, keys, _single: bool = False, **options) -> list[DMPBBOResult]:
+def optimize_batch(task: Task, *, keys, **options) -> list[DMPBBOResult]:
     """:func:`optimize` for several keys (seeds) as ONE compiled batch: the whole optimisation ``vmap``-ed.
 
     ``keys``: a sequence of keys or int seeds (each as :func:`optimize`'s
@@ -128,7 +128,7 @@ def optimize_batch(task: Task, *, keys, _single: bool = False, **options) -> lis
     keys = list(keys)
     if not keys:
         raise ValueError("optimize_batch needs at least one key")
-    return _optimize(task, keys, single=_single, **options)
+    return _optimize(task, keys, single=False, **options)
 
 
 def _optimize(task: Task, keys, *, single, samples: int = 16, max_updates: int = 100, n_basis: int = 10,
