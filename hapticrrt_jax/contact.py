@@ -207,7 +207,23 @@ def point_energy(c, pose, a1, a2, shape, k_min, k_max, d0, onset=None):
     ``onset`` as in :func:`proxy_energy` (default ``2 d0``: convex inside,
     curvature outside never below ``-0.004 k_max``). Arguments as there.
     """
-    d = surface_distance(to_body(c, pose), a1, a2, shape)
+    return penalty(surface_distance(to_body(c, pose), a1, a2, shape), k_min, k_max, d0, onset)
+
+
+def penalty(d, k_min, k_max, d0, onset=None):
+    """Contact energy (J) ``1/2 k(d + onset) d^2`` of a signed distance ``d`` (m, negative inside).
+
+    ``k`` is :func:`tanh_stiffness`; ``onset`` defaults to ``2 d0`` (see
+    :func:`proxy_energy` for why an onset at all). The summand of
+    :func:`point_energy` and :func:`rounded_box_energy`.
+
+    Choosing the onset (measured on a 1-D grid, ``tests/test_contact.py``):
+    with ``2 d0`` the penalty is convex inside and its curvature outside is
+    never below ``-0.004 k_max`` (an attracting band); with ``4 d0`` the band
+    is ``-7e-5 k_max``, but the penalty turns concave inside at a depth of
+    ``4.6 d0``, where one contact pushes with ``7.3 k_max d0``: a larger
+    onset is only sound while every contact force stays below that.
+    """
     onset = 2.0 * d0 if onset is None else onset
     return 0.5 * tanh_stiffness(d + onset, k_min, k_max, d0) * d * d
 
@@ -291,3 +307,88 @@ def points_energy(c, poses, a1, a2, shape, k_min, k_max, d0, onset=None):
     a2 = jnp.broadcast_to(jnp.asarray(a2), (P,))
     one = jax.vmap(lambda ci, pi, b1, b2: point_energy(ci, pi, b1, b2, shape, k_min, k_max, d0, onset))
     return jnp.sum(one(c, poses, a1, a2))
+
+
+# ----------------------------------------------------------------------------
+# Rounded boxes: flat faces, corners of a set radius
+# ----------------------------------------------------------------------------
+
+
+def rounded_box_distance(q, a1, a2, radius):
+    """Signed distance (m) from body-frame point ``q (2,)`` to a rounded box, negative inside.
+
+    The body is the rectangle of half-widths ``(a1 - radius, a2 - radius)``
+    grown by a quartic disk ``|x|^4 + |y|^4 <= radius^4`` (a Minkowski sum):
+    outer half-widths ``a1``, ``a2`` (m), exactly flat faces, and corners that
+    are quarter superellipses of exponent 4 (the paper's ``shape = 1/2``) of
+    size ``radius`` whatever the aspect ratio. With ``h = (a1, a2) - radius``
+    and ``p = |q| - h``::
+
+        d = || max(p, 0) ||_4 + min(max(p_x, p_y), 0) - radius
+
+    Why not a superellipse (:func:`surface_distance`) for box-like bodies: its
+    corner rounding scales with the semi-axes, so on a thin, long body the
+    long faces are not flat near the corners (they bulge by the aspect ratio
+    times ``(x / a)^(2 / shape - 1)``) unless ``shape`` is tiny, and tiny
+    shapes make corners that the continuation cannot follow. Here the two are
+    independent.
+
+    Accuracy: ``d`` is the Euclidean distance wherever the nearest surface
+    point lies on a flat face (outside, and inside down to a depth of
+    ``radius``); beside a corner it is the quartic-norm distance, between
+    ``2^(-1/4) = 0.84`` and 1 times the Euclidean one to first order.
+    Smoothness: twice continuously differentiable everywhere except deeper
+    than ``radius`` inside (the inner rectangle's diagonals), where contact
+    energies are already far above anything a task reaches. ``0 < radius <=
+    min(a1, a2)``.
+    """
+    q = jnp.asarray(q)
+    px = jnp.abs(q[0]) - (a1 - radius)
+    py = jnp.abs(q[1]) - (a2 - radius)
+    m = jnp.maximum(px, py)
+    # outside the inner rectangle (m > 0) the quartic norm of max(p, 0), which is m itself beside a
+    # face; inside it m. One expression per region, so that no kink of a max(., 0) appears at the
+    # inner rectangle's boundary (the two terms of the printed formula kink there, their sum does not)
+    s = jnp.maximum(px, 0.0) ** 4 + jnp.maximum(py, 0.0) ** 4
+    return jnp.where(m > 0, safe_pow(s, 0.25), m) - radius
+
+
+def rounded_box_corners(a1, a2, radius):
+    """Centres ``(4, 2)`` (body frame, m) of a rounded box's corner disks, counter-clockwise from ``(+, +)``.
+
+    Every corner of the box is the quartic disk of ``radius`` about one of
+    these points, so the contact of that corner with another body is the
+    disk's: :func:`rounded_box_energy` with ``disk_radius = radius``.
+    """
+    hx, hy = a1 - radius, a2 - radius
+    return jnp.stack([jnp.stack([hx, hy]), jnp.stack([-hx, hy]), jnp.stack([-hx, -hy]),
+                      jnp.stack([hx, -hy])])
+
+
+def rounded_box_energy(c, poses, a1, a2, radius, k_min, k_max, d0, onset=None, disk_radius=0.0):
+    """Total contact energy (J) of quartic disks (centres ``c (P, 2)``, world, m) against rounded boxes.
+
+    Disk ``i`` (radius ``disk_radius``, m, 0 for a point) against the
+    :func:`rounded_box_distance` body at ``poses[i]`` (``(P, 3)`` or one
+    ``(3,)``) with half-widths ``a1[i]``, ``a2[i]`` (scalars or ``(P,)``) and
+    corner ``radius``: the sum of :func:`penalty` of
+    ``d_i = rounded_box_distance(...) - disk_radius``, one ``vmap``. Because
+    a quartic disk grown by a quartic disk is a quartic disk, ``d_i = 0`` is
+    exactly the disk touching the box, and for two rounded boxes with the same
+    radius the corner disks of each (:func:`rounded_box_corners`) against the
+    other are vertex-face contact without samples along the faces: a corner
+    slides along a face, or round the other's corner, on exact geometry (face
+    samples make a bump wherever a corner passes one, a spurious fold).
+    ``k_min``, ``k_max``, ``d0``, ``onset`` as in :func:`penalty`.
+    """
+    c = jnp.asarray(c)
+    P = c.shape[0]
+    poses = jnp.broadcast_to(jnp.asarray(poses), (P, 3))
+    a1 = jnp.broadcast_to(jnp.asarray(a1), (P,))
+    a2 = jnp.broadcast_to(jnp.asarray(a2), (P,))
+
+    def one(ci, pi, b1, b2):
+        d = rounded_box_distance(to_body(ci, pi), b1, b2, radius) - disk_radius
+        return penalty(d, k_min, k_max, d0, onset)
+
+    return jnp.sum(jax.vmap(one)(c, poses, a1, a2))

@@ -15,20 +15,27 @@ Potential (paper Eq. 16)::
       + sum_i 1/2 (z_i - z_i0)^T K_i (z_i - z_i0)                      (W_resist)
       + sum_j 1/2 k(d_j + onset) d_j^2                                 (W_contact)
 
-``W_contact`` is body-body contact by face sampling
-(:func:`hapticrrt_jax.contact.points_energy`, ``d_j`` the
-:func:`~hapticrrt_jax.contact.surface_distance` of a sample point of one
-body in another, ``k`` the tanh stiffness of Eq. 12): the book's front face
-(``N_FRONT = 5`` points, both front corners included) and its two back
-corners against each neighbour, its front face against each fixed block, and
-each neighbour's inner face (``N_SIDE = 6`` points, its front and back inner
-corners included) against the book: 36 pairs in one ``vmap``, no proxy
-states. Why not the paper's proxies or corners alone: a flat face on a flat
-face (the stuck push) and a face sliding along a corner (the wedge) both
-need points *along* the faces; with the four corners only, two equal boxes
-could pass through each other (an earlier draft of this task "solved" one
-seed that way). Both directions are sampled, so for two convex bodies of
-these sizes any overlap puts a sample of one inside the other.
+``W_contact`` is body-body contact between rounded boxes
+(:func:`hapticrrt_jax.contact.rounded_box_distance`: flat faces, corners of
+radius ``r``): each corner of one body, a disk of radius ``r``
+(:func:`~hapticrrt_jax.contact.rounded_box_corners`), against the other body
+(:func:`~hapticrrt_jax.contact.rounded_box_energy`; ``d_j`` the distance
+from the disk to the body, ``k`` the tanh stiffness of Eq. 12). The book's
+four corners against each neighbour and each fixed block, each neighbour's
+four corners against the book: 24 pairs in one ``vmap``, no proxy states.
+Between two convex boxes this is vertex-face contact: the straight push is
+the book's front corners on the neighbours' flat front faces and the
+neighbours' inner corners on the book's flat front face (a push along the
+normal, no wedging), and the wedge is a corner sliding along a face or round
+another corner, on exact geometry. Why not the paper's superellipses (the
+model of an earlier version of this file, measured): a superellipse's corner
+rounding grows with its semi-axes, so on a 30 x 100 mm book its front face
+bulges near the corners unless the exponent is tiny (0.1: the straight push
+slid the neighbours aside, no stuck branch; 0.05: a stuck branch, but points
+sampled along the faces made a bump wherever a corner passed one, and the
+wedge path folded there; HapticRRT solved 0 of 7 runs). Why not corners
+alone on superellipses: their first-order distance is wrong deep inside, and
+two equal boxes passed through each other.
 
 ==============  =====  =======  ==================================================
 symbol          shape  unit     meaning
@@ -50,29 +57,24 @@ symbol          shape  unit     meaning
                                 back), and tilt
 ``kc, kc_th``   ()     N/m,     1000, 20: the gripper's impedance (a 30 mm
                        N m/rad  lag of the set-point pushes with 30 N)
-``k_max``       ()     N/m      1e5 per sample point
+``k_max``       ()     N/m      1e5 per corner contact
 ``k_min``       ()     N/m      0.01: the far-field stiffness, small enough
                                 that the bodies hardly attract (< 2 mN at the
                                 start)
 ``d0``          ()     m        0.0002, width of the tanh transition
 ``x0``          ()     m        0.0, the book's initial x offset from the slot
 ``tol``         ()     m        0.005, goal tolerance on zy
-``SHAPE``       --     1        0.05 (module constant, ``make_task(shape=)``),
-                                superellipse exponent of every body: nearly
-                                square corners, so that a straight push meets
-                                the neighbours' flat front faces and cannot
-                                wedge them apart (with 0.1 on corner contacts
-                                a straight push slid the neighbours aside: no
-                                stuck branch). A Python number, so that
-                                ``|x|^(2/shape)`` is an integer power (cheap
-                                Hessians); hence not in ``params``.
+``r``           ()     m        0.0015, corner radius of every body (a
+                                bit less than the 3 mm by which the book
+                                overlaps each neighbour: larger corners let
+                                the straight push wedge the neighbours apart;
+                                with r = 3 mm it folds after 13 mm)
 ``ONSET``       --     d0       4: contacts start ``4 d0 = 0.8 mm`` inside the
-                                surface. With the default ``2 d0`` the
-                                attracting band outside each point
-                                (-0.004 k_max = -400 N/m) summed over the
-                                points of a face reaching a flat face made a
-                                spurious fold at first touch of the straight
-                                push; with 4 d0 it is -7 N/m per point.
+                                surface, so that the attracting band outside
+                                each contact (-7e-5 k_max instead of
+                                -0.004 k_max with the default 2 d0) cannot
+                                sum to a spurious fold when several corners
+                                touch a face at once.
 ==============  =====  =======  ==================================================
 
 Start: the book straight (``ztheta = 0``) with its front face 10 mm in front
@@ -142,26 +144,22 @@ Status (measured on a 2-core CPU, float64; tests/test_book.py):
   solve: MISSED); import ~10 s (six variants, one compiled start check).
 """
 
-import functools
-
+import jax
 import jax.numpy as jnp
 import numpy as np
 
 from hapticrrt_jax import Goal, Task
-from hapticrrt_jax.contact import face_points, points_energy, points_to_world
+from hapticrrt_jax.contact import (points_to_world, rounded_box_corners, rounded_box_distance,
+                                   rounded_box_energy, to_body)
 
 PARAMS = {
-    "w1": 0.03, "w2": 0.024, "wn": 0.03, "wo": 0.1, "D": 0.1,
+    "w1": 0.03, "w2": 0.024, "wn": 0.03, "wo": 0.1, "D": 0.1, "r": 0.0015,
     "kx": 500.0, "ky": 5000.0, "kth": 50.0, "kc": 1000.0, "kc_th": 20.0,
     "k_max": 1e5, "k_min": 0.01, "d0": 0.0002, "x0": 0.0, "tol": 0.005,
 }
 
-#: Superellipse exponent of every body (a Python number, see the module docstring).
-SHAPE = 0.05
-#: Contact onset, in units of ``d0`` (see :func:`hapticrrt_jax.contact.points_energy`).
+#: Contact onset, in units of ``d0`` (see :func:`hapticrrt_jax.contact.penalty`).
 ONSET = 4.0
-#: Sample points: on the book's front face, on a neighbour's inner face.
-N_FRONT, N_SIDE = 5, 6
 
 
 def _mirrored(x):
@@ -180,79 +178,75 @@ def block_poses(p):
     return _mirrored(0.5 * p["w2"] + p["wn"] + 0.5 * p["wo"])
 
 
-def contact_pairs(z, p, shape=SHAPE):
-    """Every contact pair as arrays: world points ``(P, 2)``, body poses ``(P, 3)``, semi-axes ``(P,)``, ``(P,)``.
+def contact_pairs(z, p):
+    """Every contact pair: corner-disk centres ``(24, 2)`` (world), body poses ``(24, 3)``, half-widths ``(24,)``, ``(24,)``.
 
-    The book's front face (``N_FRONT`` points, both front corners included)
-    and its two back corners against each neighbour; its front face against
-    each fixed block; each neighbour's inner face (``N_SIDE`` points, its
-    front and back inner corners included) against the book.
+    The book's four corners against the left neighbour, the right neighbour
+    and the two fixed blocks; the left and then the right neighbour's four
+    corners against the book.
     """
     zb, z1, z2 = z[0:3], z[3:6], z[6:9]
-    ab, an, hD, ao = 0.5 * p["w1"], 0.5 * p["wn"], 0.5 * p["D"], 0.5 * p["wo"]
-    front = points_to_world(face_points(ab, hD, shape, N_FRONT, "+y"), zb)
-    back = points_to_world(face_points(ab, hD, shape, 2, "-y"), zb)
-    book = jnp.concatenate([front, back])
-    left = points_to_world(face_points(an, hD, shape, N_SIDE, "+x"), z1)
-    right = points_to_world(face_points(an, hD, shape, N_SIDE, "-x"), z2)
+    ab, an, hD, ao, r = 0.5 * p["w1"], 0.5 * p["wn"], 0.5 * p["D"], 0.5 * p["wo"], p["r"]
+    book = points_to_world(rounded_box_corners(ab, hD, r), zb)
+    left = points_to_world(rounded_box_corners(an, hD, r), z1)
+    right = points_to_world(rounded_box_corners(an, hD, r), z2)
     blocks = block_poses(p)
-    nb, nf = book.shape[0], front.shape[0]
 
-    def rep(pose, n):
+    def rep(pose, n=4):
         return jnp.broadcast_to(pose, (n, 3))
 
-    pts = jnp.concatenate([book, book, front, front, left, right])
-    poses = jnp.concatenate([rep(z1, nb), rep(z2, nb), rep(blocks[0], nf), rep(blocks[1], nf),
-                             rep(zb, 2 * N_SIDE)])
-    a1 = jnp.concatenate([jnp.full(2 * nb, an), jnp.full(2 * nf, ao), jnp.full(2 * N_SIDE, ab)])
-    return pts, poses, a1, jnp.full(pts.shape[0], hD)
+    centres = jnp.concatenate([book, book, book, book, left, right])
+    poses = jnp.concatenate([rep(z1), rep(z2), rep(blocks[0]), rep(blocks[1]), rep(zb, 8)])
+    a1 = jnp.concatenate([jnp.full(8, an), jnp.full(8, ao), jnp.full(8, ab)])
+    return centres, poses, a1, jnp.full(24, hD)
 
 
-def potential_for(shape=SHAPE):
-    """The potential ``W(z, u, params)`` for superellipse exponent ``shape`` (one function object per value,
-    however it is passed, so that every task with that value shares one compiled planner)."""
-    return _potential_for(float(shape))
+def contact_distances(z, p):
+    """Signed distances ``(24,)`` (m, negative = overlap) of every corner disk to the body it faces, in
+    :func:`contact_pairs` order (a check that a path stays physical: a contact pushing with force ``F``
+    sits ``ONSET * d0`` plus a little deep)."""
+    centres, poses, a1, a2 = contact_pairs(z, p)
+    one = jax.vmap(lambda c, pose, b1, b2: rounded_box_distance(to_body(c, pose), b1, b2, p["r"]))
+    return one(centres, poses, a1, a2) - p["r"]
 
 
-@functools.cache
-def _potential_for(shape):
-    def potential(z, u, p):
-        zb, z1, z2 = z[0:3], z[3:6], z[6:9]
-        kc = jnp.stack([p["kc"], p["kc"], p["kc_th"]])
-        kn = jnp.stack([p["kx"], p["ky"], p["kth"]])
-        rest = rest_poses(p)
-        w_ctrl = 0.5 * jnp.sum(kc * (u - zb) ** 2)
-        w_resist = 0.5 * jnp.sum(kn * (z1 - rest[0]) ** 2) + 0.5 * jnp.sum(kn * (z2 - rest[1]) ** 2)
-        pts, poses, a1, a2 = contact_pairs(z, p, shape)
-        w_contact = points_energy(pts, poses, a1, a2, shape, p["k_min"], p["k_max"], p["d0"],
-                                  onset=ONSET * p["d0"])
-        return w_ctrl + w_resist + w_contact
-
-    potential.__name__ = potential.__qualname__ = "book_potential"
-    return potential
+def potential(z, u, p):
+    """Paper Eq. (16): ``W_ctrl + W_resist + W_contact`` (J)."""
+    zb, z1, z2 = z[0:3], z[3:6], z[6:9]
+    kc = jnp.stack([p["kc"], p["kc"], p["kc_th"]])
+    kn = jnp.stack([p["kx"], p["ky"], p["kth"]])
+    rest = rest_poses(p)
+    w_ctrl = 0.5 * jnp.sum(kc * (u - zb) ** 2)
+    w_resist = 0.5 * jnp.sum(kn * (z1 - rest[0]) ** 2) + 0.5 * jnp.sum(kn * (z2 - rest[1]) ** 2)
+    centres, poses, a1, a2 = contact_pairs(z, p)
+    w_contact = rounded_box_energy(centres, poses, a1, a2, p["r"], p["k_min"], p["k_max"], p["d0"],
+                                   onset=ONSET * p["d0"], disk_radius=p["r"])
+    return w_ctrl + w_resist + w_contact
 
 
-potential = potential_for(SHAPE)
+potential.__name__ = potential.__qualname__ = "book_potential"
 
 
-def make_task(name="book", shape=SHAPE, u_theta_max=0.9, **overrides):
+def make_task(name="book", u_theta_max=0.9, **overrides):
     """The book task with some parameters replaced (plain data: a benchmark can sweep them).
 
-    ``shape`` (the superellipse exponent) and ``u_theta_max`` (rad, the
-    control box's tilt) are keywords of their own: ``shape`` is compiled in
-    (one program per value), the box is not a parameter of ``W``.
+    ``u_theta_max`` (rad, the control box's tilt) is a keyword of its own: the
+    box is not a parameter of ``W``. Every parameter is traced, so all
+    variants share one compiled planner.
     """
     p = dict(PARAMS, **overrides)
     unknown = set(p) - set(PARAMS)
     if unknown:
         raise ValueError(f"unknown book parameter(s) {sorted(unknown)}; known: {sorted(PARAMS)}")
+    if not 0.0 < p["r"] <= 0.5 * min(p["w1"], p["wn"]):
+        raise ValueError(f"corner radius r must be in (0, min(w1, wn) / 2], got {p['r']}")
     jp = {k: jnp.asarray(v, dtype=jnp.float64) for k, v in p.items()}
     D = p["D"]
     zb = jnp.array([p["x0"], -D - 0.01, 0.0])
     z0 = jnp.concatenate([zb, rest_poses(jp).ravel()])
     nan = np.nan
     return Task(
-        potential_for(shape),
+        potential,
         z0=z0,
         u0=zb,
         u_low=jnp.array([-0.08, -D - 0.03, -u_theta_max]),
@@ -261,7 +255,7 @@ def make_task(name="book", shape=SHAPE, u_theta_max=0.9, **overrides):
                          u=[0.0, 0.0, 0.0], u_tol=[0.01, 0.01, 0.1]),
         params=jp,
         name=name,
-        options={"epsilon": 0.5},
+        options={"epsilon": 2.0},
         z_names=["book zx (m)", "book zy (m)", "book ztheta (rad)",
                  "left z1x (m)", "left z1y (m)", "left z1theta (rad)",
                  "right z2x (m)", "right z2y (m)", "right z2theta (rad)"],

@@ -59,25 +59,30 @@ def test_book_has_a_stuck_and_a_wedge_in_branch_at_the_same_control(book, branch
 
 
 def test_book_bodies_cannot_pass_through_each_other(book):
-    """Face sampling: pressing a neighbour into the inserted book stores energy all the way to
-    half overlap (with corner points alone, equal boxes could overlap at almost no cost).
+    """Corner-disk contact stores energy as one body is pressed into another.
 
-    Measured: 1.9 J at 3 mm, 16 J at 6 mm, 200 J at 15 mm; exactly coincident bodies put every
-    sample on the other's surface and cost nothing again (a limit of sampled contact that a
-    quasi-static path cannot reach without crossing that barrier)."""
+    Measured: a neighbour pressed sideways into the half-inserted book costs 3.6 J at 6 mm and
+    22.5 J at 15 mm (half overlap). Where corners are exactly level (the book fully inserted, a
+    neighbour pressed into it) the depth is measured to the nearer face, so it stops growing at the
+    disk's diameter (1.8 J from 3 mm on): a limit of vertex contact, behind a barrier that takes
+    ~1200 N to cross, far beyond the gripper (1000 N/m over the 0.16 m box)."""
+    def W_press(zy, dx):          # the right neighbour moved left into the book by dx
+        z = np.array([0, zy, 0, -0.030, 0, 0, 0.030 - dx, 0, 0])
+        return float(book.W(z, np.array([0.0, zy, 0.0])))
+
+    half = np.array([W_press(-0.05, dx) for dx in (0.0, 0.003, 0.006, 0.010, 0.015)])
+    assert np.all(np.diff(half) > 0) and half[2] > 3.0 and half[-1] > 20.0
+    dxs = np.linspace(0.0005, 0.003, 26)    # (below 0.5 mm the neighbour's spring relaxing dominates)
+    level = np.array([W_press(0.0, dx) for dx in dxs])
+    assert np.all(np.diff(level) > 0) and level[-1] > 1.7
+    assert np.max(np.diff(level) / np.diff(dxs)) > 1000.0          # N: the force to cross
+    assert min(W_press(0.0, dx) for dx in (0.006, 0.01, 0.02)) > 1.7
+    # the book's front pushed into a neighbour's front face, off the slot: rising (5.2 J is the
+    # gripper spring's, nothing in contact yet)
     u = np.zeros(3)
-    W = []
-    for dx in (0.0, 0.003, 0.006, 0.010, 0.015):   # the right neighbour moved left into the book
-        z = np.array([0, 0, 0, -0.030, 0, 0, 0.030 - dx, 0, 0])
-        W.append(float(book.W(z, u)))
-    W = np.array(W)
-    assert np.all(np.diff(W) > 0)
-    assert W[1] > 1.0 and W[2] > 10.0 and W[-1] > 100.0
-    # the book's front face pushed into a neighbour's front face, off the slot: rising as deep
-    # (the first value is the gripper spring's, 5.4 J, nothing in contact yet)
-    Wf = [float(book.W(np.array([0.027, -0.1 + dy, 0, -0.027, 0, 0, 0.027, 0, 0]), u))
-          for dy in (0.0, 0.005, 0.02, 0.04)]
-    assert np.all(np.diff(Wf) > 0) and Wf[-1] > Wf[0] + 50.0
+    Wf = [float(book.W(np.array([0.02, -0.1 + dy, 0, -0.027, 0, 0, 0.027, 0, 0]), u))
+          for dy in (0.001, 0.002, 0.005, 0.02)]
+    assert np.all(np.diff(Wf) > 0) and Wf[-1] > Wf[0] + 8.0
 
 
 def test_book_variants_and_parameters(book):
@@ -93,3 +98,52 @@ def test_book_variants_and_parameters(book):
     from hapticrrt_jax.tasks.book import make_task
     with pytest.raises(ValueError, match="unknown book parameter"):
         make_task(w3=0.1)
+
+
+@pytest.fixture(scope="module")
+def planned(book):
+    """A HapticRRT plan on the default book (the first of seeds 1, 2, 3 to reach the goal within
+    1500 nodes: the planner solves x0 in 6 of 10 seeds within 3000 nodes, see tasks/book.py)."""
+    for seed in (1, 2, 3):
+        r = h.plan(book, key=seed, max_nodes=1500)
+        if r.goal_reached:
+            return r
+    pytest.fail("HapticRRT reached the book's goal with none of seeds 1, 2, 3 within 1500 nodes")
+
+
+def test_book_plan_reaches_the_goal_on_the_manifold_and_stays_physical(book, planned):
+    from hapticrrt_jax.tasks.book import contact_distances
+
+    Z, U = np.asarray(planned.object_path), np.asarray(planned.control_path)
+    assert bool(book.goal.contains(Z[-1], U[-1])) and abs(Z[-1, 1]) <= float(book.params["tol"])
+    for z, u in zip(Z, U):
+        assert np.max(np.abs(np.asarray(book.Wz(z, u)))) <= 1e-8 * book.force_scale
+        assert h.is_stable(book, z, u)
+        # no corner deeper than 1.5 mm in another body (contacts sit ~0.8 mm deep, the onset)
+        assert float(np.min(np.asarray(contact_distances(z, book.params)))) > -0.0015
+    # executing the control path from the start follows the same branch to the goal
+    ex = h.rollout(book, U)
+    assert not ex.lost and bool(book.goal.contains(ex.z_end, U[-1]))
+
+
+def test_book_plan_shows_the_three_phases_of_the_paper(book, planned):
+    """Paper Sec. VI-C: push aside (lateral force and torque), push forward (rising forward
+    force), slide in (the forward force falls back) - read off the forces -Wu on the found path."""
+    F, Z = np.asarray(planned.forces), np.asarray(planned.object_path)
+    Fx, Fy, tau = np.abs(F[:, 0]), np.abs(F[:, 1]), np.abs(F[:, 2])
+    touching = np.linalg.norm(F[:, :2], axis=1) > 0.5
+    c0 = int(np.argmax(touching))                          # first contact
+    peak = int(np.argmax(Fy))
+    assert touching.any() and c0 < peak < len(F) - 1
+    # push aside: between first contact and the forward peak the lateral force dominates somewhere,
+    # with a torque, and a neighbour is shoved aside by more than 3 mm
+    aside = slice(c0, peak)
+    assert np.any(Fx[aside] > Fy[aside]) and np.max(tau[aside]) > 0.05
+    shove = max(-(Z[peak, 3] + 0.027), Z[peak, 6] - 0.027)
+    assert shove > 0.003
+    # push forward: the forward force rises to its peak, more than twice what it was at first contact
+    assert Fy[peak] > 2 * Fy[c0] and Fy[peak] > 2.0
+    assert Z[peak, 1] > Z[c0, 1] + 0.02                     # the book went 20 mm deeper meanwhile
+    # slide in: the forward force falls back while the book reaches the goal
+    assert Fy[-1] < 0.5 * Fy[peak]
+    assert Z[-1, 1] > Z[peak, 1]

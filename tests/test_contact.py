@@ -10,26 +10,26 @@ from hapticrrt_jax import contact as C
 H = 1e-5
 
 
-def fd_grad(f, x):
+def fd_grad(f, x, h=H):
     x = np.asarray(x, float)
-    return np.array([(f(x + H * e) - f(x - H * e)) / (2 * H) for e in np.eye(x.size)])
+    return np.array([(f(x + h * e) - f(x - h * e)) / (2 * h) for e in np.eye(x.size)])
 
 
-def fd_hess(f, x):
+def fd_hess(f, x, h=H):
     x = np.asarray(x, float)
     n = x.size
-    E = np.eye(n) * H
+    E = np.eye(n) * h
     return np.array([[(f(x + E[i] + E[j]) - f(x + E[i] - E[j]) - f(x - E[i] + E[j]) + f(x - E[i] - E[j]))
-                      / (4 * H * H) for j in range(n)] for i in range(n)])
+                      / (4 * h * h) for j in range(n)] for i in range(n)])
 
 
-def check_derivatives(fn, x, rtol=2e-4, atol=2e-5):
+def check_derivatives(fn, x, rtol=2e-4, atol=2e-5, h=H):
     f = lambda v: float(fn(jnp.asarray(v)))  # noqa: E731
     g = np.asarray(jax.grad(fn)(jnp.asarray(x)))
     Hm = np.asarray(jax.hessian(fn)(jnp.asarray(x)))
     assert np.all(np.isfinite(g)) and np.all(np.isfinite(Hm))
-    np.testing.assert_allclose(g, fd_grad(f, x), rtol=rtol, atol=atol)
-    np.testing.assert_allclose(Hm, fd_hess(f, x), rtol=rtol * 10, atol=atol * 100)
+    np.testing.assert_allclose(g, fd_grad(f, x, h), rtol=rtol, atol=atol)
+    np.testing.assert_allclose(Hm, fd_hess(f, x, h), rtol=rtol * 10, atol=atol * 100)
 
 
 A1, A2 = 0.05, 0.02  # m
@@ -291,3 +291,131 @@ def test_a_larger_onset_bounds_the_attracting_band_of_many_points():
     assert curv.min() >= -7e-5 * K_MAX
     # the k_max part alone (k_min adds exactly k_min): still a small attracting band, 50x weaker than at 2 d0
     assert -7e-5 * K_MAX <= (curv - K_MIN).min() < -1e-5 * K_MAX
+    # the price, inside: the penalty turns concave at a depth of 4.6 d0, where one contact pushes with
+    # 7.3 k_max d0 (146 N for the book's k_max = 1e5 N/m, d0 = 0.2 mm); with 2 d0 it is convex inside
+    d_in = np.linspace(-12 * D0, 0.0, 6001)
+    e4 = lambda x: C.penalty(x, 0.0, K_MAX, D0, onset=4 * D0)  # noqa: E731
+    c4 = np.asarray(jax.vmap(jax.grad(jax.grad(e4)))(jnp.asarray(d_in)))
+    f4 = -np.asarray(jax.vmap(jax.grad(e4))(jnp.asarray(d_in)))
+    first_concave = d_in[c4 < 0].max()
+    assert -4.7 * D0 < first_concave < -4.5 * D0
+    assert np.all(c4[d_in > first_concave] >= 0)
+    assert 7.0 * K_MAX * D0 < f4[d_in == first_concave][0] < 7.6 * K_MAX * D0
+    c2 = jax.vmap(jax.grad(jax.grad(lambda x: C.penalty(x, 0.0, K_MAX, D0, onset=2 * D0))))(jnp.asarray(d_in))
+    assert float(c2.min()) > 0
+
+
+# ---------------------------------------------------------------------------- rounded boxes
+RB = (0.015, 0.05, 0.0015)   # half-widths and corner radius (m): the book's
+
+
+def _l4_corner(q, a1, a2, r):
+    """Reference: distance beside the (+,+) corner, (|p_x|^4 + |p_y|^4)^(1/4) - r."""
+    p = np.abs(q) - (np.array([a1, a2]) - r)
+    return float(np.sum(np.maximum(p, 0) ** 4) ** 0.25 - r)
+
+
+def test_rounded_box_distance_values():
+    a1, a2, r = RB
+    d = lambda *q: float(C.rounded_box_distance(jnp.array(q), a1, a2, r))  # noqa: E731
+    # flat faces: the Euclidean distance, outside and inside (down to a depth of r), up to the corner
+    for x in (0.0, 0.01, a1 - r):
+        assert d(x, a2 + 0.004) == pytest.approx(0.004, abs=1e-15)
+        assert d(-x, -(a2 - 0.001)) == pytest.approx(-0.001, abs=1e-15)
+    for y in (0.0, 0.03, -(a2 - r)):
+        assert d(a1 + 0.02, y) == pytest.approx(0.02, abs=1e-15)
+        assert d(-(a1 - 0.0012), y) == pytest.approx(-0.0012, abs=1e-15)
+    assert d(0.0, 0.0) == pytest.approx(-a1)                  # the centre: the nearer face
+    # beside a corner: the quartic-norm distance; on the corner's diagonal 2^(-1/4) of the Euclidean
+    rng = np.random.default_rng(1)
+    for p in rng.uniform(0.0, 0.004, size=(8, 2)):
+        q = np.array([a1 - r, a2 - r]) + p
+        assert d(*q) == pytest.approx(_l4_corner(q, a1, a2, r), abs=1e-15)
+    t = 0.002
+    assert d(a1 - r + t, a2 - r + t) + r == pytest.approx(2 ** 0.25 * t, rel=1e-12)
+    # symmetric in both axes
+    assert d(-0.016, 0.0493) == pytest.approx(d(0.016, -0.0493), abs=1e-15)
+
+
+@pytest.mark.parametrize("q", [
+    (0.0, 0.052),                        # beside the middle of the long face
+    (0.0135, 0.0505),                    # at the face / corner junction (p_x = 0), outside
+    (0.01345, 0.0492), (0.01355, 0.0492),  # either side of the junction, inside
+    (0.0142, 0.0497), (-0.0152, -0.0505),  # on and outside a rounded corner
+    (0.0, 0.0496),                       # just inside the face
+])
+def test_rounded_box_distance_derivatives(q):
+    a1, a2, r = RB
+    # step 1e-6 m: the corner's features are 1 mm wide (the default 1e-5 m step's truncation error
+    # at the junction, ~h^2 / (distance to the corner)^3, is 1e-2 there; Hessians are ~1/r = 667 1/m)
+    check_derivatives(lambda v: C.rounded_box_distance(v, a1, a2, r), np.asarray(q), rtol=2e-4, atol=1e-5,
+                      h=1e-6)
+
+
+def test_rounded_box_distance_is_twice_continuously_differentiable_across_the_corner_junction():
+    a1, a2, r = RB
+    hess = jax.hessian(lambda v: C.rounded_box_distance(v, a1, a2, r))
+    for y in (0.0505, 0.0492):            # outside and inside the face, crossing p_x = 0
+        h_lo = np.asarray(hess(jnp.array([a1 - r - 1e-7, y])))
+        h_hi = np.asarray(hess(jnp.array([a1 - r + 1e-7, y])))
+        assert np.all(np.isfinite(h_lo)) and np.abs(h_hi - h_lo).max() < 1e-3  # vs curvature ~1/r = 667
+    # no NaN anywhere over a grid covering the body and its surroundings
+    g = np.linspace(-0.07, 0.07, 29)
+    Q = jnp.asarray(np.stack(np.meshgrid(g, g), -1).reshape(-1, 2))
+    vals = jax.vmap(lambda v: C.rounded_box_distance(v, a1, a2, r))(Q)
+    Hs = jax.vmap(hess)(Q)
+    assert bool(jnp.all(jnp.isfinite(vals))) and bool(jnp.all(jnp.isfinite(Hs)))
+
+
+def test_corner_disks_of_two_rounded_boxes_touch_exactly_at_zero_distance():
+    a1, a2, r = RB
+    corners = C.rounded_box_corners(a1, a2, r)
+    np.testing.assert_allclose(np.asarray(corners), [[a1 - r, a2 - r], [-(a1 - r), a2 - r],
+                                                     [-(a1 - r), -(a2 - r)], [a1 - r, -(a2 - r)]])
+    # each corner disk lies inside its own box, touching both faces
+    for c in np.asarray(corners):
+        assert float(C.rounded_box_distance(jnp.asarray(c), a1, a2, r)) == pytest.approx(-r, abs=1e-15)
+    # two boxes side by side with a gap g: the facing corner disks are exactly g from the other box
+    for gap in (0.003, 0.0):
+        other = jnp.array([2 * a1 + gap, 0.01, 0.0])
+        cw = C.points_to_world(corners, other)
+        dist = [float(C.rounded_box_distance(c, a1, a2, r)) - r for c in cw]
+        assert min(dist) == pytest.approx(gap, abs=1e-15)
+    # corner to corner along the diagonal: touching when the quartic norm of the offset is 2 r beyond
+    for s in (1.0, 1.3):
+        off = np.array([a1 - r, a2 - r]) + s * 2 * r * 2 ** -0.25
+        pose = jnp.array([off[0] + (a1 - r), off[1] + (a2 - r), 0.0])  # its (-,-) corner disk at `off`
+        c = C.points_to_world(corners, pose)[2]
+        assert float(C.rounded_box_distance(c, a1, a2, r)) - r == pytest.approx((s - 1) * 2 * r, abs=1e-12)
+
+
+def test_rounded_box_energy_is_the_sum_of_penalties_with_its_derivatives():
+    a1, a2, r = RB
+    corners = C.rounded_box_corners(a1, a2, r)
+
+    def total(x):       # x = pose of the box whose corners press on a box at x[3:]
+        c = C.points_to_world(corners, x[:3])
+        return C.rounded_box_energy(c, x[3:], a1, a2, r, K_MIN, K_MAX, D0, onset=4 * D0, disk_radius=r)
+
+    def loop(x):
+        c = C.points_to_world(corners, x[:3])
+        return sum(C.penalty(C.rounded_box_distance(C.to_body(ci, x[3:]), a1, a2, r) - r,
+                             K_MIN, K_MAX, D0, onset=4 * D0) for ci in c)
+
+    base = np.array([0.012, 0.0995, 0.15, 0.0, 0.0, 0.0])   # tilted, its lower corner at the top face
+    for dy in (0.003, 0.0, -0.0006, -0.002):    # apart, touching, pressed in across the onset, deep
+        xi = base + np.r_[0, dy, 0, 0, 0, 0]
+        assert float(total(jnp.asarray(xi))) == pytest.approx(float(loop(jnp.asarray(xi))), rel=1e-12, abs=1e-300)
+        check_derivatives(total, xi, rtol=2e-3, atol=1e-4 * K_MAX * 1e-4)
+    # the front-to-front push of two aligned boxes (no far-field k_min): the force on the upper box
+    # pushes it up, more the deeper, and purely along the faces' common normal (flat faces do not wedge)
+    def pressed(x):
+        c = C.points_to_world(corners, x[:3])
+        return C.rounded_box_energy(c, x[3:], a1, a2, r, 0.0, K_MAX, D0, onset=4 * D0, disk_radius=r)
+
+    fy = []
+    for dy in (-0.0015, -0.002):   # depths 3 and 4 d0: below where the 4 d0 onset's penalty turns concave
+        f = np.asarray(jax.grad(pressed)(jnp.asarray(np.array([0.02, 2 * a2 + dy, 0.0, 0.0, 0.0, 0.0]))))
+        assert f[1] < 0 and f[0] == 0.0 and f[2] != 0.0   # one corner on the face: a torque too
+        fy.append(f[1])
+    assert fy[1] < fy[0]
