@@ -88,9 +88,10 @@ and between the neighbours (``|zx| <= 0.01`` m), the gripper's set-point there
 too (``|ux| <= 0.01``, ``|uy| <= 0.01``, ``|utheta| <= 0.1``; bounding ``u``
 turns on the planner's goal bias).
 
-Planner setting: ``epsilon = 0.5 N`` (``options``): nothing touches at the
+Planner setting: ``epsilon = 2 N`` (``options``): nothing touches at the
 start, so the default derived from ``G(start)`` (the bare gripper: G = 0)
-does not measure contact work.
+does not measure contact work. With 0.5 N no run reached the goal (seed 0,
+3000 and 10000 nodes); with 2 N seed 1 does, in 859 nodes.
 
 Branches: *stuck* — pushing straight, the book's front face meets both
 neighbours' front faces, ``zy`` plateaus in front of the shelf (the
@@ -106,42 +107,28 @@ Variants (paper Table V): ``x-0.05``, ``x-0.025``, ``x0`` (default),
 Status (measured on a 2-core CPU, float64; tests/test_book.py):
 
 * Both branches exist at the same control ``u = (0, -0.07, 0)``: *stuck*,
-  continued from the start along the straight push (``zy = -0.096``, the
-  neighbours pushed back 2.6 mm, ``W = 0.375 J`` and rising), and
-  *wedge-in*, continued from the book placed in the slot with the
-  neighbours 3 mm aside (``zy = -0.070``, ``W = 3.9 mJ``); continued on to
-  ``u = 0`` the wedge-in branch reaches the goal (``W`` = the neighbours'
-  squeeze, 4 mJ).
-* HapticRRT does NOT reach the goal yet: 0 of 6 runs (variant ``x0``, seeds
-  0-2, 3000-6000 nodes, epsilon 0.5 and 2 N, energy_scale default and
-  0.02 J, goal_bias 0.05-0.2, max_steps 64 and 256; variant ``x+0.025``,
-  seed 0, 3000 nodes: deepest zy -0.078). Its trees stay on one branch: the book
-  tilted 0.6-0.8 rad with its leading front corner at most 27 mm past the
-  neighbours' front (``zy <= -0.071``), one neighbour shoved up to 25 mm
-  aside, jammed (W up to 3 J). From the deepest such node, rotating back or
-  pushing straight to the goal both end at a haptic obstacle: the tree has
-  not found the continuous transition from outside the slot to the
-  wedge-in branch. 10-17 % of the extensions in contact end at the solver's
-  step limit (SOLVER_LIMIT dead ends).
-* A hand-made wedge path (shift to ux = -31 mm, tilt to -0.7 rad, push in
-  while moving left and turning back to 0, then straight in; 9 vertices)
-  gets the book to zy = -0.066 with the left neighbour 11 mm aside
-  (W = 0.07 J), then the continuation stalls (SOLVER_LIMIT at the same
-  control with 64 or 512 solver steps, with d0 0.2 or 0.4 mm, and with 21
-  instead of 6 samples per face): a sharp-corner transition. With
-  ``make_task(shape=1/12)`` or ``shape=0.1`` the same path reaches the goal,
-  but the straight push then folds after 5 mm (u_y = -0.0945 / -0.0958, the
-  rounder corners wedge the neighbours apart: the stuck branch's W only
-  reaches 5 mJ against the wedge-in branch's 3 mJ); with ``shape=1/16`` the
-  stuck branch reaches u_y = -0.076 but the hand path meets a haptic
-  obstacle at the same place as with 0.05. HapticRRT with ``shape=1/12``,
-  seed 0, 3000 nodes: no goal either (zy <= -0.077). Hence the default
-  stays 0.05 (the paper's long stuck branch); the planner's failure is a
-  search problem in a narrow corridor of the 3-D control space (the tree
-  reaches the hand path's tilted entry, 80 % of its nodes are in contact at
-  0.5 N steps) as much as a modelling one.
-* Cost: planner compile 44-59 s, 3000 nodes in 135-160 s (target 2 s per
-  solve: MISSED); import ~10 s (six variants, one compiled start check).
+  continued from the start along the straight push (``zy = -0.097``, the
+  neighbours pushed back, ``W = 0.40 J`` and rising), and *wedge-in*,
+  continued from the book placed in the slot with the neighbours 3 mm
+  aside (``zy = -0.070``, ``W`` 96x lower); continued on to ``u = 0`` the
+  wedge-in branch reaches the goal (``W`` = the neighbours' squeeze).
+* HapticRRT reaches the goal, but rarely: variant ``x0`` in 1 of 10 seeds
+  (seed 1: 859 nodes, 17 s, haptic distance 33.6: tilt to +0.63 rad with
+  ux = +26 mm, push the leading corner in shoving the right neighbour
+  aside, slide in tilted, straighten at the bottom; the paper's three force
+  phases, tested), ``x+0.025`` in 3 of 10 (seeds 0-2: 651-1279 nodes,
+  13-29 s), 3000 nodes each; the other variants were not measured. The
+  target (9 of 10) is MISSED. The failing trees jam at ``zy = -0.062``: the
+  book tilted 0.85 rad with its front corner against a neighbour's front
+  face and a fixed block, one neighbour shoved ~29 mm aside (W ~1.8 J). At
+  the controls of the successful path those trees do have nodes, but on
+  that jammed branch (zy 20 mm lower, W 5x higher): a tree that grows by
+  nearest neighbours in ``u`` does not grow a second branch where the first
+  already covers the controls. Not cured by: epsilon 4 N, goal_bias 0.2,
+  u_theta_max 0.75, energy_scale 0.1 or 0.02 J, 8000 nodes, blocks that
+  move with the neighbours (seeds 0 and 2, each).
+* Cost: planner compile 36-44 s, 3000 nodes in 60-85 s (targets: 2 s per
+  solve, compile 15 s: MISSED).
 """
 
 import jax
