@@ -136,8 +136,13 @@ import jax.numpy as jnp
 import numpy as np
 
 from hapticrrt_jax import Goal, Task
-from hapticrrt_jax.contact import (points_to_world, rounded_box_corners, rounded_box_distance,
-                                   rounded_box_energy, to_body)
+from hapticrrt_jax.contact import (
+    points_to_world,
+    rounded_box_corners,
+    rounded_box_distance,
+    rounded_box_energy,
+    to_body,
+)
 
 PARAMS = {
     "w1": 0.03, "w2": 0.024, "wn": 0.03, "wo": 0.1, "D": 0.1, "r": 0.0015,

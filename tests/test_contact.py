@@ -271,6 +271,7 @@ def test_points_energy_is_the_sum_of_point_energies_with_its_derivatives():
                    for q in qb)
 
     x = np.r_[np.asarray(src), np.asarray(POSE)]
+    total = jax.jit(total)   # one compile for the ~150 finite-difference evaluations per point
     for dy in (0.004, 0.0, -0.01, -0.02):   # apart, touching, pressed in
         xi = x + np.r_[0, dy, 0, 0, 0, 0]
         assert float(total(jnp.asarray(xi))) == pytest.approx(float(loop(jnp.asarray(xi))), rel=1e-12, abs=1e-300)
@@ -403,6 +404,7 @@ def test_rounded_box_energy_is_the_sum_of_penalties_with_its_derivatives():
                              K_MIN, K_MAX, D0, onset=4 * D0) for ci in c)
 
     base = np.array([0.012, 0.0995, 0.15, 0.0, 0.0, 0.0])   # tilted, its lower corner at the top face
+    total = jax.jit(total)   # one compile for the ~150 finite-difference evaluations per point
     for dy in (0.003, 0.0, -0.0006, -0.002):    # apart, touching, pressed in across the onset, deep
         xi = base + np.r_[0, dy, 0, 0, 0, 0]
         assert float(total(jnp.asarray(xi))) == pytest.approx(float(loop(jnp.asarray(xi))), rel=1e-12, abs=1e-300)
