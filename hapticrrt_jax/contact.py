@@ -300,13 +300,16 @@ def points_energy(c, poses, a1, a2, shape, k_min, k_max, d0, onset=None):
     of ``4 d0`` bounds it by ``-7e-5 k_max`` per point (measured on a 1-D
     grid, tests/test_contact.py).
     """
+    one = jax.vmap(lambda ci, pi, b1, b2: point_energy(ci, pi, b1, b2, shape, k_min, k_max, d0, onset))
+    return jnp.sum(one(*_pairs(c, poses, a1, a2)))
+
+
+def _pairs(c, poses, a1, a2):
+    """Points ``(P, 2)`` with their bodies' poses ``(P, 3)`` and semi-axes ``(P,)``, ``(P,)``, broadcast."""
     c = jnp.asarray(c)
     P = c.shape[0]
-    poses = jnp.broadcast_to(jnp.asarray(poses), (P, 3))
-    a1 = jnp.broadcast_to(jnp.asarray(a1), (P,))
-    a2 = jnp.broadcast_to(jnp.asarray(a2), (P,))
-    one = jax.vmap(lambda ci, pi, b1, b2: point_energy(ci, pi, b1, b2, shape, k_min, k_max, d0, onset))
-    return jnp.sum(one(c, poses, a1, a2))
+    return (c, jnp.broadcast_to(jnp.asarray(poses), (P, 3)), jnp.broadcast_to(jnp.asarray(a1), (P,)),
+            jnp.broadcast_to(jnp.asarray(a2), (P,)))
 
 
 # ----------------------------------------------------------------------------
@@ -365,30 +368,30 @@ def rounded_box_corners(a1, a2, radius):
                       jnp.stack([hx, -hy])])
 
 
+def rounded_box_distances(c, poses, a1, a2, radius, disk_radius=0.0):
+    """Signed distances ``(P,)`` (m, negative = overlap) of quartic disks to rounded boxes, one ``vmap``.
+
+    Disk ``i``: centre ``c[i]`` (world, m), radius ``disk_radius`` (0 for a
+    point); its box: pose ``poses[i]`` (``(P, 3)`` or one ``(3,)``),
+    half-widths ``a1[i]``, ``a2[i]`` (scalars or ``(P,)``), corner
+    ``radius``. ``d_i = rounded_box_distance(to_body(c_i, pose_i), ...) -
+    disk_radius``. Because a quartic disk grown by a quartic disk is a
+    quartic disk, ``d_i = 0`` is exactly the disk touching the box.
+    """
+    one = jax.vmap(lambda ci, pi, b1, b2: rounded_box_distance(to_body(ci, pi), b1, b2, radius))
+    return one(*_pairs(c, poses, a1, a2)) - disk_radius
+
+
 def rounded_box_energy(c, poses, a1, a2, radius, k_min, k_max, d0, onset=None, disk_radius=0.0):
     """Total contact energy (J) of quartic disks (centres ``c (P, 2)``, world, m) against rounded boxes.
 
-    Disk ``i`` (radius ``disk_radius``, m, 0 for a point) against the
-    :func:`rounded_box_distance` body at ``poses[i]`` (``(P, 3)`` or one
-    ``(3,)``) with half-widths ``a1[i]``, ``a2[i]`` (scalars or ``(P,)``) and
-    corner ``radius``: the sum of :func:`penalty` of
-    ``d_i = rounded_box_distance(...) - disk_radius``, one ``vmap``. Because
-    a quartic disk grown by a quartic disk is a quartic disk, ``d_i = 0`` is
-    exactly the disk touching the box, and for two rounded boxes with the same
-    radius the corner disks of each (:func:`rounded_box_corners`) against the
-    other are vertex-face contact without samples along the faces: a corner
-    slides along a face, or round the other's corner, on exact geometry (face
-    samples make a bump wherever a corner passes one, a spurious fold).
-    ``k_min``, ``k_max``, ``d0``, ``onset`` as in :func:`penalty`.
+    The sum of :func:`penalty` of :func:`rounded_box_distances` (arguments as
+    there; ``k_min``, ``k_max``, ``d0``, ``onset`` as in :func:`penalty`).
+    For two rounded boxes with the same radius, the corner disks of each
+    (:func:`rounded_box_corners`) against the other are vertex-face contact
+    without samples along the faces: a corner slides along a face, or round
+    the other's corner, on exact geometry (face samples make a bump wherever
+    a corner passes one, a spurious fold).
     """
-    c = jnp.asarray(c)
-    P = c.shape[0]
-    poses = jnp.broadcast_to(jnp.asarray(poses), (P, 3))
-    a1 = jnp.broadcast_to(jnp.asarray(a1), (P,))
-    a2 = jnp.broadcast_to(jnp.asarray(a2), (P,))
-
-    def one(ci, pi, b1, b2):
-        d = rounded_box_distance(to_body(ci, pi), b1, b2, radius) - disk_radius
-        return penalty(d, k_min, k_max, d0, onset)
-
-    return jnp.sum(jax.vmap(one)(c, poses, a1, a2))
+    d = rounded_box_distances(c, poses, a1, a2, radius, disk_radius)
+    return jnp.sum(penalty(d, k_min, k_max, d0, onset))

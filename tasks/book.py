@@ -1,7 +1,7 @@
 """Inserting a book into a crowded shelf (paper Sec. VI, Eq. 16), top view.
 
 The shelf's depth runs along +y; books stand side by side along x. Two
-neighbouring books (superellipses of width ``wn`` and depth ``D``) rest with
+neighbouring books (rounded boxes of width ``wn`` and depth ``D``) rest with
 their centres at ``(-(w2 + wn) / 2, 0)`` and ``((w2 + wn) / 2, 0)``: the slot
 between them is ``w2`` wide, narrower than the book to insert (width ``w1``),
 so it cannot go straight in. Each neighbour is held about its rest pose by a
@@ -74,7 +74,11 @@ symbol          shape  unit     meaning
                                 each contact (-7e-5 k_max instead of
                                 -0.004 k_max with the default 2 d0) cannot
                                 sum to a spurious fold when several corners
-                                touch a face at once.
+                                touch a face at once. Its price: the penalty
+                                turns concave inside where one contact pushes
+                                with 146 N (:func:`~hapticrrt_jax.contact.penalty`),
+                                far above the gripper's forces on the planned
+                                paths (< 15 N).
 ==============  =====  =======  ==================================================
 
 Start: the book straight (``ztheta = 0``) with its front face 10 mm in front
@@ -116,8 +120,8 @@ Status (measured on a 2-core CPU, float64; tests/test_book.py):
   (seed 1: 859 nodes, 17 s, haptic distance 33.6: tilt to +0.63 rad with
   ux = +26 mm, push the leading corner in shoving the right neighbour
   aside, slide in tilted, straighten at the bottom; the paper's three force
-  phases, tested), ``x+0.025`` in 3 of 10 (seeds 0-2: 651-1279 nodes,
-  13-29 s), 3000 nodes each; the other variants were not measured. The
+  phases), ``x+0.025`` in 3 of 10 (seeds 0-2: 651-1279 nodes, 13-29 s;
+  the three phases tested on seed 1), 3000 nodes each; the other variants were not measured. The
   target (9 of 10) is MISSED. The failing trees jam at ``zy = -0.062``: the
   book tilted 0.85 rad with its front corner against a neighbour's front
   face and a fixed block, one neighbour shoved ~29 mm aside (W ~1.8 J). At
@@ -127,11 +131,10 @@ Status (measured on a 2-core CPU, float64; tests/test_book.py):
   already covers the controls. Not cured by: epsilon 4 N, goal_bias 0.2,
   u_theta_max 0.75, energy_scale 0.1 or 0.02 J, 8000 nodes, blocks that
   move with the neighbours (seeds 0 and 2, each).
-* Cost: planner compile 36-44 s, 3000 nodes in 60-85 s (targets: 2 s per
+* Cost: planner compile 32-36 s, 3000 nodes in 62-86 s (targets: 2 s per
   solve, compile 15 s: MISSED).
 """
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -139,9 +142,8 @@ from hapticrrt_jax import Goal, Task
 from hapticrrt_jax.contact import (
     points_to_world,
     rounded_box_corners,
-    rounded_box_distance,
+    rounded_box_distances,
     rounded_box_energy,
-    to_body,
 )
 
 PARAMS = {
@@ -198,8 +200,7 @@ def contact_distances(z, p):
     :func:`contact_pairs` order (a check that a path stays physical: a contact pushing with force ``F``
     sits ``ONSET * d0`` plus a little deep)."""
     centres, poses, a1, a2 = contact_pairs(z, p)
-    one = jax.vmap(lambda c, pose, b1, b2: rounded_box_distance(to_body(c, pose), b1, b2, p["r"]))
-    return one(centres, poses, a1, a2) - p["r"]
+    return rounded_box_distances(centres, poses, a1, a2, p["r"], disk_radius=p["r"])
 
 
 def potential(z, u, p):

@@ -382,6 +382,8 @@ def test_corner_disks_of_two_rounded_boxes_touch_exactly_at_zero_distance():
         cw = C.points_to_world(corners, other)
         dist = [float(C.rounded_box_distance(c, a1, a2, r)) - r for c in cw]
         assert min(dist) == pytest.approx(gap, abs=1e-15)
+        np.testing.assert_allclose(np.asarray(C.rounded_box_distances(cw, jnp.zeros(3), a1, a2, r, disk_radius=r)),
+                                   dist, rtol=0, atol=1e-15)   # the vmapped form, one pose for all
     # corner to corner along the diagonal: touching when the quartic norm of the offset is 2 r beyond
     for s in (1.0, 1.3):
         off = np.array([a1 - r, a2 - r]) + s * 2 * r * 2 ** -0.25
