@@ -49,6 +49,13 @@ class Local(NamedTuple):
     Wuu: Array
 
 
+# The two kernels below are jitted with the potential static: a compiled program
+# that evaluates them many times (the extension's vector field, its events,
+# root finder and polish) then traces the potential once per kernel and reuses
+# that trace, instead of re-tracing the user's Python potential at every call
+# site (measured on the clip, the planner's lowering 23 s -> 6 s). XLA inlines
+# them as before.
+@functools.partial(jax.jit, static_argnums=0)
 def split_hessian(W3: Potential3, z: Array, u: Array, params: Any) -> Local:
     """Value, gradient and Hessian of ``W`` at ``(z, u)``, split into blocks."""
     n = z.shape[0]
@@ -68,6 +75,7 @@ def split_hessian(W3: Potential3, z: Array, u: Array, params: Any) -> Local:
     )
 
 
+@functools.partial(jax.jit, static_argnums=0)
 def z_grad_hessian(W3: Potential3, z: Array, u: Array, params: Any) -> tuple[Array, Array, Array]:
     """``(W, Wz, Wzz)`` at ``(z, u)``: derivatives in ``z`` only (N tangents, not N + K)."""
 

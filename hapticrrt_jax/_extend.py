@@ -249,20 +249,23 @@ def extend(W3, params, z0, u0, d, ep: ExtendParams, cfg: ExtendConfig = ExtendCo
 
     # Polish z at u_end: guarded Newton steps (a step is kept only if it lowers
     # max|Wz| and stays finite), each reusing the previous evaluation. A
-    # fori_loop, so the Hessian of W is compiled once here, not per step.
-    def polish(_, c):
+    # fori_loop, so the Hessian of W is compiled once here, not per step; its
+    # first pass only evaluates y_end (a zero gradient and unit Hessian make
+    # that step zero) and is always kept.
+    def polish(i, c):
         z_pol, W_pol, g, Wzz, res = c
         L, _ = _la.cholesky(Wzz)
         z_try = z_pol - _la.cho_solve(L, g)
         W_t, g_t, Wzz_t = _d.z_grad_hessian(W3, z_try, u_end, params)
         r_t = _residual(g_t)
-        take = (r_t < res) & jnp.all(jnp.isfinite(z_try)) & jnp.all(jnp.isfinite(Wzz_t))
+        take = (i == 0) | ((r_t < res) & jnp.all(jnp.isfinite(z_try)) & jnp.all(jnp.isfinite(Wzz_t)))
         pick = lambda new, old: jnp.where(take, new, old)  # noqa: E731
         return pick(z_try, z_pol), pick(W_t, W_pol), pick(g_t, g), pick(Wzz_t, Wzz), pick(r_t, res)
 
-    W0, g0, Wzz0 = _d.z_grad_hessian(W3, y_end[:n], u_end, params)
+    zero = jnp.zeros_like(z0)
     z_pol, W_pol, g, Wzz, res = jax.lax.fori_loop(
-        0, cfg.polish_iters, polish, (y_end[:n], W0, g0, Wzz0, _residual(g0)))
+        0, cfg.polish_iters + 1, polish,
+        (y_end[:n], jnp.zeros((), y_end.dtype), zero, jnp.eye(n, dtype=y_end.dtype), jnp.inf))
     _, logdet = _d.cholesky_logdet(Wzz)
     finite = jnp.all(jnp.isfinite(y_end)) & jnp.all(jnp.isfinite(z_pol)) & jnp.isfinite(W_pol)
 

@@ -20,6 +20,7 @@ from __future__ import annotations
 from typing import Any, ClassVar
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 import optimistix as optx
 
@@ -31,6 +32,7 @@ class _State(eqx.Module):
     fb: Any
     fa_true: Any  # f(a) itself
     side: Any    # which end moved last: +1 a, -1 b, 0 none
+    k: Any       # evaluations so far: 0 and 1 are f(lower) and f(upper)
 
 
 class Illinois(optx.AbstractRootFinder):
@@ -38,6 +40,13 @@ class Illinois(optx.AbstractRootFinder):
 
     Stops when the bracket is below ``atol + rtol |upper|`` or when the
     positive end's value is at most ``ftol``.
+
+    ``init`` evaluates nothing: the first two steps evaluate the two ends of
+    the bracket, every later step the secant point. So ``fn`` appears once in
+    the compiled program (in ``step``) instead of three times; for the
+    extension's event, whose every evaluation holds two Hessians of the
+    potential, that removes four Hessians from the planner's program (the
+    same evaluations run as before).
     """
 
     rtol: float
@@ -48,9 +57,8 @@ class Illinois(optx.AbstractRootFinder):
     def init(self, fn, y, args, options, f_struct, aux_struct, tags):
         a = jnp.asarray(options["lower"], f_struct.dtype)
         b = jnp.asarray(options["upper"], f_struct.dtype)
-        fa, _ = fn(a, args)
-        fb, _ = fn(b, args)
-        return _State(a=a, b=b, fa=fa, fb=fb, fa_true=fa, side=jnp.asarray(0))
+        nan = jnp.full(f_struct.shape, jnp.nan, f_struct.dtype)
+        return _State(a=a, b=b, fa=nan, fb=nan, fa_true=nan, side=jnp.asarray(0), k=jnp.asarray(0))
 
     def step(self, fn, y, args, options, state, tags):
         a, b, fa, fb = state.a, state.b, state.fa, state.fb
@@ -58,7 +66,9 @@ class Illinois(optx.AbstractRootFinder):
         c = jnp.where(denom != 0, (b * fa - a * fb) / jnp.where(denom != 0, denom, 1.0), 0.5 * (a + b))
         lo, hi = jnp.minimum(a, b), jnp.maximum(a, b)
         c = jnp.where(jnp.isfinite(c) & (c > lo) & (c < hi), c, 0.5 * (a + b))
-        fc, aux = fn(c, args)
+        first, second = state.k == 0, state.k == 1
+        x = jnp.where(first, a, jnp.where(second, b, c))
+        fc, aux = fn(x, args)
         pos = fc > 0
         # c replaces the end of its sign; the Illinois rule halves the value
         # kept at the other end when the same end moves twice in a row.
@@ -67,13 +77,18 @@ class Illinois(optx.AbstractRootFinder):
         new_b = jnp.where(pos, b, c)
         new_fb = jnp.where(pos, jnp.where(state.side == 1, 0.5 * fb, fb), fc)
         side = jnp.where(pos, 1, -1)
-        return c, _State(a=new_a, b=new_b, fa=new_fa, fb=new_fb, fa_true=jnp.where(pos, fc, state.fa_true),
-                         side=side), aux
+        new = _State(a=new_a, b=new_b, fa=new_fa, fb=new_fb, fa_true=jnp.where(pos, fc, state.fa_true),
+                     side=side, k=state.k + 1)
+        at_a = _State(a=a, b=b, fa=fc, fb=fb, fa_true=fc, side=state.side, k=state.k + 1)
+        at_b = _State(a=a, b=b, fa=fa, fb=fc, fa_true=state.fa_true, side=state.side, k=state.k + 1)
+        pick = lambda p, q, r: jnp.where(first, p, jnp.where(second, q, r))  # noqa: E731
+        return x, jax.tree_util.tree_map(pick, at_a, at_b, new), aux
 
     def terminate(self, fn, y, args, options, state, tags):
         small = jnp.abs(state.b - state.a) < self.atol + self.rtol * jnp.abs(state.b)
         close = (state.fa_true >= 0) & (state.fa_true <= self.ftol)
-        return small | close | (state.fb == 0), optx.RESULTS.successful
+        known = state.k >= 2
+        return known & (small | close | (state.fb == 0)), optx.RESULTS.successful
 
     def postprocess(self, fn, y, aux, args, options, state, tags, result):
         return jnp.where(state.fb == 0, state.b, state.a), aux, {}
