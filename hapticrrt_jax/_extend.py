@@ -186,11 +186,17 @@ def extend(W3, params, z0, u0, d, ep: ExtendParams, cfg: ExtendConfig = ExtendCo
         definite or not finite.
         """
         u = u0 + t * d
-        _, Wz, Wzz = _d.z_grad_hessian(W3, y[:n], u, params)
-        L, logdet0 = _d.cholesky_logdet(Wzz)
-        z1 = y[:n] - _la.cho_solve(L, Wz)
-        _, _, Wzz1 = _d.z_grad_hessian(W3, z1, u, params)
-        _, logdet1 = _d.cholesky_logdet(Wzz1)
+
+        # Two passes of one loop body (so the Hessian is compiled once per
+        # margin, not twice): pass 0 at the state, giving log det and the
+        # Newton step; pass 1 at the stepped state.
+        def look(i, c):
+            z, lds = c
+            _, Wz, Wzz = _d.z_grad_hessian(W3, z, u, params)
+            L, logdet = _d.cholesky_logdet(Wzz)
+            return z - _la.cho_solve(L, Wz), lds.at[i].set(logdet)
+
+        _, (logdet0, logdet1) = jax.lax.fori_loop(0, 2, look, (y[:n], jnp.zeros(2, y.dtype)))
         # Where the Newton step itself overshoots into a region where Wzz is not
         # positive definite (a sharp contact transition ahead, while the state is
         # well clear of any fold), the look-ahead says nothing about this state:
@@ -232,40 +238,41 @@ def extend(W3, params, z0, u0, d, ep: ExtendParams, cfg: ExtendConfig = ExtendCo
     ok = (sol.result == R.successful) | (sol.result == R.event_occurred)
     ok = ok | (event_hit & (sol.result == R.nonlinear_max_steps_reached)) | ~nonzero
 
-    # Non-finite derivatives just ahead of the end point: the event stopped at
-    # (or a failed solve stalled before) a region where W is not finite. Step
-    # back past the root finder's bracket so the node returned is the last
-    # finite state.
-    def finite_at(t):
-        _, Wz, Wzz = _d.z_grad_hessian(W3, y_end[:n], u0 + t * d, params)
-        return jnp.all(jnp.isfinite(Wz)) & jnp.all(jnp.isfinite(Wzz))
-
+    # One loop, so the Hessian of W is compiled once for all of the following.
+    # Pass 0 looks just ahead of the end point: non-finite derivatives there
+    # mean the event stopped at (or a failed solve stalled before) a region
+    # where W is not finite, and the end steps back past the root finder's
+    # bracket so the node returned is the last finite state. Pass 1 evaluates
+    # y_end at that end control (a zero gradient and unit Hessian in the carry
+    # make its step zero; always kept). Later passes polish z there: guarded
+    # Newton steps, kept only if they lower max|Wz| and stay finite, each
+    # reusing the previous evaluation.
     bracket = 1e-12 + 1e-12 * t_end
-    ahead_finite = finite_at(t_end + 2.0 * bracket + 1e-9 * t1s)
-    t_end = jnp.where(ahead_finite & ok, t_end,
-                      jnp.maximum(t_end - 4.0 * bracket - 1e-9 * t1s, 0.0))
-    u_end = u0 + t_end * d
+    t_ahead = t_end + 2.0 * bracket + 1e-9 * t1s
+    t_back = jnp.maximum(t_end - 4.0 * bracket - 1e-9 * t1s, 0.0)
     phi_end = y_end[n]
 
-    # Polish z at u_end: guarded Newton steps (a step is kept only if it lowers
-    # max|Wz| and stays finite), each reusing the previous evaluation. A
-    # fori_loop, so the Hessian of W is compiled once here, not per step; its
-    # first pass only evaluates y_end (a zero gradient and unit Hessian make
-    # that step zero) and is always kept.
     def polish(i, c):
-        z_pol, W_pol, g, Wzz, res = c
+        z_pol, W_pol, g, Wzz, res, t_at, ahead = c
         L, _ = _la.cholesky(Wzz)
-        z_try = z_pol - _la.cho_solve(L, g)
-        W_t, g_t, Wzz_t = _d.z_grad_hessian(W3, z_try, u_end, params)
+        z_try = jnp.where(i == 0, y_end[:n], z_pol - _la.cho_solve(L, g))
+        u_at = u0 + jnp.where(i == 0, t_ahead, t_at) * d
+        W_t, g_t, Wzz_t = _d.z_grad_hessian(W3, z_try, u_at, params)
+        finite_t = jnp.all(jnp.isfinite(g_t)) & jnp.all(jnp.isfinite(Wzz_t))
+        ahead = jnp.where(i == 0, finite_t, ahead)
+        t_at = jnp.where(i == 0, jnp.where(finite_t & ok, t_end, t_back), t_at)
         r_t = _residual(g_t)
-        take = (i == 0) | ((r_t < res) & jnp.all(jnp.isfinite(z_try)) & jnp.all(jnp.isfinite(Wzz_t)))
+        take = (i == 1) | ((i > 1) & (r_t < res) & jnp.all(jnp.isfinite(z_try)) & finite_t)
         pick = lambda new, old: jnp.where(take, new, old)  # noqa: E731
-        return pick(z_try, z_pol), pick(W_t, W_pol), pick(g_t, g), pick(Wzz_t, Wzz), pick(r_t, res)
+        return (pick(z_try, z_pol), pick(W_t, W_pol), pick(g_t, g), pick(Wzz_t, Wzz), pick(r_t, res),
+                t_at, ahead)
 
     zero = jnp.zeros_like(z0)
-    z_pol, W_pol, g, Wzz, res = jax.lax.fori_loop(
-        0, cfg.polish_iters + 1, polish,
-        (y_end[:n], jnp.zeros((), y_end.dtype), zero, jnp.eye(n, dtype=y_end.dtype), jnp.inf))
+    eye = jnp.eye(n, dtype=y_end.dtype)
+    z_pol, W_pol, g, Wzz, res, t_end, ahead_finite = jax.lax.fori_loop(
+        0, cfg.polish_iters + 2, polish,
+        (y_end[:n], jnp.zeros((), y_end.dtype), zero, eye, jnp.inf, t_end, jnp.asarray(True)))
+    u_end = u0 + t_end * d
     _, logdet = _d.cholesky_logdet(Wzz)
     finite = jnp.all(jnp.isfinite(y_end)) & jnp.all(jnp.isfinite(z_pol)) & jnp.isfinite(W_pol)
 
