@@ -42,6 +42,7 @@ DEFAULTS = dict(
     eta_rel=10.0,          # eta = 10 / ||u_high - u_low||_2
     beta=1.0,
     goal_bias=0.05,        # used only when the goal bounds u
+    z_weight=0.0,          # 0: nearest node by control alone (the paper)
     rtol=1e-5,
     atol=1e-8,
     solver="dopri5",
@@ -66,6 +67,16 @@ class Settings:
     default epsilon: the energy of deforming the start's stiffest direction
     across the whole box, so W~ stays O(1) unless W grows far beyond it).
     ``goal_bias``: probability that a sample is drawn near the goal's ``u`` target.
+    ``z_weight``: weight of the object state in the nearest-node distance
+    (dimensionless; 0, the default, is the paper's control-only distance).
+    With ``w > 0`` every sample also draws a state target ``z_rand`` uniformly
+    in the bounding box of the tree's nodes (over ``task.branch_z``; a
+    goal-biased sample draws it within the goal's ``z`` bounds where they are
+    finite) and the distance is ``sqrt(|u - u_rand|^2_Sigma + w |z - z_rand|^2_box)``,
+    ``|.|_box`` normalised by the box's widths. Nodes whose state is unusual for
+    their control (a second equilibrium branch under controls the tree already
+    covers) then get expanded too: a Voronoi bias in the state, while every
+    extension still moves the control only.
     ``batch``: ``B``. ``rtol`` / ``atol``: ODE step-size control.
     ``solver``, ``max_steps``, ``polish_iters``: static solver choices.
     ``max_iterations``: safety cap on loop iterations.
@@ -79,6 +90,7 @@ class Settings:
     sigma: tuple
     energy_scale: float
     goal_bias: float
+    z_weight: float
     batch: int
     rtol: float
     atol: float
@@ -131,7 +143,7 @@ def resolve_settings(task: Task, max_nodes: int, **overrides) -> Settings:
     s = Settings(
         epsilon=epsilon, max_length=max_length, eta=eta, lam=lam, beta=beta,
         sigma=tuple(tuple(float(x) for x in r) for r in sig), energy_scale=energy_scale,
-        goal_bias=goal_bias, batch=batch,
+        goal_bias=goal_bias, z_weight=float(given.get("z_weight", DEFAULTS["z_weight"])), batch=batch,
         rtol=float(given.get("rtol", DEFAULTS["rtol"])), atol=float(given.get("atol", DEFAULTS["atol"])),
         solver=str(given.get("solver", DEFAULTS["solver"])),
         max_steps=int(given.get("max_steps", DEFAULTS["max_steps"])),
@@ -144,6 +156,8 @@ def resolve_settings(task: Task, max_nodes: int, **overrides) -> Settings:
             raise ValueError(f"{name} must be positive and finite, got {v}")
     if not (s.eta >= 0 and math.isfinite(s.eta)):
         raise ValueError(f"eta must be non-negative, got {s.eta}")
+    if not (s.z_weight >= 0 and math.isfinite(s.z_weight)):
+        raise ValueError(f"z_weight must be non-negative and finite, got {s.z_weight}")
     if not (0.0 <= s.goal_bias <= 1.0):
         raise ValueError(f"goal_bias must be in [0, 1], got {s.goal_bias}")
     if s.batch < 1 or s.max_steps < 1 or s.max_iterations < 1:
@@ -161,6 +175,7 @@ class PlanParams(NamedTuple):
     sigma_inv: jax.Array
     energy_scale: jax.Array
     goal_bias: jax.Array
+    z_weight: jax.Array
     goal_u: jax.Array
     goal_z_low: jax.Array
     goal_z_high: jax.Array
@@ -180,7 +195,7 @@ def _plan_params(task: Task, s: Settings, stop_at_goal: bool) -> PlanParams:
                          max_length=f(s.max_length), u_low=task.u_low, u_high=task.u_high,
                          rtol=f(s.rtol), atol=f(s.atol)),
         beta=f(s.beta), sigma_inv=f(np.linalg.inv(np.asarray(s.sigma))),
-        energy_scale=f(s.energy_scale), goal_bias=f(s.goal_bias if has_u else 0.0),
+        energy_scale=f(s.energy_scale), goal_bias=f(s.goal_bias if has_u else 0.0), z_weight=f(s.z_weight),
         goal_u=f(g.u_target if has_u else np.zeros(task.K)),
         goal_z_low=f(g.z_low if g is not None else -inf[0]), goal_z_high=f(g.z_high if g is not None else inf[0]),
         goal_u_low=f(g.u_low if g is not None else -inf[1]), goal_u_high=f(g.u_high if g is not None else inf[1]),
@@ -200,13 +215,18 @@ class LoopState(NamedTuple):
     iterations: jax.Array
     extensions: jax.Array
     W_min: jax.Array
+    z_lo: jax.Array   # bounding box of the nodes' branch coordinates (for z_weight)
+    z_hi: jax.Array
 
 
 _NEAREST_BLOCK = 256
 
 
-def _nearest(tree: Tree, u_rand, sigma_inv, weight, expandable):
+def _nearest(tree: Tree, u_rand, sigma_inv, weight, expandable, extra=None):
     """Index of the expandable node minimising ``weight * |u - u_rand|_Sigma``, per sample.
+
+    ``extra``: optional ``(X (C, D), X_rand (B, D))`` of further coordinates,
+    already scaled, whose squared differences add to the squared distance.
 
     Minimises the equivalent ``weight^2 * |u - u_rand|^2_Sigma`` (no square
     root), in coordinates whitened by the Cholesky factor of ``Sigma^-1`` (so
@@ -230,6 +250,10 @@ def _nearest(tree: Tree, u_rand, sigma_inv, weight, expandable):
     Lw = jnp.linalg.cholesky(sigma_inv)            # sigma_inv = Lw Lw^T
     R = u_rand @ Lw                                  # (B, K) whitened samples
     Uw = tree.u @ Lw                                 # (C, K) whitened nodes
+    if extra is not None:
+        Uw = jnp.concatenate([Uw, extra[0]], axis=1)
+        R = jnp.concatenate([R, extra[1]], axis=1)
+        K = Uw.shape[1]
     w2 = jnp.where(expandable, weight * weight, jnp.inf)
 
     def start_of(b):
@@ -263,7 +287,7 @@ def _in_goal(pp: PlanParams, predicate, z, u):
     return inside
 
 
-def _init_state(W3, predicate, capacity, z0, u0, params, pp: PlanParams, key, has_goal):
+def _init_state(W3, predicate, capacity, z0, u0, params, pp: PlanParams, key, has_goal, bz):
     N, K = z0.shape[0], u0.shape[0]
     loc = _d.split_hessian(W3, z0, u0, params)
     _, logdet = _d.cholesky_logdet(loc.Wzz)
@@ -275,10 +299,10 @@ def _init_state(W3, predicate, capacity, z0, u0, params, pp: PlanParams, key, ha
         phi=jnp.zeros((1,)), cost=jnp.zeros((1,)), length=jnp.zeros((1,)),
         status=jnp.full((1,), -1, jnp.int32), goal=goal0[None])
     return LoopState(tree=tree, key=key, iterations=jnp.asarray(0, jnp.int32),
-                     extensions=jnp.asarray(0, jnp.int32), W_min=loc.W)
+                     extensions=jnp.asarray(0, jnp.int32), W_min=loc.W, z_lo=z0[bz], z_hi=z0[bz])
 
 
-def _grow(W3, predicate, batch, cfg: ExtendConfig, has_goal, state: LoopState, target_n, params,
+def _grow(W3, predicate, batch, cfg: ExtendConfig, has_goal, bz, state: LoopState, target_n, params,
           pp: PlanParams) -> LoopState:
     capacity = state.tree.capacity
     K = state.tree.u.shape[1]
@@ -297,6 +321,7 @@ def _grow(W3, predicate, batch, cfg: ExtendConfig, has_goal, state: LoopState, t
     def body(st: LoopState):
         t = st.tree
         key, k_u, k_b, k_j, k_d = jax.random.split(st.key, 5)
+        k_z = jax.random.fold_in(k_d, 1)  # a new stream that leaves the others as they were
         lo, hi = pp.ext.u_low, pp.ext.u_high
         u_rand = jax.random.uniform(k_u, (batch, K), minval=lo, maxval=hi, dtype=jnp.float64)
         biased = jax.random.uniform(k_b, (batch,)) < pp.goal_bias
@@ -306,7 +331,18 @@ def _grow(W3, predicate, batch, cfg: ExtendConfig, has_goal, state: LoopState, t
         # Nearest expandable node by W~^beta * |u - u_rand|_Sigma.
         W_rel = 1.0 + jnp.maximum(t.W - st.W_min, 0.0) / pp.energy_scale
         weight = jnp.where(pp.beta == 0, 1.0, W_rel ** pp.beta)
-        near = _nearest(t, u_rand, pp.sigma_inv, weight, expandable(t))
+        # State targets in the tree's bounding box (goal-biased lanes: within the
+        # goal's finite z bounds), coordinates scaled by the box widths.
+        width = st.z_hi - st.z_lo
+        scale = jnp.sqrt(pp.z_weight) / jnp.where(width > 0, width, 1.0)
+        z_rand = jax.random.uniform(k_z, (batch, bz.shape[0]), minval=st.z_lo, maxval=st.z_hi,
+                                    dtype=jnp.float64)
+        g_lo, g_hi = pp.goal_z_low[bz], pp.goal_z_high[bz]
+        z_goal = jnp.clip(z_rand, jnp.where(jnp.isfinite(g_lo), g_lo, -jnp.inf),
+                          jnp.where(jnp.isfinite(g_hi), g_hi, jnp.inf))
+        z_rand = jnp.where(biased[:, None], z_goal, z_rand)
+        extra = ((t.z[:, bz] - st.z_lo) * scale, (z_rand - st.z_lo) * scale)
+        near = _nearest(t, u_rand, pp.sigma_inv, weight, expandable(t), extra)
         near = jnp.minimum(near, capacity - 1)  # cond guarantees a candidate exists
 
         z_near, u_near = t.z[near], t.u[near]
@@ -327,8 +363,11 @@ def _grow(W3, predicate, batch, cfg: ExtendConfig, has_goal, state: LoopState, t
                         dead_end=r.dead_end, phi=r.phi, cost=t.cost[near] + r.phi,
                         length=r.length, status=r.status, goal=in_goal)
         W_min = jnp.minimum(st.W_min, jnp.min(jnp.where(moved, r.W, jnp.inf)))
+        zb = r.z[:, bz]
+        z_lo = jnp.minimum(st.z_lo, jnp.min(jnp.where(moved[:, None], zb, jnp.inf), axis=0))
+        z_hi = jnp.maximum(st.z_hi, jnp.max(jnp.where(moved[:, None], zb, -jnp.inf), axis=0))
         return LoopState(tree=tree, key=key, iterations=st.iterations + 1,
-                         extensions=st.extensions + batch, W_min=W_min)
+                         extensions=st.extensions + batch, W_min=W_min, z_lo=z_lo, z_hi=z_hi)
 
     return jax.lax.while_loop(cond, body, state)
 
@@ -383,7 +422,7 @@ def _as_key(key):
 def plan(task: Task, *, key, max_nodes: int = 1000, batch: int | None = None,
          epsilon: float | None = None, eta: float | None = None, lam: float | None = None,
          beta: float | None = None, sigma=None, max_length: float | None = None,
-         goal_bias: float | None = None, energy_scale: float | None = None,
+         goal_bias: float | None = None, energy_scale: float | None = None, z_weight: float | None = None,
          rtol: float | None = None, atol: float | None = None, solver: str | None = None,
          max_steps: int | None = None, max_iterations: int | None = None,
          stop_at_goal: bool = True, progress: Callable[[int, int], Any] | None = None,
@@ -398,7 +437,7 @@ def plan(task: Task, *, key, max_nodes: int = 1000, batch: int | None = None,
     max_nodes : int
         Capacity of the tree (root included). Growth stops there, or at the
         first goal node when ``stop_at_goal`` and the task has a goal.
-    batch, epsilon, eta, lam, beta, sigma, max_length, goal_bias, energy_scale, rtol, atol,
+    batch, epsilon, eta, lam, beta, sigma, max_length, goal_bias, energy_scale, z_weight, rtol, atol,
     solver, max_steps, max_iterations :
         Planner settings; see :class:`Settings` for meanings, units and the
         defaults (``hapticrrt_jax._planner.DEFAULTS``). ``None`` means: the
@@ -420,7 +459,7 @@ def plan(task: Task, *, key, max_nodes: int = 1000, batch: int | None = None,
         raise ValueError(f"max_nodes must be at least 1, got {max_nodes}")
     s = resolve_settings(task, max_nodes, batch=batch, epsilon=epsilon, eta=eta, lam=lam, beta=beta,
                          sigma=sigma, max_length=max_length, goal_bias=goal_bias,
-                         energy_scale=energy_scale, rtol=rtol, atol=atol, solver=solver,
+                         energy_scale=energy_scale, z_weight=z_weight, rtol=rtol, atol=atol, solver=solver,
                          max_steps=max_steps, max_iterations=max_iterations)
     if math.log(s.lam) >= task.logdet_start:
         raise ValueError(f"the start lies on the haptic obstacle for lam={s.lam:g} "
@@ -431,16 +470,17 @@ def plan(task: Task, *, key, max_nodes: int = 1000, batch: int | None = None,
     predicate = task.goal.predicate if task.goal is not None else None
     has_goal = task.goal is not None
     capacity = max_nodes
+    bz = np.asarray(task.branch_z if task.branch_z is not None else range(task.N), dtype=np.int32)
 
     def init_fn(z0, u0, params, pp, key):
         TRACE_COUNT["init"] += 1
-        return _init_state(task.W3, predicate, capacity, z0, u0, params, pp, key, has_goal)
+        return _init_state(task.W3, predicate, capacity, z0, u0, params, pp, key, has_goal, bz)
 
     def grow_fn(state, target_n, params, pp):
         TRACE_COUNT["grow"] += 1
-        return _grow(task.W3, predicate, s.batch, cfg, has_goal, state, target_n, params, pp)
+        return _grow(task.W3, predicate, s.batch, cfg, has_goal, bz, state, target_n, params, pp)
 
-    static = (task.W3, predicate, capacity, s.batch, cfg, has_goal)
+    static = (task.W3, predicate, capacity, s.batch, cfg, has_goal, tuple(bz.tolist()))
     init_c, c1 = _compiled("init", static, init_fn, task.z0, task.u0, task.params, pp, key)
     target = jnp.asarray(capacity, jnp.int32)
     grow_c, c2 = _compiled(

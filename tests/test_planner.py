@@ -10,7 +10,7 @@ import pytest
 
 import hapticrrt_jax as h
 from hapticrrt_jax import _planner
-from conftest import LAMBDA_FOLD, check_tree_invariants as _check_tree_invariants, fold_dead_u0, nan_region
+from conftest import LAMBDA_FOLD, check_tree_invariants as _check_tree_invariants, cusp_wedge, fold_dead_u0, nan_region
 
 S = h.Status
 
@@ -178,6 +178,8 @@ def test_settings_validation(fold_task):
         h.plan(fold_task, key=0, max_nodes=10, lam=10.0)
     with pytest.raises(ValueError, match="key"):
         h.plan(fold_task, key=np.zeros(3, np.uint32), max_nodes=10)
+    with pytest.raises(ValueError, match="z_weight"):
+        h.plan(fold_task, key=0, max_nodes=10, z_weight=-1.0)
     with pytest.raises(TypeError):
         h.plan("fold", key=0)
 
@@ -189,3 +191,52 @@ def test_goal_stops_planning(fold_task):
     assert abs(r.object_path[-1, 0] - 1.2) <= 0.02
     # the default goal bias is off when the goal does not bound u
     assert r.config["settings"]["goal_bias"] == 0.0
+
+
+# --- the state term of the nearest-node distance (z_weight) ----------------------------------
+
+def test_nearest_with_state_coordinates_picks_by_state_where_controls_tie():
+    from hapticrrt_jax._tree import Tree
+    t = Tree.empty(8, 1, 2)
+    z = jnp.array([[0.0], [1.0], [2.0], [3.0]])
+    u = jnp.zeros((4, 2))  # every node at the same control
+    one = jnp.ones(4, bool)
+    t = t.insert(one, z=z, u=u, W=jnp.zeros(4), logdet=jnp.zeros(4), parent=jnp.zeros(4, jnp.int32),
+                 dead_end=~one, phi=jnp.zeros(4), cost=jnp.zeros(4), length=jnp.zeros(4),
+                 status=jnp.zeros(4, jnp.int32), goal=~one)
+    expandable = jnp.arange(8) < 4
+    u_rand = jnp.array([[0.5, 0.5], [0.5, 0.5]])
+    sig = jnp.eye(2)
+    # control only: a tie, the lowest index wins
+    np.testing.assert_array_equal(_planner._nearest(t, u_rand, sig, jnp.ones(8), expandable), [0, 0])
+    extra = (t.z[:, :1], jnp.array([[2.2], [2.9]]))
+    np.testing.assert_array_equal(_planner._nearest(t, u_rand, sig, jnp.ones(8), expandable, extra), [2, 3])
+    # the dead-end / empty slots stay excluded whatever their state
+    extra = (jnp.where(expandable[:, None], t.z[:, :1], 2.9), jnp.array([[2.9], [2.9]]))
+    assert set(np.asarray(_planner._nearest(t, u_rand, sig, jnp.ones(8), expandable, extra))) == {3}
+
+
+def _sheets(r):
+    """Nodes inside the cusp's bistable wedge on the upper and on the lower sheet."""
+    inside = np.abs(r.u[:, 1]) < cusp_wedge(r.u[:, 0])
+    return int((inside & (r.z[:, 0] > 0)).sum()), int((inside & (r.z[:, 0] < 0)).sum())
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_state_weight_grows_the_second_sheet_the_control_distance_starves(cusp_task, cusp_trees, seed):
+    """On the cusp both sheets coexist over the wedge; the control-only rule grows one of them.
+
+    Measured (1500 nodes, seeds 0-5): z_weight 0 puts 9/272, 247/16, 10/251, 62/158, 1/286,
+    260/11 wedge nodes on the upper/lower sheet; z_weight 1 gives 339/277, 313/276, 302/277,
+    290/298, 305/299, 276/295.
+    """
+    lopsided = _sheets(cusp_trees[seed])
+    assert min(lopsided) < 0.1 * max(lopsided)
+    r = h.plan(cusp_task, key=jax.random.key(seed), max_nodes=1500, stop_at_goal=False, z_weight=1.0)
+    assert r.compile_s == 0.0  # a traced setting: the fixture's program
+    assert r.config["settings"]["z_weight"] == 1.0
+    up, lo = _sheets(r)
+    assert min(up, lo) > 0.7 * max(up, lo) and up + lo > 400
+    _check_tree_invariants(cusp_task, r)
+    again = h.plan(cusp_task, key=jax.random.key(seed), max_nodes=1500, stop_at_goal=False, z_weight=1.0)
+    np.testing.assert_array_equal(again.z, r.z)
