@@ -26,10 +26,15 @@ def test_plan_json_and_files(tmp_path, capsys):
     assert png.stat().st_size > 10_000 and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
-def test_plan_human_summary_and_variant(capsys):
+def test_plan_human_summary_and_variant(capsys, tmp_path):
+    out = tmp_path / "heavy.npz"
     assert main(["plan", "pendulum", "--variant", "heavy", "--nodes", "400", "--no-progress"]) == 0
     text = capsys.readouterr().out
     assert "pendulum-heavy" in text and "goal reached" in text and "compile" in text
+    # planner settings reach the plan (the same compiled program: z_weight is traced)
+    assert main(["plan", "pendulum", "--variant", "heavy", "--nodes", "400", "--no-progress", "--full",
+                 "--z-weight", "0.5", "--out", str(out)]) == 0
+    assert h.load(out).config["settings"]["z_weight"] == 0.5
 
 
 def test_task_file(tmp_path, capsys):
