@@ -130,9 +130,14 @@ Status (measured on a 2-core CPU, float64; tests/test_book.py):
   nearest neighbours in ``u`` does not grow a second branch where the first
   already covers the controls. Not cured by: epsilon 4 N, goal_bias 0.2,
   u_theta_max 0.75, energy_scale 0.1 or 0.02 J, 8000 nodes, blocks that
-  move with the neighbours (seeds 0 and 2, each).
-* Cost: planner compile 32-36 s, 3000 nodes in 62-86 s (targets: 2 s per
-  solve, compile 15 s: MISSED).
+  move with the neighbours (seeds 0 and 2, each). Nor by the planner's state
+  term ``z_weight = 1`` (a Voronoi bias over the book's pose, which does
+  grow both sheets of the cusp evenly): x0 1/10 (seed 4: 781 nodes, 19.5 s,
+  haptic distance 9.5; seed 1 then fails), x+0.025 0/7 (seeds 0-6, including
+  the three that the default solves).
+* Cost: planner compile ~17 s alone (26-28 s with two runs sharing the two
+  cores), 3000 nodes in 62-86 s (targets: 2 s per solve, compile 15 s:
+  MISSED).
 """
 
 import jax.numpy as jnp
