@@ -95,11 +95,21 @@ class Branches:
     def __getitem__(self, i) -> Branch:
         return self.branches[i]
 
+    def jump_pairs(self, a: int, b: int) -> np.ndarray:
+        """Node indices ``(p, 2)`` of the jumps between branches ``a`` and ``b``.
+
+        Column 0 holds the node on branch ``a``, column 1 its neighbour on
+        branch ``b``: two states at nearly the same control, one per branch
+        (compare e.g. ``W[p[:, 0]]`` with ``W[p[:, 1]]``).
+        """
+        la, lb = self.labels[self.pairs[:, 0]], self.labels[self.pairs[:, 1]]
+        p = self.pairs[self.pair_jump & (((la == a) & (lb == b)) | ((la == b) & (lb == a)))]
+        flip = self.labels[p[:, 0]] != a
+        return np.where(flip[:, None], p[:, ::-1], p)
+
     def coexisting(self, a: int, b: int) -> np.ndarray:
         """Controls ``(p, K)`` (midpoints of jump pairs) where branches ``a`` and ``b`` both have nodes."""
-        la, lb = self.labels[self.pairs[:, 0]], self.labels[self.pairs[:, 1]]
-        sel = self.pair_jump & (((la == a) & (lb == b)) | ((la == b) & (lb == a)))
-        p = self.pairs[sel]
+        p = self.jump_pairs(a, b)
         return 0.5 * (self.u[p[:, 0]] + self.u[p[:, 1]])
 
     def summary(self) -> list[dict]:

@@ -255,7 +255,7 @@ def extend(W3, params, z0, u0, d, ep: ExtendParams, cfg: ExtendConfig = ExtendCo
     def polish(i, c):
         z_pol, W_pol, g, Wzz, res, t_at, ahead = c
         L, _ = _la.cholesky(Wzz)
-        z_try = jnp.where(i == 0, y_end[:n], z_pol - _la.cho_solve(L, g))
+        z_try = z_pol - _la.cho_solve(L, g)  # passes 0 and 1: y_end (zero step)
         u_at = u0 + jnp.where(i == 0, t_ahead, t_at) * d
         W_t, g_t, Wzz_t = _d.z_grad_hessian(W3, z_try, u_at, params)
         finite_t = jnp.all(jnp.isfinite(g_t)) & jnp.all(jnp.isfinite(Wzz_t))

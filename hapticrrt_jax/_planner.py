@@ -338,9 +338,7 @@ def _grow(W3, predicate, batch, cfg: ExtendConfig, has_goal, bz, state: LoopStat
         z_rand = jax.random.uniform(k_z, (batch, bz.shape[0]), minval=st.z_lo, maxval=st.z_hi,
                                     dtype=jnp.float64)
         g_lo, g_hi = pp.goal_z_low[bz], pp.goal_z_high[bz]
-        z_goal = jnp.clip(z_rand, jnp.where(jnp.isfinite(g_lo), g_lo, -jnp.inf),
-                          jnp.where(jnp.isfinite(g_hi), g_hi, jnp.inf))
-        z_rand = jnp.where(biased[:, None], z_goal, z_rand)
+        z_rand = jnp.where(biased[:, None], jnp.clip(z_rand, g_lo, g_hi), z_rand)  # unbounded: +-inf
         extra = ((t.z[:, bz] - st.z_lo) * scale, (z_rand - st.z_lo) * scale)
         near = _nearest(t, u_rand, pp.sigma_inv, weight, expandable(t), extra)
         near = jnp.minimum(near, capacity - 1)  # cond guarantees a candidate exists

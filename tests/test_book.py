@@ -177,11 +177,7 @@ def test_book_tree_has_a_jammed_and_a_wedge_in_branch(book, full_tree):
     jam = b.labels == s
     assert r.z[jam, 1].max() < -0.05 < r.z[~jam, 1].max()  # only the wedge-in branch goes in
     assert b.jumps[g, s] >= 30
-    p = b.pairs[b.pair_jump]
-    la, lb = b.labels[p[:, 0]], b.labels[p[:, 1]]
-    p = p[((la == g) & (lb == s)) | ((la == s) & (lb == g))]
-    ok = np.where(b.labels[p[:, 0]] == g, p[:, 0], p[:, 1])
-    stuck = np.where(b.labels[p[:, 0]] == g, p[:, 1], p[:, 0])
+    ok, stuck = b.jump_pairs(g, s).T
     assert np.mean(r.W[stuck] > r.W[ok]) > 0.75 and np.median(r.W[stuck] / r.W[ok]) > 3.0
     assert np.median(r.z[ok, 1]) - np.median(r.z[stuck, 1]) > 0.02
     # the mesh of both branches over (ux, uy), as in the README picture

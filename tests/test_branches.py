@@ -76,6 +76,21 @@ def test_branches_is_deterministic_and_checks_input(cusp_trees):
         h.branches(r, jump=0.0)
 
 
+def test_jump_pairs_hold_one_node_of_each_branch_at_nearly_the_same_control(cusp_trees):
+    r = cusp_trees[0]
+    b = h.branches(r)
+    p, q = b.jump_pairs(0, 1), b.jump_pairs(1, 0)
+    assert p.shape == (b.jumps[0, 1], 2) and len(p) > 0 and p.dtype.kind == "i"
+    assert np.all(b.labels[p[:, 0]] == 0) and np.all(b.labels[p[:, 1]] == 1)
+    np.testing.assert_array_equal(q, p[:, ::-1])
+    # the cusp's sheets: opposite signs of z at nearly the same control
+    assert np.all(np.sign(r.z[p[:, 0], 0]) == -np.sign(r.z[p[:, 1], 0]))
+    span = np.ptp(r.u, axis=0)
+    assert np.median(np.linalg.norm((r.u[p[:, 0]] - r.u[p[:, 1]]) / span, axis=1)) < 0.05
+    np.testing.assert_allclose(b.coexisting(0, 1), 0.5 * (r.u[p[:, 0]] + r.u[p[:, 1]]))
+    assert b.jump_pairs(0, 0).shape == (0, 2)
+
+
 def test_single_sheet_is_one_branch(pendulum_tree):
     """The spring pendulum has one stable equilibrium for every control: one branch, no jumps."""
     b = h.branches(pendulum_tree)
@@ -144,11 +159,7 @@ def test_clip_tree_has_a_stuck_and_a_success_branch(clip_task, clip_trees):
         assert not b[s].goal
         # they coexist, and where they do the stuck state stores far more energy
         assert b.jumps[g, s] >= 20
-        p = b.pairs[b.pair_jump]
-        la, lb = b.labels[p[:, 0]], b.labels[p[:, 1]]
-        p = p[((la == g) & (lb == s)) | ((la == s) & (lb == g))]
-        succ = np.where(b.labels[p[:, 0]] == g, p[:, 0], p[:, 1])
-        stk = np.where(b.labels[p[:, 0]] == g, p[:, 1], p[:, 0])
+        succ, stk = b.jump_pairs(g, s).T
         assert np.mean(r.W[stk] > r.W[succ]) > 0.95
         assert np.median(r.W[stk] / r.W[succ]) > 3.0
         sizes.append(b[g].size / r.n)
