@@ -11,6 +11,9 @@ from ._branches import Branches as Branches  # noqa: E402
 from ._branches import BranchTrace as BranchTrace  # noqa: E402
 from ._branches import branches as branches  # noqa: E402
 from ._branches import continue_branch as continue_branch  # noqa: E402
+from ._cache import compilation_cache_dir as compilation_cache_dir  # noqa: E402
+from ._cache import disable_compilation_cache as disable_compilation_cache  # noqa: E402
+from ._cache import enable_compilation_cache as enable_compilation_cache  # noqa: E402
 from ._derivatives import Local as Local  # noqa: E402
 from ._derivatives import control_force as control_force  # noqa: E402
 from ._derivatives import derivatives as derivatives  # noqa: E402

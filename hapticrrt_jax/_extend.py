@@ -150,6 +150,22 @@ class ExtendConfig(NamedTuple):
     solver: str = "dopri5"
 
 
+class _EighthFirstStep(diffrax.PIDController):
+    """A PID controller whose first step is an eighth of the interval ``t1 - t0``.
+
+    The same first step as ``diffeqsolve(..., dt0=(t1 - t0) / 8)``, bit for
+    bit, but taken with ``dt0=None``: with a traced ``dt0`` diffeqsolve adds a
+    run-time sign check of ``(t1 - t0) * dt0`` that is a host callback
+    (equinox's ``error_if``), and JAX's persistent compilation cache refuses
+    every program that holds a host callback. Here ``t1 - t0 > 0`` always.
+    """
+
+    def init(self, terms, t0, t1, y0, dt0, args, func, error_order):
+        if dt0 is None:
+            dt0 = (t1 - t0) / 8.0
+        return super().init(terms, t0, t1, y0, dt0, args, func, error_order)
+
+
 _SOLVERS = {
     "tsit5": diffrax.Tsit5,
     "dopri5": diffrax.Dopri5,
@@ -223,8 +239,8 @@ def extend(W3, params, z0, u0, d, ep: ExtendParams, cfg: ExtendConfig = ExtendCo
                           direction=False)
     y0 = jnp.concatenate([z0, jnp.zeros((1,), z0.dtype)])
     sol = diffrax.diffeqsolve(
-        diffrax.ODETerm(vf), _SOLVERS[cfg.solver](), 0.0, t1s, t1s / 8.0, y0, args=args,
-        stepsize_controller=diffrax.PIDController(rtol=ep.rtol, atol=ep.atol),
+        diffrax.ODETerm(vf), _SOLVERS[cfg.solver](), 0.0, t1s, None, y0, args=args,
+        stepsize_controller=_EighthFirstStep(rtol=ep.rtol, atol=ep.atol),
         event=event, max_steps=cfg.max_steps, throw=False,
         saveat=diffrax.SaveAt(t1=True),
     )

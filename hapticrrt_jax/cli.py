@@ -1,7 +1,10 @@
 """Command line: ``hapticrrt plan | optimize | bench | branches | plot | tasks``.
 
 Errors are one line on stderr and a non-zero exit code; ``--debug`` shows the
-traceback.
+traceback. The commands that compile (plan, optimize, bench, plot) use JAX's
+persistent compilation cache (:func:`hapticrrt_jax.enable_compilation_cache`),
+so a second run on the same task loads its planner instead of compiling it;
+``--no-cache`` turns that off, ``--cache-dir`` picks the folder.
 """
 
 from __future__ import annotations
@@ -252,6 +255,26 @@ def _positive_float(text: str) -> float:
     return v
 
 
+def _add_cache_options(parser) -> None:
+    parser.add_argument("--cache-dir", default=None,
+                        help="folder of the persistent compilation cache (default: $HAPTICRRT_CACHE_DIR, "
+                             "$JAX_COMPILATION_CACHE_DIR, else ~/.cache/hapticrrt_jax/xla)")
+    parser.add_argument("--no-cache", action="store_true",
+                        help="compile everything anew, without the persistent compilation cache")
+
+
+def _setup_cache(args) -> None:
+    """The persistent compilation cache, for the commands that compile (on unless ``--no-cache``)."""
+    if not hasattr(args, "no_cache"):
+        return
+    from ._cache import disable_compilation_cache, enable_compilation_cache
+
+    if args.no_cache:
+        disable_compilation_cache()
+    else:
+        enable_compilation_cache(args.cache_dir)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="hapticrrt", description="HapticRRT planning on the equilibrium manifold")
     p.add_argument("--debug", action="store_true", help="show tracebacks on errors")
@@ -272,6 +295,7 @@ def build_parser() -> argparse.ArgumentParser:
     pp.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     pp.add_argument("--no-progress", action="store_true", help="no progress bar")
     pp.add_argument("--debug", action="store_true", help="show tracebacks on errors")
+    _add_cache_options(pp)
     pp.set_defaults(func=_cmd_plan)
 
     po = sub.add_parser("optimize", help="DMP-BBO baseline on a task")
@@ -282,6 +306,7 @@ def build_parser() -> argparse.ArgumentParser:
     po.add_argument("--updates", type=_positive_int, default=100, help="maximum updates (default 100)")
     po.add_argument("--plot", default=None, help="save the learning curve (PNG)")
     po.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    _add_cache_options(po)
     po.set_defaults(func=_cmd_optimize)
 
     pb = sub.add_parser("bench", help="batch benchmark of planners over tasks, seeds and masses")
@@ -300,6 +325,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="also grow full trees / full DMP-BBO runs and save haptic distance of the current "
                          "answer against run time (PNG); hapticrrt and dmp-bbo only")
     pb.add_argument("--no-progress", action="store_true", help="no progress bar")
+    _add_cache_options(pb)
     pb.set_defaults(func=_cmd_bench)
 
     pr = sub.add_parser("branches", help="label the nodes of a saved tree with manifold branches")
@@ -326,6 +352,7 @@ def build_parser() -> argparse.ArgumentParser:
     pq.add_argument("--xy", default=None, help="object path: z coordinates of x and y (default 0,1)")
     pq.add_argument("--theta", type=int, default=None, help="object path: z coordinate of the angle")
     pq.add_argument("--dpi", type=_positive_int, default=110)
+    _add_cache_options(pq)
     pq.set_defaults(func=_cmd_plot)
 
     pt = sub.add_parser("tasks", help="list the built-in tasks")
@@ -337,6 +364,7 @@ def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
+        _setup_cache(args)
         return args.func(args)
     except KeyboardInterrupt:
         print("hapticrrt: interrupted", file=sys.stderr)

@@ -5,10 +5,9 @@ import os
 os.environ.setdefault("MPLBACKEND", "Agg")
 # One persistent XLA compilation cache for the session and the processes it starts (the
 # notebooks' kernels, the CLI subprocess): a notebook that plans on the clip then loads the
-# planner the clip fixture compiled instead of compiling it again (~100 s). Equinox's runtime
-# error checks are host callbacks, which make a program uncacheable; with EQX_ON_ERROR=nan
-# they are not compiled in (the planner handles non-finite values as a status anyway).
-os.environ.setdefault("EQX_ON_ERROR", "nan")
+# planner the clip fixture compiled instead of compiling it again. No program of the package
+# holds a host callback (which would make it uncacheable; tests/test_cache.py checks), so
+# this needs no EQX_ON_ERROR setting.
 os.environ.setdefault("JAX_COMPILATION_CACHE_DIR",
                       os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
                                    ".pytest_cache", "jax-compilation-cache"))

@@ -90,3 +90,18 @@ def test_vmap_equals_single(coupled_task):
         for name in ("z", "u", "phi", "status", "dead_end"):
             np.testing.assert_allclose(np.asarray(getattr(batched, name))[i], np.asarray(getattr(single, name)),
                                        rtol=1e-9, atol=1e-12, err_msg=name)
+
+
+def test_extension_program_holds_no_host_callback(coupled_task):
+    """JAX's persistent compilation cache refuses any program with a host callback.
+
+    diffeqsolve adds one (equinox's ``error_if`` on the sign of ``dt0``) when
+    ``dt0`` is traced; the extension takes its first step from its controller
+    instead. Lowered only, not compiled.
+    """
+    ep = params_for(coupled_task, 0.1, 0.5)
+    lowered = jax.jit(lambda z, u, d, ep: extend(coupled_task.W3, None, z, u, d, ep)).lower(
+        coupled_task.z0, coupled_task.u0, jnp.array([1.0, 0.0]), ep)
+    text = lowered.as_text()
+    assert "stablehlo.while" in text  # the solve is in there
+    assert "callback" not in text
