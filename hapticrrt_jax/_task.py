@@ -19,7 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import _derivatives as _d
-from ._equilibrium import newton_project
+from ._equilibrium import newton_project, newton_project_local
 
 Array = jax.Array
 
@@ -482,6 +482,6 @@ def _project_jit(W3, z, u, params, iters):
 
 @functools.partial(jax.jit, static_argnums=(0, 4))
 def _start_jit(W3, z0, u0, params, iters):
-    z, res = newton_project(W3, z0, u0, params, iters=iters)
-    loc, _, logdet, G = _d._local_jit(W3, z, u0, params)
-    return W3(z0, u0, params), z, res, loc, logdet, G
+    z, res, loc = newton_project_local(W3, z0, u0, params, iters=iters)
+    L, logdet = _d.cholesky_logdet(loc.Wzz)
+    return W3(z0, u0, params), z, res, loc, logdet, _d.haptic_from_local(loc, L)

@@ -1,11 +1,14 @@
 """Task construction: projection of the start, validation, clear errors."""
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
 import hapticrrt_jax as h
-from conftest import BOX2, fold
+from conftest import BOX2, coupled, fold
+from hapticrrt_jax import _derivatives as _d
+from hapticrrt_jax._equilibrium import newton_project, newton_project_local
 
 
 def test_start_is_projected_onto_the_manifold():
@@ -75,3 +78,22 @@ def test_goal_region_and_predicate():
         h.Task(fold, z0=[1.0], u0=[0.0, 0.0], goal="z>1", **BOX2)
     with pytest.raises(ValueError, match="goal bounds"):
         h.Task(fold, z0=[1.0], u0=[0.0, 0.0], goal=h.Goal.around(z=[1.0, 2.0], z_tol=0.1), **BOX2)
+
+
+@pytest.mark.parametrize("W, z0, u", [(fold, [0.9], [0.1, 0.0]), (coupled, [0.3, -0.4], [0.2, 0.5])])
+def test_start_check_projection_equals_newton_and_its_derivatives(W, z0, u):
+    """The start check's one-kernel projection: newton_project's point, and the derivatives there."""
+    W3 = lambda z, u, p: W(z, u)  # noqa: E731
+    z0, u = jnp.asarray(z0, jnp.float64), jnp.asarray(u, jnp.float64)
+    z_ref, r_ref = jax.jit(lambda z: newton_project(W3, z, u, None, iters=30))(z0)
+    z, r, loc = jax.jit(lambda z: newton_project_local(W3, z, u, None, iters=30))(z0)
+    np.testing.assert_allclose(z, z_ref, rtol=0, atol=1e-12)
+    assert float(r) <= 1e-12 and float(r_ref) <= 1e-12
+    assert np.max(np.abs(np.asarray(z) - np.asarray(z0))) > 1e-3  # it moved
+    ref = _d.split_hessian(W3, z, u, None)
+    for a, b in zip(loc, ref):
+        np.testing.assert_allclose(a, b, rtol=1e-13, atol=1e-13)
+    # one pass only evaluates: zero Newton steps give the start point and its derivatives
+    z1, _, loc1 = newton_project_local(W3, z0, u, None, iters=0)
+    np.testing.assert_array_equal(z1, z0)
+    np.testing.assert_allclose(loc1.Wz, jax.grad(W3)(z0, u, None), rtol=1e-14)
