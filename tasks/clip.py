@@ -78,7 +78,12 @@ the energy gap between the branches (stuck ~0.1-0.2 J, success ~0.01 J), so
 that the nearest-node cost ``W~^beta |u - u_rand|`` prefers the low-energy
 branch where the two overlap in ``u``; with the default (1.9 J here) the
 energy term was inert. Measured (10 seeds, 5000 nodes): clothespin5 6/10 ->
-10/10, clothespin3 10/10.
+10/10, clothespin3 10/10. ``batch = 2`` extensions per iteration: a tree
+grown in smaller batches picks each node knowing more of the tree, and the
+clip needs far fewer nodes (clothespin5, seeds 0-9, all 10/10, run to the
+goal median (min-max), nodes median): B = 32 5.95 s (4.21-6.96), 1876;
+B = 16 4.07 s, 1455; B = 8 3.65 s, 1591; B = 4 2.99 s, 1246; B = 2 2.51 s
+(1.64-4.23), 897; B = 1 2.50 s (1.23-5.76), 962.
 
 Branches: *stuck* — the object pushed before the clip is opened stops at the
 nose (``z_rx ~ 0``, ``z_theta ~ theta0``) while ``W`` grows with the right
@@ -190,7 +195,7 @@ def make_task(name="clip", **overrides):
         goal=goal,
         params=jp,
         name=name,
-        options={"epsilon": 0.5, "energy_scale": 0.02},
+        options={"epsilon": 0.5, "energy_scale": 0.02, "batch": 2},
         z_names=["jaw angle z_theta (rad)", "left finger z_ly (m)", "object front z_rx (m)",
                  "proxy g1, object corner on jaw (rad)", "proxy g2, nose corner on object (rad)",
                  "proxy g3, finger on lever (rad)"],

@@ -160,8 +160,10 @@ def test_clip_tree_has_a_stuck_and_a_success_branch(clip_task, clip_trees):
         # they coexist, and where they do the stuck state stores far more energy
         assert b.jumps[g, s] >= 20
         succ, stk = b.jump_pairs(g, s).T
-        assert np.mean(r.W[stk] > r.W[succ]) > 0.95
-        assert np.median(r.W[stk] / r.W[succ]) > 3.0
+        # measured on the task's B = 2 trees: 89 % and 85 % of the pairs, median ratio 3.3 and 2.2
+        # (the B = 32 trees of before gave > 95 % and > 3)
+        assert np.mean(r.W[stk] > r.W[succ]) > 0.8
+        assert np.median(r.W[stk] / r.W[succ]) > 2.0
         sizes.append(b[g].size / r.n)
     assert all(0.02 < f < 0.6 for f in sizes)
 
