@@ -148,6 +148,20 @@ def test_optimize_rejects_bad_input():
         dmp_bbo.optimize(t.replace(goal=None), key=0)
     with pytest.raises(ValueError, match="samples"):
         dmp_bbo.optimize(t, key=0, samples=1)
+    with pytest.raises(ValueError, match="u_goal must be 2 finite"):
+        dmp_bbo.optimize(t, key=0, u_goal=[0.0])
+    with pytest.raises(ValueError, match="outside the control box"):
+        dmp_bbo.optimize(t, key=0, u_goal=np.asarray(t.u_high) + 1.0)
+
+
+def test_u_goal_is_the_initial_dmp_goal():
+    """Without a learnt goal and with no exploration, the mean's trajectory is the zero-weight DMP to u_goal."""
+    t = h.load_task("pendulum")
+    g = np.asarray(t.u0) + 0.3 * (np.asarray(t.u_high) - np.asarray(t.u_low))
+    r = dmp_bbo.optimize(t, key=0, max_updates=1, sigma=1e-12, learn_goal=False, u_goal=g)
+    assert r.config["u_goal_init"] == pytest.approx(list(g))
+    np.testing.assert_allclose(r.control_path[0], t.u0, atol=1e-12)
+    np.testing.assert_allclose(r.control_path[-1], g, atol=1e-3 * float(np.max(t.u_high - t.u_low)))
 
 
 def test_cli_optimize_json(pendulum_runs, capsys):

@@ -105,7 +105,8 @@ def optimize(task: Task, *, key, **options) -> DMPBBOResult:
     parameter (weights in box widths, the goal in box widths) [0.2];
     ``learn_goal``: the DMP goal is a free parameter (initialised at the
     goal's ``u_target`` where the task's goal bounds ``u``, else at the start
-    control) [True]; ``weighting`` ["cma-es"] / ``h`` [10] / ``covariance``
+    control) [True]; ``u_goal``: the initial DMP goal ``(K,)`` instead (a
+    user's guess of the final control, as a demonstration would give) [None]; ``weighting`` ["cma-es"] / ``h`` [10] / ``covariance``
     ["decay"] / ``decay`` [0.95] / ``optimizer`` [sgd(1.0)]:
     :func:`hapticrrt_jax.baselines.bbo.bbo`; ``tol`` [1e-3] / ``window`` [5]:
     the stopping rule; ``w_goal``, ``w_lost``, ``w_box``: cost weights
@@ -136,7 +137,7 @@ def _optimize(task: Task, keys, *, single, samples: int = 16, max_updates: int =
               h: float = 10.0, covariance: str = "decay", decay: float = 0.95,
               optimizer: optax.GradientTransformation | None = None, tol: float = 1e-3, window: int = 5,
               w_goal: float | None = None, w_lost: float | None = None, w_box: float | None = None,
-              epsilon: float | None = None) -> list[DMPBBOResult]:
+              epsilon: float | None = None, u_goal=None) -> list[DMPBBOResult]:
     if not isinstance(task, Task):
         raise TypeError("optimize() needs a hapticrrt_jax.Task")
     if task.goal is None:
@@ -158,7 +159,15 @@ def _optimize(task: Task, keys, *, single, samples: int = 16, max_updates: int =
     scale = jnp.asarray(hi - lo)
     u0 = jnp.asarray(task.u0)
     tgt = task.goal.u_target
-    g0 = jnp.asarray(np.where(np.isfinite(tgt), tgt, np.asarray(task.u0)))
+    if u_goal is None:
+        g0 = jnp.asarray(np.where(np.isfinite(tgt), tgt, np.asarray(task.u0)))
+    else:
+        g0 = np.asarray(u_goal, dtype=np.float64)
+        if g0.shape != (task.K,) or not np.all(np.isfinite(g0)):
+            raise ValueError(f"u_goal must be {task.K} finite numbers, got {np.asarray(u_goal)!r}")
+        if np.any(g0 < np.asarray(task.u_low)) or np.any(g0 > np.asarray(task.u_high)):
+            raise ValueError(f"u_goal {g0} is outside the control box")
+        g0 = jnp.asarray(g0)
     n_w = K_u * n_basis
     D = n_w + (K_u if learn_goal else 0)
     ecfg = ExtendConfig(max_steps=4 * s.max_steps, polish_iters=s.polish_iters, solver=s.solver)
@@ -242,6 +251,7 @@ def _optimize(task: Task, keys, *, single, samples: int = 16, max_updates: int =
               "n_points": n_points, "sigma": sigma, "learn_goal": learn_goal, "weighting": weighting,
               "h": h, "covariance": covariance, "decay": decay, "tol": tol, "window": window,
               "w_goal": w_goal, "w_lost": w_lost, "w_box": w_box, "epsilon": eps,
+              "u_goal_init": [float(x) for x in np.asarray(g0)],
               "optimizer": "sgd(1.0)" if optimizer is None else repr(optimizer)}
     if not single:
         config.update(batch=B, batch_run_s=run_s)
