@@ -134,7 +134,15 @@ Status (measured on a 2-core CPU, float64; tests/test_book.py):
   term ``z_weight = 1`` (a Voronoi bias over the book's pose, which does
   grow both sheets of the cusp evenly): x0 1/10 (seed 4: 781 nodes, 19.5 s,
   haptic distance 9.5; seed 1 then fails), x+0.025 0/7 (seeds 0-6, including
-  the three that the default solves).
+  the three that the default solves). Nor by fewer extensions per
+  iteration (``batch = 2``, which made the clip 2.4x faster): x0 1/10 (seed
+  1 in 84 nodes, 1.3 s; seed 3 reached ``zy = +0.003`` with the book 18 mm
+  left of the slot and tilted 0.2 rad, not the goal), x+0.025 0/4 (seeds
+  0-3, of which the default solves 0-2). A model with the neighbours
+  stopped by the fixed blocks (a 5 or 10 mm gap; here they pass through
+  them, and the failing trees shove one ~29 mm aside) jammed the same way
+  (x0 seeds 0, 2, 3 each: deepest zy -0.064 .. -0.069); a hand-made wedge
+  path (tilt 0.3-0.6 rad, push, straighten) lost the branch at a fold.
 * Cost: planner compile ~17 s alone (26-28 s with two runs sharing the two
   cores), 3000 nodes in 62-86 s (targets: 2 s per solve, compile 15 s:
   MISSED).
