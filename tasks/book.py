@@ -138,7 +138,9 @@ Status (measured on a 2-core CPU, float64; tests/test_book.py):
   iteration (``batch = 2``, which made the clip 2.4x faster): x0 1/10 (seed
   1 in 84 nodes, 1.3 s; seed 3 reached ``zy = +0.003`` with the book 18 mm
   left of the slot and tilted 0.2 rad, not the goal), x+0.025 0/4 (seeds
-  0-3, of which the default solves 0-2). A model with the neighbours
+  0-3, of which the default solves 0-2); short trees are no better (x0,
+  B = 2, 300 nodes: 1 of 30 seeds), so restarting short trees is no cure
+  either. A model with the neighbours
   stopped by the fixed blocks (a 5 or 10 mm gap; here they pass through
   them, and the failing trees shove one ~29 mm aside) jammed the same way
   (x0 seeds 0, 2, 3 each: deepest zy -0.064 .. -0.069); a hand-made wedge
