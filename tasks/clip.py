@@ -83,7 +83,8 @@ grown in smaller batches picks each node knowing more of the tree, and the
 clip needs far fewer nodes (clothespin5, seeds 0-9, all 10/10, run to the
 goal median (min-max), nodes median): B = 32 5.95 s (4.21-6.96), 1876;
 B = 16 4.07 s, 1455; B = 8 3.65 s, 1591; B = 4 2.99 s, 1246; B = 2 2.51 s
-(1.64-4.23), 897; B = 1 2.50 s (1.23-5.76), 962.
+(1.64-4.23), 897; B = 1 2.50 s (1.23-5.76), 962. clothespin3 at B = 2: 10/10,
+2.73 s (1.39-4.83), 1009 nodes.
 
 Branches: *stuck* — the object pushed before the clip is opened stops at the
 nose (``z_rx ~ 0``, ``z_theta ~ theta0``) while ``W`` grows with the right
