@@ -22,6 +22,22 @@ def _residual(W3: Potential3, z, u, params):
     return g, jnp.where(jnp.isfinite(r), r, jnp.inf)
 
 
+def _halved_step(W3: Potential3, z, u, params, dz, g, r, halvings: int, skip):
+    """The Newton step ``z - dz``, halved up to ``halvings - 1`` times, taken at the first scale that
+    lowers the residual ``r`` and stays finite; ``(z, g, r)`` unchanged if none does or ``skip``."""
+
+    def try_scale(k, best):
+        zb, gb, rb, done = best
+        s = 0.5**k
+        zn = z - s * dz
+        gn, rn = _residual(W3, zn, u, params)
+        take = (~done) & (rn < rb) & jnp.all(jnp.isfinite(zn))
+        return jnp.where(take, zn, zb), jnp.where(take, gn, gb), jnp.where(take, rn, rb), done | take
+
+    zb, gb, rb, _ = jax.lax.fori_loop(0, halvings, try_scale, (z, g, r, skip))
+    return zb, gb, rb
+
+
 def newton_project(W3: Potential3, z, u, params, *, iters: int, halvings: int = 6):
     """Project ``z`` onto ``Wz(., u) = 0`` with at most ``iters`` Newton steps.
 
@@ -39,24 +55,7 @@ def newton_project(W3: Potential3, z, u, params, *, iters: int, halvings: int = 
         H = jax.hessian(W3, argnums=0)(z, u, params)
         H = 0.5 * (H + H.T)
         dz = jsl.solve(H, g, assume_a="sym")
-
-        def try_scale(k, best):
-            zb, gb, rb, done = best
-            s = 0.5**k
-            zn = z - s * dz
-            gn, rn = _residual(W3, zn, u, params)
-            take = (~done) & (rn < rb) & jnp.all(jnp.isfinite(zn))
-            return (
-                jnp.where(take, zn, zb),
-                jnp.where(take, gn, gb),
-                jnp.where(take, rn, rb),
-                done | take,
-            )
-
-        zb, gb, rb, _ = jax.lax.fori_loop(
-            0, halvings, try_scale, (z, g, r, r == 0.0)
-        )
-        return zb, gb, rb
+        return _halved_step(W3, z, u, params, dz, g, r, halvings, r == 0.0)
 
     g, r = _residual(W3, z, u, params)
     z, _, r = jax.lax.fori_loop(0, iters, step, (z, g, r))
@@ -80,15 +79,8 @@ def newton_project_local(W3: Potential3, z, u, params, *, iters: int, halvings: 
         loc = split_hessian(W3, z, u, params)
         dz = jsl.solve(loc.Wzz, g, assume_a="sym")  # split_hessian's blocks are exactly symmetric
 
-        def try_scale(k, best):
-            zb, gb, rb, done = best
-            zn = z - 0.5**k * dz
-            gn, rn = _residual(W3, zn, u, params)
-            take = (~done) & (rn < rb) & jnp.all(jnp.isfinite(zn))
-            return (jnp.where(take, zn, zb), jnp.where(take, gn, gb), jnp.where(take, rn, rb), done | take)
-
         # the last pass only evaluates: its step is never taken
-        zb, gb, rb, _ = jax.lax.fori_loop(0, halvings, try_scale, (z, g, r, (r == 0.0) | (i == iters)))
+        zb, gb, rb = _halved_step(W3, z, u, params, dz, g, r, halvings, (r == 0.0) | (i == iters))
         return zb, gb, rb, loc
 
     g, r = _residual(W3, z, u, params)

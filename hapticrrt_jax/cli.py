@@ -284,7 +284,8 @@ def build_parser() -> argparse.ArgumentParser:
     pp.add_argument("task", help="built-in task name (see `hapticrrt tasks`) or path of a task file")
     pp.add_argument("--variant", default=None, help="named variant of the task (e.g. heavy)")
     pp.add_argument("--nodes", type=_positive_int, default=1000, help="tree capacity (default 1000)")
-    pp.add_argument("--batch", type=_positive_int, default=None, help="extensions per iteration (default: the task's setting, else 32)")
+    pp.add_argument("--batch", type=_positive_int, default=None,
+                    help="extensions per iteration (default: the task's setting, else 32)")
     pp.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     pp.add_argument("--epsilon", type=_positive_float, default=None, help="haptic distance per extension")
     pp.add_argument("--z-weight", type=float, default=None,

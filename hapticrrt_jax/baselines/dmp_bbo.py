@@ -106,7 +106,8 @@ def optimize(task: Task, *, key, **options) -> DMPBBOResult:
     ``learn_goal``: the DMP goal is a free parameter (initialised at the
     goal's ``u_target`` where the task's goal bounds ``u``, else at the start
     control) [True]; ``u_goal``: the initial DMP goal ``(K,)`` instead (a
-    user's guess of the final control, as a demonstration would give) [None]; ``weighting`` ["cma-es"] / ``h`` [10] / ``covariance``
+    user's guess of the final control, as a demonstration would give)
+    [None]; ``weighting`` ["cma-es"] / ``h`` [10] / ``covariance``
     ["decay"] / ``decay`` [0.95] / ``optimizer`` [sgd(1.0)]:
     :func:`hapticrrt_jax.baselines.bbo.bbo`; ``tol`` [1e-3] / ``window`` [5]:
     the stopping rule; ``w_goal``, ``w_lost``, ``w_box``: cost weights
