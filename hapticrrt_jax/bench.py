@@ -93,14 +93,32 @@ def run_atlas(task, seed: int, *, atlas_time: float = 10.0, **_) -> dict:
     return out
 
 
-def run_dmp_bbo(task, seed: int, **_) -> dict:
+def run_dmp_bbo(task, seed: int, *, demo=None, **_) -> dict:
     from .baselines import dmp_bbo
 
-    r = dmp_bbo.optimize(task, key=int(seed))
+    r = dmp_bbo.optimize(task, key=int(seed), demo=demo)
     out = {"planned_goal": bool(r.goal_reached), "run_s": float(r.run_s), "compile_s": float(r.compile_s),
            "nodes": None, "rollouts": int(r.rollouts), "updates": int(r.updates)}
     out.update(_executed(task, r.control_path))
     return out
+
+
+def run_dmp_bbo_demo(task, seed: int, *, demo=None, **_) -> dict:
+    """DMP-BBO from a DMP fitted to a demonstrated control path (``demos`` of :func:`run`, ``--dmp-demo``)."""
+    if demo is None:
+        raise ValueError("dmp-bbo-demo needs a demonstration for this task")
+    return run_dmp_bbo(task, seed, demo=demo)
+
+
+def load_demo(path: str) -> np.ndarray:
+    """A demonstrated control path ``(M, K)`` from ``.npy`` or a text file (commas or blanks, ``#`` comments)."""
+    if path.endswith(".npy"):
+        demo = np.load(path)
+    else:
+        with open(path) as fh:
+            text = fh.read().replace(",", " ")
+        demo = np.loadtxt(text.splitlines(), ndmin=2)
+    return np.asarray(demo, dtype=np.float64)
 
 
 def run_dmp_bbo_batched(task, seeds, **_) -> list[dict]:
@@ -125,7 +143,9 @@ def run_dmp_bbo_batched(task, seeds, **_) -> list[dict]:
 
 
 METHODS: dict[str, Callable] = {"hapticrrt": run_hapticrrt, "atlas-rrt": run_atlas, "dmp-bbo": run_dmp_bbo,
-                                "dmp-bbo-batched": run_dmp_bbo_batched}
+                                "dmp-bbo-batched": run_dmp_bbo_batched, "dmp-bbo-demo": run_dmp_bbo_demo}
+#: Methods that need a demonstration per task (``demos``).
+NEEDS_DEMO = {"dmp-bbo-demo"}
 #: Methods that run all seeds of a (task, mass) as one batch: they take a list of seeds, return a list.
 BATCHED = {"dmp-bbo-batched"}
 
@@ -159,17 +179,31 @@ def read_jsonl(path) -> list[dict]:
 
 
 def run(tasks, methods, seeds, *, masses=None, json_path=None, resume: bool = False, progress=None,
-        budget: int = 5000, atlas_time: float = 10.0) -> list[dict]:
+        budget: int = 5000, atlas_time: float = 10.0, demos=None) -> list[dict]:
     """Run every (task, mass, method, seed); returns all records (those resumed from the file too).
 
     ``tasks``: specs ``name[:variant]``; ``methods``: names in :data:`METHODS`;
     ``seeds``: an int (0..seeds-1) or a list; ``masses``: None or values of
-    the task parameter ``m`` (kg). A method that raises becomes a record
-    with ``error`` set and ``goal_reached`` false.
+    the task parameter ``m`` (kg); ``demos``: ``{spec: path or (M, K)
+    array}``, the demonstrated control paths ``dmp-bbo-demo`` starts from
+    (each record keeps the path, or ``"array"``, as ``demo``). A method that
+    raises becomes a record with ``error`` set and ``goal_reached`` false.
     """
     unknown = [m for m in methods if m not in METHODS]
     if unknown:
         raise ValueError(f"unknown methods {unknown}; known: {sorted(METHODS)}")
+    demos = dict(demos or {})
+    stray = sorted(set(demos) - set(tasks))
+    if stray:
+        raise ValueError(f"demonstrations for tasks not benchmarked: {stray}")
+    if any(m in NEEDS_DEMO for m in methods):
+        missing = [t for t in tasks if t not in demos]
+        if missing:
+            raise ValueError(f"dmp-bbo-demo needs a demonstration for every task; none for {missing} "
+                             "(--dmp-demo TASK=FILE)")
+    demo_label = {t: (d if isinstance(d, str) else "array") for t, d in demos.items()}
+    demos = {t: (load_demo(d) if isinstance(d, str) else np.asarray(d, dtype=np.float64))
+             for t, d in demos.items()}
     if json_path is not None and not resume and os.path.exists(json_path):
         raise FileExistsError(f"{json_path} exists: pass resume=True (--resume) to continue it, "
                               "or choose another file")
@@ -182,36 +216,41 @@ def run(tasks, methods, seeds, *, masses=None, json_path=None, resume: bool = Fa
     old = read_jsonl(json_path) if resume else []
     done = {_key(r) for r in old}
     jobs = []
-    for task, name, variant in loaded:
+    for spec, (task, name, variant) in zip(tasks, loaded):
         for mass in (masses or [None]):
             t = task if mass is None else task.with_params(m=float(mass))
             for method in methods:
                 for seed in seeds:
                     rec_key = (name, variant, method, int(seed), None if mass is None else round(float(mass), 12))
                     if rec_key not in done:
-                        jobs.append((t, name, variant, mass, method, int(seed)))
+                        jobs.append((t, spec, name, variant, mass, method, int(seed)))
     # a batched method's seeds of one (task, mass) become one job
     grouped: list = []
     for job in jobs:
-        t, name, variant, mass, method, seed = job
-        if method in BATCHED and grouped and grouped[-1][4] == method and grouped[-1][0] is t:
-            grouped[-1][5].append(seed)
+        t, spec, name, variant, mass, method, seed = job
+        if method in BATCHED and grouped and grouped[-1][5] == method and grouped[-1][0] is t:
+            grouped[-1][6].append(seed)
         else:
-            grouped.append([t, name, variant, mass, method, [seed] if method in BATCHED else seed])
+            grouped.append([t, spec, name, variant, mass, method, [seed] if method in BATCHED else seed])
     records = list(old)
     fh = open(json_path, "a") if json_path is not None else None
     n_done = 0
     try:
-        for t, name, variant, mass, method, seed in grouped:
+        for t, spec, name, variant, mass, method, seed in grouped:
             seeds_here = seed if method in BATCHED else [seed]
+            uses_demo = method in NEEDS_DEMO
             base = [{"task": name, "variant": variant, "method": method, "seed": sd,
                      "mass": None if mass is None else float(mass)} for sd in seeds_here]
+            if uses_demo:
+                for rec in base:
+                    rec["demo"] = demo_label[spec]
+            kw = dict(budget=budget, atlas_time=atlas_time, demo=demos.get(spec) if uses_demo else None)
             t0 = time.perf_counter()
             try:
                 if method in BATCHED:
-                    results = METHODS[method](t, seeds_here, budget=budget, atlas_time=atlas_time)
+                    results = METHODS[method](t, seeds_here, **kw)
                 else:
-                    results = [METHODS[method](t, seed, budget=budget, atlas_time=atlas_time)]
+                    results = [METHODS[method](t, seed, **kw)]
             except Exception as exc:  # noqa: BLE001 - a failed run is a record, not a crash
                 results = [{"goal_reached": False, "planned_goal": False, "run_s": None, "compile_s": None,
                             "haptic_distance": None, "final_error": None, "nodes": None, "rollouts": None,

@@ -106,8 +106,15 @@ def _cmd_bench(args) -> int:
     seeds = list(range(args.seed0, args.seed0 + args.seeds))
     masses = [float(m) for m in _csv(args.masses)] if args.masses else None
     progress = None if args.no_progress else _Progress("benchmark", delay=0.0, unit="runs")
+    demos = {}
+    for item in args.dmp_demo or []:
+        spec, sep, path = item.partition("=")
+        if not sep or not spec or not path:
+            raise ValueError(f"--dmp-demo wants TASK[:VARIANT]=FILE, got {item!r}")
+        demos[spec.strip()] = path.strip()
     records = bench.run(_csv(args.tasks), _csv(args.methods), seeds, masses=masses, json_path=args.json,
-                        resume=args.resume, progress=progress, budget=args.budget, atlas_time=args.atlas_time)
+                        resume=args.resume, progress=progress, budget=args.budget, atlas_time=args.atlas_time,
+                        demos=demos)
     if progress is not None:
         progress.close()
     print(bench.format_table(bench.summarize(records)))
@@ -136,9 +143,16 @@ def _cmd_optimize(args) -> int:
     from .baselines import dmp_bbo
 
     task = load_task(args.task, args.variant)
-    r = dmp_bbo.optimize(task, key=args.seed, samples=args.samples, max_updates=args.updates)
+    demo = None
+    if args.demo:
+        from .bench import load_demo
+
+        demo = load_demo(args.demo)
+    r = dmp_bbo.optimize(task, key=args.seed, samples=args.samples, max_updates=args.updates, demo=demo)
     summary = r.summary()
     summary["seed"] = args.seed
+    if args.demo:
+        summary["demo"] = args.demo
     if args.plot:
         from .plot import plot_learning_curve
 
@@ -305,6 +319,9 @@ def build_parser() -> argparse.ArgumentParser:
     po.add_argument("--seed", type=int, default=0)
     po.add_argument("--samples", type=_positive_int, default=16, help="rollouts per update (default 16)")
     po.add_argument("--updates", type=_positive_int, default=100, help="maximum updates (default 100)")
+    po.add_argument("--demo", default=None,
+                    help="a demonstrated control path (M x K; .npy, or text with commas or blanks) from the "
+                         "task's start control: the DMP is fitted to it before optimising")
     po.add_argument("--plot", default=None, help="save the learning curve (PNG)")
     po.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     _add_cache_options(po)
@@ -313,7 +330,8 @@ def build_parser() -> argparse.ArgumentParser:
     pb = sub.add_parser("bench", help="batch benchmark of planners over tasks, seeds and masses")
     pb.add_argument("--tasks", required=True, help="comma-separated task[:variant] names")
     pb.add_argument("--methods", default="hapticrrt",
-                    help="comma-separated: hapticrrt, atlas-rrt, dmp-bbo, dmp-bbo-batched (all seeds as one vmap)")
+                    help="comma-separated: hapticrrt, atlas-rrt, dmp-bbo, dmp-bbo-batched (all seeds as one "
+                         "vmap), dmp-bbo-demo (from a DMP fitted to --dmp-demo)")
     pb.add_argument("--seeds", type=_positive_int, default=10, help="number of seeds (default 10)")
     pb.add_argument("--seed0", type=int, default=0, help="first seed (default 0)")
     pb.add_argument("--masses", default=None, help="comma-separated values of the task parameter m (kg)")
@@ -325,6 +343,9 @@ def build_parser() -> argparse.ArgumentParser:
     pb.add_argument("--anytime", default=None,
                     help="also grow full trees / full DMP-BBO runs and save haptic distance of the current "
                          "answer against run time (PNG); hapticrrt and dmp-bbo only")
+    pb.add_argument("--dmp-demo", action="append", default=None, metavar="TASK=FILE",
+                    help="demonstrated control path for dmp-bbo-demo on TASK[:VARIANT] (as optimize --demo); "
+                         "repeat per task")
     pb.add_argument("--no-progress", action="store_true", help="no progress bar")
     _add_cache_options(pb)
     pb.set_defaults(func=_cmd_bench)

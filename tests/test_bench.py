@@ -129,3 +129,37 @@ def test_batched_dmp_bbo_is_one_program_per_task_with_one_record_per_seed(tmp_pa
     assert all(r["batch"] == 2 and r["compile_s"] == 0.0 for r in new)
     row = bench.summarize(recs)[0]
     assert row["method"] == "dmp-bbo-batched" and row["success"] == "4/4"
+
+
+def test_dmp_bbo_demo_takes_a_demonstration_file_per_task(tmp_path, capsys):
+    import numpy as np
+
+    from hapticrrt_jax import load_task
+
+    t = load_task("pendulum")
+    u0, hi = np.asarray(t.u0), np.asarray(t.u_high)
+    demo = np.linspace(u0, u0 + 0.5 * (hi - u0), 9)
+    path = tmp_path / "demo.csv"
+    np.savetxt(path, demo, delimiter=",", header="u_x, u_y (m)")
+    np.testing.assert_array_equal(bench.load_demo(str(path)), demo)
+    np.save(tmp_path / "demo.npy", demo)
+    np.testing.assert_array_equal(bench.load_demo(str(tmp_path / "demo.npy")), demo)
+    with pytest.raises(ValueError, match="needs a demonstration for every task"):
+        bench.run(["pendulum"], ["dmp-bbo-demo"], 1)
+    with pytest.raises(ValueError, match="not benchmarked"):
+        bench.run(["pendulum"], ["hapticrrt"], 1, demos={"clip": str(path)})
+    assert main(["bench", "--tasks", "pendulum", "--methods", "dmp-bbo-demo", "--dmp-demo", "pendulum",
+                 "--seeds", "1", "--no-progress"]) == 1
+    assert "TASK[:VARIANT]=FILE" in capsys.readouterr().err
+    out = tmp_path / "b.jsonl"
+    assert main(["bench", "--tasks", "pendulum", "--methods", "dmp-bbo-demo", "--dmp-demo",
+                 f"pendulum={path}", "--seeds", "1", "--json", str(out), "--no-progress"]) == 0
+    rec = json.loads(out.read_text().splitlines()[0])
+    assert rec["method"] == "dmp-bbo-demo" and rec["demo"] == str(path) and "error" not in rec
+    assert rec["goal_reached"] is True and rec["compile_s"] > 0
+    # `hapticrrt optimize --demo` runs the same optimisation (the same program, the same answer)
+    capsys.readouterr()
+    assert main(["optimize", "pendulum", "--demo", str(path), "--json"]) == 0
+    opt = json.loads(capsys.readouterr().out)
+    assert opt["demo"] == str(path) and opt["compile_s"] == 0.0
+    assert opt["haptic_distance"] == pytest.approx(rec["haptic_distance"], rel=1e-6)

@@ -55,6 +55,44 @@ def test_integrate_vmaps_over_weights():
         np.testing.assert_allclose(batched[i], f(ws[i]), rtol=1e-12, atol=1e-14)
 
 
+def test_fit_recovers_a_dmp_from_its_own_trajectory_and_follows_a_polyline():
+    cfg = dmp.DMPConfig(n_dims=2)
+    scale, y0, g = np.array([0.04, 0.06]), np.array([0.002, 0.02]), np.array([0.0, -0.02])
+    w = 0.3 * np.asarray(jax.random.normal(jax.random.key(3), (2, 10)))
+    y = np.asarray(dmp.integrate(cfg, w, g, y0, scale))
+    wf, gf = dmp.fit(cfg, y, scale)
+    assert wf.shape == (2, 10) and gf.shape == (2,) and wf.dtype == np.float64
+    np.testing.assert_allclose(dmp.integrate(cfg, wf, gf, y0, scale), y, atol=1e-6)  # m; the ridge costs < 1 um
+    # without the ridge the weights themselves come back, and the goal is fitted, not the last
+    # point (the trajectory has not converged to it at t = 1)
+    assert abs(y[-1, 0] - g[0]) > 1e-4
+    w0, g0 = dmp.fit(cfg, y, scale, reg=0.0)
+    np.testing.assert_allclose(w0, w, atol=1e-6)
+    np.testing.assert_allclose(g0, g, atol=1e-10)
+    # a press-push-release polyline (corners a DMP cannot follow) is matched to about a millimetre,
+    # and better with more basis functions
+    P = np.array([[0.002, 0.02], [-0.015, 0.02], [-0.015, -0.02], [0.002, -0.02]])
+    demo = np.concatenate([np.linspace(P[i], P[i + 1], 11, endpoint=False) for i in range(3)] + [P[-1:]])
+    errs = []
+    for nb in (10, 30):
+        c = dmp.DMPConfig(n_dims=2, n_basis=nb)
+        wf, gf = dmp.fit(c, demo, scale)
+        errs.append(np.max(np.abs(np.asarray(dmp.integrate(c, wf, gf, demo[0], scale)) - dmp.resample(demo, 33))))
+    assert errs[0] < 1.5e-3 and errs[1] < 0.1 * errs[0]
+
+
+def test_resample_and_fit_reject_bad_demonstrations():
+    np.testing.assert_allclose(dmp.resample([[0.0], [1.0]], 5)[:, 0], [0, 0.25, 0.5, 0.75, 1.0])
+    with pytest.raises(ValueError, match="M >= 2"):
+        dmp.resample(np.zeros((1, 2)), 5)
+    with pytest.raises(ValueError, match="finite"):
+        dmp.resample([[0.0], [np.nan]], 5)
+    with pytest.raises(ValueError, match="3 dimensions, the DMP 2"):
+        dmp.fit(dmp.DMPConfig(n_dims=2), np.zeros((4, 3)), 1.0)
+    with pytest.raises(ValueError, match="scale"):
+        dmp.fit(dmp.DMPConfig(n_dims=1), np.zeros((4, 1)), 0.0)
+
+
 def test_dmp_config_rejects_bad_values():
     with pytest.raises(ValueError):
         dmp.DMPConfig(n_dims=0)
@@ -162,6 +200,32 @@ def test_u_goal_is_the_initial_dmp_goal():
     assert r.config["u_goal_init"] == pytest.approx(list(g))
     np.testing.assert_allclose(r.control_path[0], t.u0, atol=1e-12)
     np.testing.assert_allclose(r.control_path[-1], g, atol=1e-3 * float(np.max(t.u_high - t.u_low)))
+
+
+def test_demo_sets_the_initial_dmp_and_is_validated():
+    """With no exploration the mean stays the DMP fitted to the demonstration."""
+    t = h.load_task("pendulum")
+    lo, hi = np.asarray(t.u_low), np.asarray(t.u_high)
+    u0 = np.asarray(t.u0)
+    bend = u0 + np.array([0.3, 0.1]) * (hi - lo)
+    end = u0 + np.array([-0.1, 0.5]) * (hi - lo)
+    demo = np.concatenate([np.linspace(u0, bend, 8, endpoint=False), np.linspace(bend, end, 9)])
+    r = dmp_bbo.optimize(t, key=0, max_updates=1, sigma=1e-12, demo=demo)
+    assert r.config["demo"] is True
+    fitted = dmp.resample(demo, 33)
+    assert np.max(np.abs(r.control_path - fitted)) < 0.03 * float(np.max(hi - lo))
+    # it passes the bend, which a zero-weight DMP from the start to the demo's end never does
+    assert np.min(np.abs(r.control_path - bend).sum(axis=1)) < 0.05 * float(np.max(hi - lo))
+    with pytest.raises(ValueError, match="not both"):
+        dmp_bbo.optimize(t, key=0, demo=demo, u_goal=end)
+    with pytest.raises(ValueError, match=r"shape \(M, 2\)"):
+        dmp_bbo.optimize(t, key=0, demo=demo[:, :1])
+    with pytest.raises(ValueError, match="start at the task's start"):
+        dmp_bbo.optimize(t, key=0, demo=demo[1:])
+    with pytest.raises(ValueError, match="control box"):
+        dmp_bbo.optimize(t, key=0, demo=np.concatenate([demo, [hi + 1.0]]))
+    with pytest.raises(ValueError, match="finite"):
+        dmp_bbo.optimize(t, key=0, demo=np.concatenate([demo, [[np.nan, 0.0]]]))
 
 
 def test_cli_optimize_json(pendulum_runs, capsys):

@@ -28,6 +28,7 @@ import math
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 
 @dataclasses.dataclass(frozen=True)
@@ -114,3 +115,57 @@ def critically_damped(cfg: DMPConfig, goal, y0, t):
     w = cfg.alpha / 2.0
     t = jnp.asarray(t)[:, None]
     return goal + (y0 - goal) * (1.0 + w * t) * jnp.exp(-w * t)
+
+
+def resample(demo, n_points: int):
+    """A demonstration ``(M, n_dims)`` (``M >= 2`` points equally spaced in time) on the grid ``linspace(0, 1, n_points)``.
+
+    Piecewise-linear interpolation in time (NumPy; demonstrations are data).
+    """
+    demo = np.asarray(demo, dtype=np.float64)
+    if demo.ndim != 2 or demo.shape[0] < 2:
+        raise ValueError(f"a demonstration must have shape (M, n_dims) with M >= 2, got {demo.shape}")
+    if not np.all(np.isfinite(demo)):
+        raise ValueError("a demonstration must be finite")
+    t_demo = np.linspace(0.0, 1.0, demo.shape[0])
+    t = np.linspace(0.0, 1.0, n_points)
+    return np.stack([np.interp(t, t_demo, demo[:, k]) for k in range(demo.shape[1])], axis=1)
+
+
+def fit(cfg: DMPConfig, demo, scale, *, reg: float = 1e-9):
+    """Weights ``(n_dims, n_basis)`` and goal ``(n_dims,)`` whose :func:`integrate` best matches ``demo``.
+
+    Imitation learning, as dmpbbo trains a DMP from a demonstration before
+    optimising it. The demonstration ``(M, n_dims)`` is resampled onto the
+    DMP's grid (:func:`resample`) and starts the DMP (``y0 = demo[0]``). The
+    integrator is linear in the weights and the goal, so the fit is exact
+    least squares *on the discretised trajectory itself* (not on a target
+    forcing term from finite-differenced accelerations): per dimension
+    ``y = y0 a + g b + scale_k R w_k``, ``a``, ``b``, ``R (n_points,
+    n_basis)`` the responses to the start, the goal and each basis
+    function, solved for ``(w_k, g_k)`` with a ridge of ``reg`` times
+    ``trace(R^T R) / n_basis`` on the weights (the late basis functions,
+    where the phase has faded, barely move the trajectory). The goal is
+    fitted, not set to the demonstration's last point: a DMP reaches its
+    goal only asymptotically.
+    """
+    y = resample(demo, cfg.n_points)
+    if y.shape[1] != cfg.n_dims:
+        raise ValueError(f"the demonstration has {y.shape[1]} dimensions, the DMP {cfg.n_dims}")
+    scale = np.broadcast_to(np.asarray(scale, dtype=np.float64), (cfg.n_dims,))
+    if not np.all(scale > 0):
+        raise ValueError("scale must be positive")
+    one = dataclasses.replace(cfg, n_dims=1)
+    z1, o1 = jnp.zeros(1), jnp.ones(1)
+    R = jax.vmap(lambda w: integrate(one, w[None], z1, z1, o1)[:, 0])(jnp.eye(cfg.n_basis))
+    R = np.asarray(R).T  # (n_points, n_basis)
+    b = np.asarray(integrate(one, jnp.zeros((1, cfg.n_basis)), o1, z1, o1))[:, 0]  # goal response
+    a = np.asarray(integrate(one, jnp.zeros((1, cfg.n_basis)), z1, o1, o1))[:, 0]  # start response
+    ridge = np.zeros(cfg.n_basis + 1)
+    ridge[:-1] = reg * np.trace(R.T @ R) / cfg.n_basis
+    weights, goal = np.empty((cfg.n_dims, cfg.n_basis)), np.empty(cfg.n_dims)
+    for k in range(cfg.n_dims):
+        M = np.concatenate([scale[k] * R, b[:, None]], axis=1)
+        sol = np.linalg.solve(M.T @ M + np.diag(ridge), M.T @ (y[:, k] - y[0, k] * a))
+        weights[k], goal[k] = sol[:-1], sol[-1]
+    return weights, goal

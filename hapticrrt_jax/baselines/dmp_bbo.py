@@ -106,8 +106,11 @@ def optimize(task: Task, *, key, **options) -> DMPBBOResult:
     ``learn_goal``: the DMP goal is a free parameter (initialised at the
     goal's ``u_target`` where the task's goal bounds ``u``, else at the start
     control) [True]; ``u_goal``: the initial DMP goal ``(K,)`` instead (a
-    user's guess of the final control, as a demonstration would give)
-    [None]; ``weighting`` ["cma-es"] / ``h`` [10] / ``covariance``
+    user's guess of the final control) [None]; ``demo``: a demonstrated
+    control path ``(M, K)`` from the start control, ``M >= 2`` points
+    equally spaced in time: the initial weights and goal are fitted to it
+    (:func:`hapticrrt_jax.baselines.dmp.fit`, imitation as in dmpbbo),
+    and BBO explores about that DMP [None: zero weights]; ``weighting`` ["cma-es"] / ``h`` [10] / ``covariance``
     ["decay"] / ``decay`` [0.95] / ``optimizer`` [sgd(1.0)]:
     :func:`hapticrrt_jax.baselines.bbo.bbo`; ``tol`` [1e-3] / ``window`` [5]:
     the stopping rule; ``w_goal``, ``w_lost``, ``w_box``: cost weights
@@ -138,7 +141,7 @@ def _optimize(task: Task, keys, *, single, samples: int = 16, max_updates: int =
               h: float = 10.0, covariance: str = "decay", decay: float = 0.95,
               optimizer: optax.GradientTransformation | None = None, tol: float = 1e-3, window: int = 5,
               w_goal: float | None = None, w_lost: float | None = None, w_box: float | None = None,
-              epsilon: float | None = None, u_goal=None) -> list[DMPBBOResult]:
+              epsilon: float | None = None, u_goal=None, demo=None) -> list[DMPBBOResult]:
     if not isinstance(task, Task):
         raise TypeError("optimize() needs a hapticrrt_jax.Task")
     if task.goal is None:
@@ -160,7 +163,23 @@ def _optimize(task: Task, keys, *, single, samples: int = 16, max_updates: int =
     scale = jnp.asarray(hi - lo)
     u0 = jnp.asarray(task.u0)
     tgt = task.goal.u_target
-    if u_goal is None:
+    w0 = np.zeros((K_u, n_basis))
+    if demo is not None:
+        if u_goal is not None:
+            raise ValueError("give u_goal or demo, not both: a demonstration sets the DMP's goal")
+        demo = np.asarray(demo, dtype=np.float64)
+        if demo.ndim != 2 or demo.shape[1] != K_u or demo.shape[0] < 2:
+            raise ValueError(f"demo must have shape (M, {K_u}) with M >= 2, got {demo.shape}")
+        if not np.all(np.isfinite(demo)):
+            raise ValueError("demo must be finite")
+        if not np.allclose(demo[0], np.asarray(task.u0), rtol=0.0, atol=1e-6 * float(np.max(hi - lo))):
+            raise ValueError(f"demo must start at the task's start control {np.asarray(task.u0)}, "
+                             f"got {demo[0]}")
+        if np.any(demo < lo) or np.any(demo > hi):
+            raise ValueError("demo leaves the control box")
+        w0, g_fit = _dmp.fit(cfg, demo, hi - lo)
+        g0 = jnp.asarray(g_fit)
+    elif u_goal is None:
         g0 = jnp.asarray(np.where(np.isfinite(tgt), tgt, np.asarray(task.u0)))
     else:
         g0 = np.asarray(u_goal, dtype=np.float64)
@@ -179,7 +198,9 @@ def _optimize(task: Task, keys, *, single, samples: int = 16, max_updates: int =
         raise ValueError(f"task {task.name!r} starts inside its goal: nothing to optimise")
     opt = _bbo.bbo(weighting=weighting, h=h, covariance=covariance, decay=decay, optimizer=optimizer)
     f64 = lambda x: jnp.asarray(x, jnp.float64)  # noqa: E731
-    consts = dict(eta=f64(s.eta), log_lambda=f64(math.log(s.lam)), rtol=f64(s.rtol), atol=f64(s.atol),
+    theta0 = np.concatenate([w0.reshape(-1), np.zeros(D - n_w)])
+    consts = dict(theta0=f64(theta0), eta=f64(s.eta), log_lambda=f64(math.log(s.lam)), rtol=f64(s.rtol),
+                  atol=f64(s.atol),
                   w_goal=f64(w_goal), w_lost=f64(w_lost), w_box=f64(w_box), tol=f64(tol))
 
     def path_of(theta):
@@ -200,7 +221,7 @@ def _optimize(task: Task, keys, *, single, samples: int = 16, max_updates: int =
         return cost, hd, reached, u, z_all, forces
 
     def run(key, z0, params, c):
-        state = opt.init(jnp.zeros(D), sigma ** 2)
+        state = opt.init(c["theta0"], sigma ** 2)
         curve = jnp.full((max_updates,), jnp.nan)
         hd_curve = jnp.full((max_updates,), jnp.nan)
         ok_curve = jnp.zeros((max_updates,), bool)
@@ -252,7 +273,7 @@ def _optimize(task: Task, keys, *, single, samples: int = 16, max_updates: int =
               "n_points": n_points, "sigma": sigma, "learn_goal": learn_goal, "weighting": weighting,
               "h": h, "covariance": covariance, "decay": decay, "tol": tol, "window": window,
               "w_goal": w_goal, "w_lost": w_lost, "w_box": w_box, "epsilon": eps,
-              "u_goal_init": [float(x) for x in np.asarray(g0)],
+              "u_goal_init": [float(x) for x in np.asarray(g0)], "demo": demo is not None,
               "optimizer": "sgd(1.0)" if optimizer is None else repr(optimizer)}
     if not single:
         config.update(batch=B, batch_run_s=run_s)
