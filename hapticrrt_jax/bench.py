@@ -110,6 +110,13 @@ def run_dmp_bbo_demo(task, seed: int, *, demo=None, **_) -> dict:
     return run_dmp_bbo(task, seed, demo=demo)
 
 
+def run_dmp_bbo_demo_batched(task, seeds, *, demo=None, **_) -> list[dict]:
+    """:func:`run_dmp_bbo_batched` from a DMP fitted to a demonstration (as :func:`run_dmp_bbo_demo`)."""
+    if demo is None:
+        raise ValueError("dmp-bbo-demo-batched needs a demonstration for this task")
+    return run_dmp_bbo_batched(task, seeds, demo=demo)
+
+
 def load_demo(path: str) -> np.ndarray:
     """A demonstrated control path ``(M, K)`` from ``.npy`` or a text file (commas or blanks, ``#`` comments)."""
     if path.endswith(".npy"):
@@ -121,7 +128,7 @@ def load_demo(path: str) -> np.ndarray:
     return np.asarray(demo, dtype=np.float64)
 
 
-def run_dmp_bbo_batched(task, seeds, **_) -> list[dict]:
+def run_dmp_bbo_batched(task, seeds, *, demo=None, **_) -> list[dict]:
     """DMP-BBO for all ``seeds`` as one compiled batch (``vmap`` over keys): one record per seed.
 
     ``run_s`` is the batch's run time divided by its size (the amortised
@@ -131,7 +138,7 @@ def run_dmp_bbo_batched(task, seeds, **_) -> list[dict]:
     """
     from .baselines import dmp_bbo
 
-    rs = dmp_bbo.optimize_batch(task, keys=[int(s) for s in seeds])
+    rs = dmp_bbo.optimize_batch(task, keys=[int(s) for s in seeds], demo=demo)
     out = []
     for r in rs:
         rec = {"planned_goal": bool(r.goal_reached), "run_s": float(r.run_s), "compile_s": float(r.compile_s),
@@ -143,11 +150,12 @@ def run_dmp_bbo_batched(task, seeds, **_) -> list[dict]:
 
 
 METHODS: dict[str, Callable] = {"hapticrrt": run_hapticrrt, "atlas-rrt": run_atlas, "dmp-bbo": run_dmp_bbo,
-                                "dmp-bbo-batched": run_dmp_bbo_batched, "dmp-bbo-demo": run_dmp_bbo_demo}
+                                "dmp-bbo-batched": run_dmp_bbo_batched, "dmp-bbo-demo": run_dmp_bbo_demo,
+                                "dmp-bbo-demo-batched": run_dmp_bbo_demo_batched}
 #: Methods that need a demonstration per task (``demos``).
-NEEDS_DEMO = {"dmp-bbo-demo"}
+NEEDS_DEMO = {"dmp-bbo-demo", "dmp-bbo-demo-batched"}
 #: Methods that run all seeds of a (task, mass) as one batch: they take a list of seeds, return a list.
-BATCHED = {"dmp-bbo-batched"}
+BATCHED = {"dmp-bbo-batched", "dmp-bbo-demo-batched"}
 
 
 # ----------------------------------------------------------------------------
@@ -199,8 +207,8 @@ def run(tasks, methods, seeds, *, masses=None, json_path=None, resume: bool = Fa
     if any(m in NEEDS_DEMO for m in methods):
         missing = [t for t in tasks if t not in demos]
         if missing:
-            raise ValueError(f"dmp-bbo-demo needs a demonstration for every task; none for {missing} "
-                             "(--dmp-demo TASK=FILE)")
+            raise ValueError(f"{sorted(NEEDS_DEMO & set(methods))} need a demonstration for every task; "
+                             f"none for {missing} (--dmp-demo TASK=FILE)")
     demo_label = {t: (d if isinstance(d, str) else "array") for t, d in demos.items()}
     demos = {t: (load_demo(d) if isinstance(d, str) else np.asarray(d, dtype=np.float64))
              for t, d in demos.items()}

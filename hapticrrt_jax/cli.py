@@ -331,7 +331,7 @@ def build_parser() -> argparse.ArgumentParser:
     pb.add_argument("--tasks", required=True, help="comma-separated task[:variant] names")
     pb.add_argument("--methods", default="hapticrrt",
                     help="comma-separated: hapticrrt, atlas-rrt, dmp-bbo, dmp-bbo-batched (all seeds as one "
-                         "vmap), dmp-bbo-demo (from a DMP fitted to --dmp-demo)")
+                         "vmap), dmp-bbo-demo and dmp-bbo-demo-batched (from a DMP fitted to --dmp-demo)")
     pb.add_argument("--seeds", type=_positive_int, default=10, help="number of seeds (default 10)")
     pb.add_argument("--seed0", type=int, default=0, help="first seed (default 0)")
     pb.add_argument("--masses", default=None, help="comma-separated values of the task parameter m (kg)")
@@ -344,7 +344,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="also grow full trees / full DMP-BBO runs and save haptic distance of the current "
                          "answer against run time (PNG); hapticrrt and dmp-bbo only")
     pb.add_argument("--dmp-demo", action="append", default=None, metavar="TASK=FILE",
-                    help="demonstrated control path for dmp-bbo-demo on TASK[:VARIANT] (as optimize --demo); "
+                    help="demonstrated control path for dmp-bbo-demo[-batched] on TASK[:VARIANT] (as optimize --demo); "
                          "repeat per task")
     pb.add_argument("--no-progress", action="store_true", help="no progress bar")
     _add_cache_options(pb)

@@ -144,7 +144,7 @@ def test_dmp_bbo_demo_takes_a_demonstration_file_per_task(tmp_path, capsys):
     np.testing.assert_array_equal(bench.load_demo(str(path)), demo)
     np.save(tmp_path / "demo.npy", demo)
     np.testing.assert_array_equal(bench.load_demo(str(tmp_path / "demo.npy")), demo)
-    with pytest.raises(ValueError, match="needs a demonstration for every task"):
+    with pytest.raises(ValueError, match="need a demonstration for every task"):
         bench.run(["pendulum"], ["dmp-bbo-demo"], 1)
     with pytest.raises(ValueError, match="not benchmarked"):
         bench.run(["pendulum"], ["hapticrrt"], 1, demos={"clip": str(path)})
@@ -163,3 +163,7 @@ def test_dmp_bbo_demo_takes_a_demonstration_file_per_task(tmp_path, capsys):
     opt = json.loads(capsys.readouterr().out)
     assert opt["demo"] == str(path) and opt["compile_s"] == 0.0
     assert opt["haptic_distance"] == pytest.approx(rec["haptic_distance"], rel=1e-6)
+    # the batched method: one lane per seed, each optimize()'s loop from the same fitted DMP
+    (b,) = bench.run(["pendulum"], ["dmp-bbo-demo-batched"], [0], demos={"pendulum": demo})
+    assert b["demo"] == "array" and b["batch"] == 1 and "error" not in b
+    assert b["haptic_distance"] == pytest.approx(rec["haptic_distance"], rel=1e-6)
