@@ -19,6 +19,7 @@ width) makes the weights dimensionless: a constant weight ``w`` displaces the
 trajectory by about ``w * scale_k * s``, so one exploration ``sigma`` suits
 every task. Integrated on a fixed grid (semi-implicit Euler with ``substeps``
 sub-steps per output interval). Pure functions of arrays: jit and vmap them.
+:func:`fit` learns weights and goal from a demonstrated trajectory.
 """
 
 from __future__ import annotations

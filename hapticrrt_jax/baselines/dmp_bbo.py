@@ -24,7 +24,10 @@ extension): ``w_goal = 50 epsilon``, ``w_lost = 100 epsilon``, ``w_box = 100
 epsilon`` by default, so missing the goal by one half-width costs as much as
 50 planner extensions. Reported haptic distances are always the pure ``phi``.
 
-Each update samples ``K`` parameter vectors (:mod:`.bbo`), evaluates them
+The initial mean is zero weights (a critically damped move to the initial
+goal) or, given ``demo``, the DMP fitted to a demonstrated control path
+(:func:`.dmp.fit`; dmpbbo's imitation-then-optimisation workflow). Each
+update samples ``K`` parameter vectors (:mod:`.bbo`), evaluates them
 and the current mean in one ``vmap`` of ``K + 1`` rollouts, and updates the
 mean and covariance. The whole optimisation is one compiled
 ``lax.while_loop``. Stopping rule: after at least ``window`` updates, stop
