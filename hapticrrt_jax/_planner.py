@@ -25,6 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import _derivatives as _d
+from . import _task
 from ._extend import ExtendConfig, ExtendParams, extend
 from ._task import Task
 from ._tree import Tree
@@ -43,6 +44,7 @@ DEFAULTS = dict(
     beta=1.0,
     goal_bias=0.05,        # used only when the goal bounds u
     z_weight=0.0,          # 0: nearest node by control alone (the paper)
+    goal_connect=0.0,      # 0: no greedy extensions from the node nearest the goal (the paper)
     rtol=1e-5,
     atol=1e-8,
     solver="dopri5",
@@ -77,6 +79,16 @@ class Settings:
     their control (a second equilibrium branch under controls the tree already
     covers) then get expanded too: a Voronoi bias in the state, while every
     extension still moves the control only.
+    ``goal_connect``: probability that an extension is greedy (0, the
+    default, is the paper's planner): it starts from the expandable node
+    nearest the goal in state and control (:meth:`Goal.distance`, each
+    coordinate in units of the goal's half-width) and heads for the goal's
+    controls (the centre of a coordinate's goal interval, the bound of a
+    one-sided one, the node's own value where the goal leaves it free; plus
+    the goal bias's jitter). Nearest-neighbour growth in ``u`` keeps
+    extending whichever branch covers the controls; a greedy extension
+    carries on from the state that is closest to done (the clip: the object
+    inserted, the finger still pressing; then the release).
     ``batch``: ``B``. ``rtol`` / ``atol``: ODE step-size control.
     ``solver``, ``max_steps``, ``polish_iters``: static solver choices.
     ``max_iterations``: safety cap on loop iterations.
@@ -91,6 +103,7 @@ class Settings:
     energy_scale: float
     goal_bias: float
     z_weight: float
+    goal_connect: float
     batch: int
     rtol: float
     atol: float
@@ -143,7 +156,8 @@ def resolve_settings(task: Task, max_nodes: int, **overrides) -> Settings:
     s = Settings(
         epsilon=epsilon, max_length=max_length, eta=eta, lam=lam, beta=beta,
         sigma=tuple(tuple(float(x) for x in r) for r in sig), energy_scale=energy_scale,
-        goal_bias=goal_bias, z_weight=float(given.get("z_weight", DEFAULTS["z_weight"])), batch=batch,
+        goal_bias=goal_bias, z_weight=float(given.get("z_weight", DEFAULTS["z_weight"])),
+        goal_connect=float(given.get("goal_connect", DEFAULTS["goal_connect"])), batch=batch,
         rtol=float(given.get("rtol", DEFAULTS["rtol"])), atol=float(given.get("atol", DEFAULTS["atol"])),
         solver=str(given.get("solver", DEFAULTS["solver"])),
         max_steps=int(given.get("max_steps", DEFAULTS["max_steps"])),
@@ -160,6 +174,10 @@ def resolve_settings(task: Task, max_nodes: int, **overrides) -> Settings:
         raise ValueError(f"z_weight must be non-negative and finite, got {s.z_weight}")
     if not (0.0 <= s.goal_bias <= 1.0):
         raise ValueError(f"goal_bias must be in [0, 1], got {s.goal_bias}")
+    if not (0.0 <= s.goal_connect <= 1.0):
+        raise ValueError(f"goal_connect must be in [0, 1], got {s.goal_connect}")
+    if s.goal_connect > 0 and task.goal is None:
+        raise ValueError("goal_connect needs a task with a goal")
     if s.batch < 1 or s.max_steps < 1 or s.max_iterations < 1:
         raise ValueError("batch, max_steps and max_iterations must be positive")
     if s.solver not in ("tsit5", "dopri5", "bosh3", "dopri8"):
@@ -176,6 +194,7 @@ class PlanParams(NamedTuple):
     energy_scale: jax.Array
     goal_bias: jax.Array
     z_weight: jax.Array
+    goal_connect: jax.Array
     goal_u: jax.Array
     goal_z_low: jax.Array
     goal_z_high: jax.Array
@@ -196,7 +215,7 @@ def _plan_params(task: Task, s: Settings, stop_at_goal: bool) -> PlanParams:
                          rtol=f(s.rtol), atol=f(s.atol)),
         beta=f(s.beta), sigma_inv=f(np.linalg.inv(np.asarray(s.sigma))),
         energy_scale=f(s.energy_scale), goal_bias=f(s.goal_bias if has_u else 0.0), z_weight=f(s.z_weight),
-        goal_u=f(g.u_target if has_u else np.zeros(task.K)),
+        goal_connect=f(s.goal_connect), goal_u=f(g.u_target if has_u else np.zeros(task.K)),
         goal_z_low=f(g.z_low if g is not None else -inf[0]), goal_z_high=f(g.z_high if g is not None else inf[0]),
         goal_u_low=f(g.u_low if g is not None else -inf[1]), goal_u_high=f(g.u_high if g is not None else inf[1]),
         stop_at_goal=jnp.asarray(bool(stop_at_goal and g is not None)),
@@ -287,6 +306,11 @@ def _in_goal(pp: PlanParams, predicate, z, u):
     return inside
 
 
+def _goal_distance(pp: PlanParams, z, u):
+    """:meth:`Goal.distance` with the planner's traced goal bounds."""
+    return _task.box_distance(z, u, pp.goal_z_low, pp.goal_z_high, pp.goal_u_low, pp.goal_u_high)
+
+
 def _init_state(W3, predicate, capacity, z0, u0, params, pp: PlanParams, key, has_goal, bz):
     N, K = z0.shape[0], u0.shape[0]
     loc = _d.split_hessian(W3, z0, u0, params)
@@ -342,6 +366,19 @@ def _grow(W3, predicate, batch, cfg: ExtendConfig, has_goal, bz, state: LoopStat
         extra = ((t.z[:, bz] - st.z_lo) * scale, (z_rand - st.z_lo) * scale)
         near = _nearest(t, u_rand, pp.sigma_inv, weight, expandable(t), extra)
         near = jnp.minimum(near, capacity - 1)  # cond guarantees a candidate exists
+        if has_goal:
+            # Greedy lanes: from the expandable node nearest the goal, towards the goal's controls.
+            greedy = jax.random.uniform(jax.random.fold_in(k_d, 2), (batch,)) < pp.goal_connect
+            d_goal = jax.vmap(lambda z, u: _goal_distance(pp, z, u))(t.z, t.u)
+            g_near = jnp.argmin(jnp.where(expandable(t), d_goal, jnp.inf))
+            u_g = t.u[g_near]
+            lo_g, hi_g = pp.goal_u_low, pp.goal_u_high
+            both = jnp.isfinite(lo_g) & jnp.isfinite(hi_g)
+            u_goal = jnp.where(both, 0.5 * (jnp.where(both, lo_g, 0.0) + jnp.where(both, hi_g, 0.0)),
+                               jnp.clip(u_g, lo_g, hi_g))
+            u_goal = jnp.clip(u_goal[None] + jitter, lo, hi)
+            near = jnp.where(greedy, g_near, near)
+            u_rand = jnp.where(greedy[:, None], u_goal, u_rand)
 
         z_near, u_near = t.z[near], t.u[near]
         step = u_rand - u_near
@@ -421,7 +458,8 @@ def plan(task: Task, *, key, max_nodes: int = 1000, batch: int | None = None,
          epsilon: float | None = None, eta: float | None = None, lam: float | None = None,
          beta: float | None = None, sigma=None, max_length: float | None = None,
          goal_bias: float | None = None, energy_scale: float | None = None, z_weight: float | None = None,
-         rtol: float | None = None, atol: float | None = None, solver: str | None = None,
+         goal_connect: float | None = None, rtol: float | None = None, atol: float | None = None,
+         solver: str | None = None,
          max_steps: int | None = None, max_iterations: int | None = None,
          stop_at_goal: bool = True, progress: Callable[[int, int], Any] | None = None,
          progress_chunks: int = 20):
@@ -435,8 +473,8 @@ def plan(task: Task, *, key, max_nodes: int = 1000, batch: int | None = None,
     max_nodes : int
         Capacity of the tree (root included). Growth stops there, or at the
         first goal node when ``stop_at_goal`` and the task has a goal.
-    batch, epsilon, eta, lam, beta, sigma, max_length, goal_bias, energy_scale, z_weight, rtol, atol,
-    solver, max_steps, max_iterations :
+    batch, epsilon, eta, lam, beta, sigma, max_length, goal_bias, energy_scale, z_weight, goal_connect,
+    rtol, atol, solver, max_steps, max_iterations :
         Planner settings; see :class:`Settings` for meanings, units and the
         defaults (``hapticrrt_jax._planner.DEFAULTS``). ``None`` means: the
         task's ``options`` if it has the setting, else the default.
@@ -457,7 +495,8 @@ def plan(task: Task, *, key, max_nodes: int = 1000, batch: int | None = None,
         raise ValueError(f"max_nodes must be at least 1, got {max_nodes}")
     s = resolve_settings(task, max_nodes, batch=batch, epsilon=epsilon, eta=eta, lam=lam, beta=beta,
                          sigma=sigma, max_length=max_length, goal_bias=goal_bias,
-                         energy_scale=energy_scale, z_weight=z_weight, rtol=rtol, atol=atol, solver=solver,
+                         energy_scale=energy_scale, z_weight=z_weight, goal_connect=goal_connect, rtol=rtol,
+                         atol=atol, solver=solver,
                          max_steps=max_steps, max_iterations=max_iterations)
     if math.log(s.lam) >= task.logdet_start:
         raise ValueError(f"the start lies on the haptic obstacle for lam={s.lam:g} "

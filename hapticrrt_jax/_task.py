@@ -172,13 +172,7 @@ class Goal:
         unbounded side contribute only through their bounded side, in units of
         that coordinate. Used as the goal term of trajectory costs.
         """
-        def part(x, lo, hi):
-            half = np.where(np.isfinite(hi - lo) & (hi > lo), 0.5 * (hi - lo), 1.0)
-            below = jnp.where(np.isfinite(lo), jnp.maximum(lo - x, 0.0), 0.0)
-            above = jnp.where(np.isfinite(hi), jnp.maximum(x - hi, 0.0), 0.0)
-            return jnp.sum(((below + above) / half) ** 2)
-
-        return jnp.sqrt(part(z, self.z_low, self.z_high) + part(u, self.u_low, self.u_high))
+        return box_distance(z, u, self.z_low, self.z_high, self.u_low, self.u_high)
 
     def describe(self) -> dict:
         return {
@@ -186,6 +180,19 @@ class Goal:
             "u_low": self.u_low.tolist(), "u_high": self.u_high.tolist(),
             "predicate": None if self.predicate is None else getattr(self.predicate, "__name__", "predicate"),
         }
+
+
+def box_distance(z, u, z_low, z_high, u_low, u_high):
+    """:meth:`Goal.distance` for bounds given as arrays (NumPy or traced; ``+-inf`` for no bound)."""
+    def part(x, lo, hi):
+        lo, hi = jnp.asarray(lo), jnp.asarray(hi)
+        f_lo, f_hi = jnp.isfinite(lo), jnp.isfinite(hi)
+        half = jnp.where(f_lo & f_hi & (hi > lo), 0.5 * (jnp.where(f_hi, hi, 0.0) - jnp.where(f_lo, lo, 0.0)), 1.0)
+        below = jnp.where(f_lo, jnp.maximum(jnp.where(f_lo, lo, 0.0) - x, 0.0), 0.0)
+        above = jnp.where(f_hi, jnp.maximum(x - jnp.where(f_hi, hi, 0.0), 0.0), 0.0)
+        return jnp.sum(((below + above) / half) ** 2)
+
+    return jnp.sqrt(part(z, z_low, z_high) + part(u, u_low, u_high))
 
 
 # ----------------------------------------------------------------------------

@@ -54,7 +54,8 @@ def _cmd_plan(args) -> int:
     from . import load_task, plan
 
     task = load_task(args.task, args.variant)
-    overrides = {k: getattr(args, k) for k in ("batch", "epsilon", "z_weight") if getattr(args, k) is not None}
+    overrides = {k: getattr(args, k) for k in ("batch", "epsilon", "z_weight", "goal_connect")
+                 if getattr(args, k) is not None}
     progress = None if args.no_progress else _Progress(f"planning {task.name}")
     if progress is not None and sys.stderr.isatty():
         sys.stderr.write(f"compiling the planner for {task.name} (N={task.N}, K={task.K}) ...\r")
@@ -304,6 +305,9 @@ def build_parser() -> argparse.ArgumentParser:
     pp.add_argument("--epsilon", type=_positive_float, default=None, help="haptic distance per extension")
     pp.add_argument("--z-weight", type=float, default=None,
                     help="weight of the object state in the nearest-node distance (default 0: control only)")
+    pp.add_argument("--goal-connect", type=float, default=None,
+                    help="probability of a greedy extension from the node nearest the goal towards the goal's "
+                         "controls (default: the task's setting, else 0)")
     pp.add_argument("--full", action="store_true", help="grow all --nodes instead of stopping at the goal")
     pp.add_argument("--out", default=None, help="save the tree as .npz")
     pp.add_argument("--plot", default=None, help="save a picture of the tree (PNG)")

@@ -31,10 +31,11 @@ def test_plan_human_summary_and_variant(capsys, tmp_path):
     assert main(["plan", "pendulum", "--variant", "heavy", "--nodes", "400", "--no-progress"]) == 0
     text = capsys.readouterr().out
     assert "pendulum-heavy" in text and "goal reached" in text and "compile" in text
-    # planner settings reach the plan (the same compiled program: z_weight is traced)
+    # planner settings reach the plan (the same compiled program: z_weight and goal_connect are traced)
     assert main(["plan", "pendulum", "--variant", "heavy", "--nodes", "400", "--no-progress", "--full",
-                 "--z-weight", "0.5", "--out", str(out)]) == 0
-    assert h.load(out).config["settings"]["z_weight"] == 0.5
+                 "--z-weight", "0.5", "--goal-connect", "0.25", "--out", str(out)]) == 0
+    saved = h.load(out).config["settings"]
+    assert saved["z_weight"] == 0.5 and saved["goal_connect"] == 0.25
 
 
 def test_task_file(tmp_path, capsys):

@@ -240,3 +240,35 @@ def test_state_weight_grows_the_second_sheet_the_control_distance_starves(cusp_t
     _check_tree_invariants(cusp_task, r)
     again = h.plan(cusp_task, key=jax.random.key(seed), max_nodes=1500, stop_at_goal=False, z_weight=1.0)
     np.testing.assert_array_equal(again.z, r.z)
+
+
+# --- greedy extensions from the node nearest the goal (goal_connect) ------------------------------
+
+def test_goal_connect_extends_the_node_nearest_the_goal_towards_the_goal_controls(cusp_task):
+    """With goal_connect = 1 and one extension per iteration, every node's parent is the expandable
+    node nearest the goal at the time (Goal.distance), and the control heads for the goal's controls."""
+    goal = h.Goal(z_low=[-np.inf], z_high=[-0.8], u_low=[1.0, -0.1], u_high=[np.inf, 0.1])
+    t = cusp_task.replace(goal=goal)
+    r = h.plan(t, key=jax.random.key(3), max_nodes=120, batch=1, stop_at_goal=False, goal_connect=1.0)
+    assert r.config["settings"]["goal_connect"] == 1.0 and r.n == 120
+    _check_tree_invariants(t, r)
+    d = np.asarray(jax.vmap(goal.distance)(jnp.asarray(r.z), jnp.asarray(r.u)))
+    for i in range(1, r.n):
+        older = np.flatnonzero(~r.dead_end[:i])
+        assert r.parent[i] == older[np.argmin(d[older])], i
+    # towards the goal's controls: u0 up to its bound, u1 to the centre of [-0.1, 0.1] (plus a jitter
+    # of 1 % of the box), wherever the parent is far from them
+    p = r.parent[1:]
+    du = r.u[1:] - r.u[p]
+    far = r.u[p, 0] < 0.9
+    assert far.sum() > 10 and np.all(du[far, 0] > 0)
+    assert np.all(np.abs(du[far, 1]) < np.abs(du[far, 0]) + np.abs(r.u[p][far, 1]))
+    # goal_connect = 0 (the default) leaves the paper's planner untouched
+    r0 = h.plan(t, key=jax.random.key(3), max_nodes=120, batch=1, stop_at_goal=False)
+    assert r0.config["settings"]["goal_connect"] == 0.0
+    assert r0.compile_s == 0.0  # a traced setting: the same program
+    assert not np.all(r0.parent[1:] == r0.parent[1]) and not np.array_equal(r0.parent, r.parent)
+    with pytest.raises(ValueError, match="goal_connect must be in"):
+        h.plan(t, key=0, max_nodes=10, goal_connect=1.5)
+    with pytest.raises(ValueError, match="needs a task with a goal"):
+        h.plan(cusp_task, key=0, max_nodes=10, goal_connect=0.5)

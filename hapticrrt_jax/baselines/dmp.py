@@ -119,9 +119,9 @@ def critically_damped(cfg: DMPConfig, goal, y0, t):
 
 
 def resample(demo, n_points: int):
-    """A demonstration ``(M, n_dims)`` (``M >= 2`` points equally spaced in time) on the grid ``linspace(0, 1, n_points)``.
+    """A demonstration ``(M, n_dims)`` (``M >= 2`` points equally spaced in time) on the DMP's grid.
 
-    Piecewise-linear interpolation in time (NumPy; demonstrations are data).
+    The grid is ``linspace(0, 1, n_points)``. Piecewise-linear interpolation in time (NumPy; demonstrations are data).
     """
     demo = np.asarray(demo, dtype=np.float64)
     if demo.ndim != 2 or demo.shape[0] < 2:
