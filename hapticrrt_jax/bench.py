@@ -312,7 +312,7 @@ def summarize(records) -> list[dict]:
             "haptic_distance": _med([r.get("haptic_distance") for r in ok]),
             "nodes": _med([r.get("nodes") for r in ok]),
             "rollouts": _med([r.get("rollouts") for r in ok]),
-            "paper": PAPER.get((_paper_key(task), method), ""),
+            "paper": PAPER.get((_paper_key(task), "dmp-bbo" if method.startswith("dmp-bbo") else method), ""),
         })
     return rows
 

@@ -36,6 +36,14 @@ def test_records_resume_and_summary(tmp_path):
     assert "hapticrrt" in text and "3/3" in text
 
 
+def test_every_dmp_bbo_method_is_shown_beside_the_papers_dmp_bbo():
+    recs = [{"task": "clip", "method": m, "seed": 0, "goal_reached": False}
+            for m in ("dmp-bbo", "dmp-bbo-batched", "dmp-bbo-demo", "hapticrrt", "atlas-rrt")]
+    paper = {r["method"]: r["paper"] for r in bench.summarize(recs)}
+    assert paper["dmp-bbo"] == paper["dmp-bbo-batched"] == paper["dmp-bbo-demo"] == bench.PAPER[("clip", "dmp-bbo")]
+    assert paper["hapticrrt"] == bench.PAPER[("clip", "hapticrrt")] and paper["atlas-rrt"] == ""
+
+
 def test_torn_last_line_is_skipped(tmp_path):
     f = tmp_path / "x.jsonl"
     f.write_text(json.dumps({"task": "t", "method": "m", "seed": 0}) + "\n{\"task\": \"t\", \"meth")
