@@ -121,8 +121,10 @@ Status (measured on a 2-core CPU, float64; tests/test_book.py):
   ux = +26 mm, push the leading corner in shoving the right neighbour
   aside, slide in tilted, straighten at the bottom; the paper's three force
   phases), ``x+0.025`` in 3 of 10 (seeds 0-2: 651-1279 nodes, 13-29 s;
-  the three phases tested on seed 1), 3000 nodes each; the other variants were not measured. The
-  target (9 of 10) is MISSED. The failing trees jam at ``zy = -0.062``: the
+  the three phases tested on seed 1), 3000 nodes each; ``x-0.05`` 3 of 10
+  (seeds 4, 8, 9: 271-1076 nodes, 6-30 s), ``x-0.025`` 1 of 10 (seed 3),
+  ``x+0.05`` 0 of 10, ``big`` 0 of 10 (3000 nodes each). The target (9 of
+  10) is MISSED. The failing trees jam at ``zy = -0.062``: the
   book tilted 0.85 rad with its front corner against a neighbour's front
   face and a fixed block, one neighbour shoved ~29 mm aside (W ~1.8 J). At
   the controls of the successful path those trees do have nodes, but on
