@@ -81,9 +81,9 @@ class Settings:
     extension still moves the control only.
     ``goal_connect``: probability that an extension is greedy (0, the
     default, is the paper's planner): it starts from the expandable node
-    nearest the goal in state and control (:meth:`Goal.distance`, each
-    coordinate in units of the goal's half-width) and heads for the goal's
-    controls (the centre of a coordinate's goal interval, the bound of a
+    whose state is nearest the goal, ties broken by the control
+    (:func:`_nearest_goal`; distances as :meth:`Goal.distance`, in units of
+    the goal's half-widths), and heads for the goal's controls (the centre of a coordinate's goal interval, the bound of a
     one-sided one, the node's own value where the goal leaves it free; plus
     the goal bias's jitter). Nearest-neighbour growth in ``u`` keeps
     extending whichever branch covers the controls; a greedy extension
@@ -306,9 +306,24 @@ def _in_goal(pp: PlanParams, predicate, z, u):
     return inside
 
 
-def _goal_distance(pp: PlanParams, z, u):
-    """:meth:`Goal.distance` with the planner's traced goal bounds."""
-    return _task.box_distance(z, u, pp.goal_z_low, pp.goal_z_high, pp.goal_u_low, pp.goal_u_high)
+def _nearest_goal(pp: PlanParams, z, u, expandable):
+    """The expandable node whose state is nearest the goal, ties broken by its control.
+
+    Lexicographic: first the state's distance to the goal's ``z`` box, then,
+    among the nodes that share the least, the control's distance to the
+    goal's ``u`` box (both :func:`~hapticrrt_jax._task.box_distance`). The
+    robot commands ``u``; ``z`` is what it must bring about, so a node whose
+    object is where the goal wants it but whose control is not (the clip:
+    inserted, the finger still pressing) is nearer than one at the goal's
+    controls with its object stuck.
+    """
+    none_z, none_u = jnp.zeros(0), jnp.zeros(0)
+    d_z = jax.vmap(lambda zz: _task.box_distance(zz, none_u, pp.goal_z_low, pp.goal_z_high, none_u, none_u))(z)
+    d_u = jax.vmap(lambda uu: _task.box_distance(none_z, uu, none_z, none_z, pp.goal_u_low, pp.goal_u_high))(u)
+    d_z = jnp.where(expandable, d_z, jnp.inf)
+    best = jnp.min(d_z)
+    tie = expandable & (d_z <= best * (1.0 + 1e-9) + 1e-300)
+    return jnp.argmin(jnp.where(tie, d_u, jnp.inf))
 
 
 def _init_state(W3, predicate, capacity, z0, u0, params, pp: PlanParams, key, has_goal, bz):
@@ -369,8 +384,7 @@ def _grow(W3, predicate, batch, cfg: ExtendConfig, has_goal, bz, state: LoopStat
         if has_goal:
             # Greedy lanes: from the expandable node nearest the goal, towards the goal's controls.
             greedy = jax.random.uniform(jax.random.fold_in(k_d, 2), (batch,)) < pp.goal_connect
-            d_goal = jax.vmap(lambda z, u: _goal_distance(pp, z, u))(t.z, t.u)
-            g_near = jnp.argmin(jnp.where(expandable(t), d_goal, jnp.inf))
+            g_near = _nearest_goal(pp, t.z, t.u, expandable(t))
             u_g = t.u[g_near]
             lo_g, hi_g = pp.goal_u_low, pp.goal_u_high
             both = jnp.isfinite(lo_g) & jnp.isfinite(hi_g)

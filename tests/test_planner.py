@@ -246,16 +246,23 @@ def test_state_weight_grows_the_second_sheet_the_control_distance_starves(cusp_t
 
 def test_goal_connect_extends_the_node_nearest_the_goal_towards_the_goal_controls(cusp_task):
     """With goal_connect = 1 and one extension per iteration, every node's parent is the expandable
-    node nearest the goal at the time (Goal.distance), and the control heads for the goal's controls."""
+    node whose state is nearest the goal at the time, ties broken by the control's distance, and the
+    control heads for the goal's controls."""
     goal = h.Goal(z_low=[-np.inf], z_high=[-0.8], u_low=[1.0, -0.1], u_high=[np.inf, 0.1])
     t = cusp_task.replace(goal=goal)
     r = h.plan(t, key=jax.random.key(3), max_nodes=120, batch=1, stop_at_goal=False, goal_connect=1.0)
     assert r.config["settings"]["goal_connect"] == 1.0 and r.n == 120
     _check_tree_invariants(t, r)
-    d = np.asarray(jax.vmap(goal.distance)(jnp.asarray(r.z), jnp.asarray(r.u)))
+    d_z = np.maximum(r.z[:, 0] - (-0.8), 0.0)  # the goal's z side: z <= -0.8, one-sided (units of z)
+    d_u = np.hypot(np.maximum(1.0 - r.u[:, 0], 0.0),  # u0 >= 1 (one-sided), |u1| <= 0.1 (half-width 0.1)
+                   np.maximum(np.abs(r.u[:, 1]) - 0.1, 0.0) / 0.1)
+    ties = 0
     for i in range(1, r.n):
         older = np.flatnonzero(~r.dead_end[:i])
-        assert r.parent[i] == older[np.argmin(d[older])], i
+        best = older[d_z[older] <= d_z[older].min() * (1 + 1e-9) + 1e-300]
+        ties += len(best) > 1
+        assert r.parent[i] == best[np.argmin(d_u[best])], i
+    assert ties > 10  # nodes on the goal's side of z: the control's distance picks among them
     # towards the goal's controls: u0 up to its bound, u1 to the centre of [-0.1, 0.1] (plus a jitter
     # of 1 % of the box), wherever the parent is far from them
     p = r.parent[1:]
