@@ -84,7 +84,18 @@ clip needs far fewer nodes (clothespin5, seeds 0-9, all 10/10, run to the
 goal median (min-max), nodes median): B = 32 5.95 s (4.21-6.96), 1876;
 B = 16 4.07 s, 1455; B = 8 3.65 s, 1591; B = 4 2.99 s, 1246; B = 2 2.51 s
 (1.64-4.23), 897; B = 1 2.50 s (1.23-5.76), 962. clothespin3 at B = 2: 10/10,
-2.73 s (1.39-4.83), 1009 nodes.
+2.73 s (1.39-4.83), 1009 nodes. ``goal_connect = 0.1``: one extension in ten
+starts from the node whose state is nearest the goal and heads for the
+goal's controls. The release is the hard part: the inserted states lie under
+controls the stuck branch already covers, so nearest-neighbour growth in
+``u`` keeps extending the stuck nodes, while the greedy extension carries an
+inserted node on to ``u_ly >= 0``. Measured with B = 2 (``hapticrrt bench
+--tasks clip,clip:clothespin3,clip:clipboard,clip:clothespin1 --seeds 10``,
+5000 nodes, machine idle; run to the goal, median (min-max), nodes median):
+clothespin5 10/10, 1.72 s (0.87-3.21), 661 (was 2.51 s, 897);
+clothespin3 10/10, 1.83 s (0.94-2.64), 605; clipboard 10/10 (was 0/5),
+7.57 s (5.59-9.96), 3241; clothespin1 0/10. The greedy paths are longer
+in haptic distance: clothespin5 15.3 median (12.8 without).
 
 Branches: *stuck* — the object pushed before the clip is opened stops at the
 nose (``z_rx ~ 0``, ``z_theta ~ theta0``) while ``W`` grows with the right
@@ -196,7 +207,7 @@ def make_task(name="clip", **overrides):
         goal=goal,
         params=jp,
         name=name,
-        options={"epsilon": 0.5, "energy_scale": 0.02, "batch": 2},
+        options={"epsilon": 0.5, "energy_scale": 0.02, "batch": 2, "goal_connect": 0.1},
         z_names=["jaw angle z_theta (rad)", "left finger z_ly (m)", "object front z_rx (m)",
                  "proxy g1, object corner on jaw (rad)", "proxy g2, nose corner on object (rad)",
                  "proxy g3, finger on lever (rad)"],

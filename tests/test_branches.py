@@ -160,10 +160,11 @@ def test_clip_tree_has_a_stuck_and_a_success_branch(clip_task, clip_trees):
         # they coexist, and where they do the stuck state stores far more energy
         assert b.jumps[g, s] >= 20
         succ, stk = b.jump_pairs(g, s).T
-        # measured on the task's B = 2 trees: 89 % and 85 % of the pairs, median ratio 3.3 and 2.2
-        # (the B = 32 trees of before gave > 95 % and > 3)
+        # measured on the task's trees (B = 2, goal_connect 0.1): 97 % and 86 % of the pairs, median
+        # ratio 2.4 and 1.7 (B = 2 without goal_connect: 89 % / 85 %, 3.3 / 2.2; B = 32: > 95 %, > 3);
+        # branches labelled at random would give ~50 % and ~1
         assert np.mean(r.W[stk] > r.W[succ]) > 0.8
-        assert np.median(r.W[stk] / r.W[succ]) > 2.0
+        assert np.median(r.W[stk] / r.W[succ]) > 1.5
         sizes.append(b[g].size / r.n)
     assert all(0.02 < f < 0.6 for f in sizes)
 
