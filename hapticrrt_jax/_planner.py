@@ -83,9 +83,10 @@ class Settings:
     default, is the paper's planner): it starts from the expandable node
     whose state is nearest the goal, ties broken by the control
     (:func:`_nearest_goal`; distances as :meth:`Goal.distance`, in units of
-    the goal's half-widths), and heads for the goal's controls (the centre of a coordinate's goal interval, the bound of a
-    one-sided one, the node's own value where the goal leaves it free; plus
-    the goal bias's jitter). Nearest-neighbour growth in ``u`` keeps
+    the goal's half-widths), and heads for the goal's controls (the centre
+    of a coordinate's goal interval, the bound of a one-sided one, the
+    node's own value where the goal leaves it free; plus the goal bias's
+    jitter). Nearest-neighbour growth in ``u`` keeps
     extending whichever branch covers the controls; a greedy extension
     carries on from the state that is closest to done (the clip: the object
     inserted, the finger still pressing; then the release).

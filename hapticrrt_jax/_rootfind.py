@@ -6,8 +6,9 @@ and bisection needs ~30 halvings to locate the event to 1e-10 in arc length.
 The Illinois variant of regula falsi converges superlinearly on smooth
 margins and, like bisection, never leaves the bracket (measured: the whole
 extension ~41 -> ~31-33 us per lane at B = 32 on the pendulum). Why not
-``optimistix.Newton``: it needs the margin's derivative in t (third derivatives of W) and failed to converge on the steep log-det margin
-just before a fold.
+``optimistix.Newton``: it needs the margin's derivative in t (third
+derivatives of W) and failed to converge on the steep log-det margin just
+before a fold.
 
 Convention (as ``Bisection(flip=True)``): ``f(lower) > 0 >= f(upper)``. The
 value returned is the end of the final bracket on the positive side, so the

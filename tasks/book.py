@@ -190,7 +190,9 @@ def block_poses(p):
 
 
 def contact_pairs(z, p):
-    """Every contact pair: corner-disk centres ``(24, 2)`` (world), body poses ``(24, 3)``, half-widths ``(24,)``, ``(24,)``.
+    """Every contact pair: corner-disk centres ``(24, 2)`` (world), body poses ``(24, 3)``, half-widths.
+
+    The half-widths are two arrays ``(24,)``.
 
     The book's four corners against the left neighbour, the right neighbour
     and the two fixed blocks; the left and then the right neighbour's four
