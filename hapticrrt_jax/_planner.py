@@ -312,19 +312,17 @@ def _nearest_goal(pp: PlanParams, z, u, expandable):
 
     Lexicographic: first the state's distance to the goal's ``z`` box, then,
     among the nodes that share the least, the control's distance to the
-    goal's ``u`` box (both :func:`~hapticrrt_jax._task.box_distance`). The
+    goal's ``u`` box (both :func:`~hapticrrt_jax._task.box_sq_distance`). The
     robot commands ``u``; ``z`` is what it must bring about, so a node whose
     object is where the goal wants it but whose control is not (the clip:
     inserted, the finger still pressing) is nearer than one at the goal's
     controls with its object stuck.
     """
-    none_z, none_u = jnp.zeros(0), jnp.zeros(0)
-    d_z = jax.vmap(lambda zz: _task.box_distance(zz, none_u, pp.goal_z_low, pp.goal_z_high, none_u, none_u))(z)
-    d_u = jax.vmap(lambda uu: _task.box_distance(none_z, uu, none_z, none_z, pp.goal_u_low, pp.goal_u_high))(u)
-    d_z = jnp.where(expandable, d_z, jnp.inf)
+    d_z = jnp.where(expandable, _task.box_sq_distance(z, pp.goal_z_low, pp.goal_z_high), jnp.inf)
+    d_u = _task.box_sq_distance(u, pp.goal_u_low, pp.goal_u_high)
     best = jnp.min(d_z)
     tie = expandable & (d_z <= best * (1.0 + 1e-9) + 1e-300)
-    return jnp.argmin(jnp.where(tie, d_u, jnp.inf))
+    return jnp.argmin(jnp.where(tie, d_u, jnp.inf)).astype(jnp.int32)
 
 
 def _init_state(W3, predicate, capacity, z0, u0, params, pp: PlanParams, key, has_goal, bz):
@@ -385,7 +383,9 @@ def _grow(W3, predicate, batch, cfg: ExtendConfig, has_goal, bz, state: LoopStat
         if has_goal:
             # Greedy lanes: from the expandable node nearest the goal, towards the goal's controls.
             greedy = jax.random.uniform(jax.random.fold_in(k_d, 2), (batch,)) < pp.goal_connect
-            g_near = _nearest_goal(pp, t.z, t.u, expandable(t))
+            # a pass over every node: only in iterations with a greedy lane (none at goal_connect = 0)
+            g_near = jax.lax.cond(jnp.any(greedy), lambda: _nearest_goal(pp, t.z, t.u, expandable(t)),
+                                  lambda: jnp.asarray(0, jnp.int32))
             u_g = t.u[g_near]
             lo_g, hi_g = pp.goal_u_low, pp.goal_u_high
             both = jnp.isfinite(lo_g) & jnp.isfinite(hi_g)

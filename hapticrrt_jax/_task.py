@@ -182,17 +182,24 @@ class Goal:
         }
 
 
+def box_sq_distance(x, lo, hi):
+    """Squared distance of ``x`` to the box ``[lo, hi]``, each coordinate in units of its half-width.
+
+    Bounds are NumPy or traced arrays, ``+-inf`` for no bound; a coordinate
+    with an unbounded side counts in its own units.
+    """
+    lo, hi = jnp.asarray(lo), jnp.asarray(hi)
+    f_lo, f_hi = jnp.isfinite(lo), jnp.isfinite(hi)
+    lo0, hi0 = jnp.where(f_lo, lo, 0.0), jnp.where(f_hi, hi, 0.0)
+    half = jnp.where(f_lo & f_hi & (hi > lo), 0.5 * (hi0 - lo0), 1.0)
+    below = jnp.where(f_lo, jnp.maximum(lo0 - x, 0.0), 0.0)
+    above = jnp.where(f_hi, jnp.maximum(x - hi0, 0.0), 0.0)
+    return jnp.sum(((below + above) / half) ** 2, axis=-1)
+
+
 def box_distance(z, u, z_low, z_high, u_low, u_high):
     """:meth:`Goal.distance` for bounds given as arrays (NumPy or traced; ``+-inf`` for no bound)."""
-    def part(x, lo, hi):
-        lo, hi = jnp.asarray(lo), jnp.asarray(hi)
-        f_lo, f_hi = jnp.isfinite(lo), jnp.isfinite(hi)
-        half = jnp.where(f_lo & f_hi & (hi > lo), 0.5 * (jnp.where(f_hi, hi, 0.0) - jnp.where(f_lo, lo, 0.0)), 1.0)
-        below = jnp.where(f_lo, jnp.maximum(jnp.where(f_lo, lo, 0.0) - x, 0.0), 0.0)
-        above = jnp.where(f_hi, jnp.maximum(x - jnp.where(f_hi, hi, 0.0), 0.0), 0.0)
-        return jnp.sum(((below + above) / half) ** 2)
-
-    return jnp.sqrt(part(z, z_low, z_high) + part(u, u_low, u_high))
+    return jnp.sqrt(box_sq_distance(z, z_low, z_high) + box_sq_distance(u, u_low, u_high))
 
 
 # ----------------------------------------------------------------------------
