@@ -304,6 +304,23 @@ def points_energy(c, poses, a1, a2, shape, k_min, k_max, d0, onset=None):
     return jnp.sum(one(*_pairs(c, poses, a1, a2)))
 
 
+def proxies_energy(c, gammas, poses, a1, a2, shape, k_min, k_max, d0, onset=None):
+    """Total contact energy (J) of world points ``c (P, 2)`` against superellipses through proxies.
+
+    The sum of :func:`proxy_energy` over ``P`` pairs: point ``c[i]`` against
+    the body at ``poses[i]`` (``(P, 3)``, or one ``(3,)`` pose for all) with
+    semi-axes ``a1[i]``, ``a2[i]`` (arrays ``(P,)`` or scalars) through the
+    proxy parameter ``gammas[i]`` (rad, ``(P,)``, internal states of ``z``).
+    One ``vmap``, like :func:`points_energy`: a potential that sums its
+    proxy contacts in a Python loop unrolls each of them into its Hessian
+    (measured on the clip's three contacts: the Hessian's XLA compile took
+    6.7 s as a loop, 3.6 s as one ``vmap``, with equal values).
+    """
+    one = jax.vmap(lambda ci, gi, pi, b1, b2: proxy_energy(ci, gi, pi, b1, b2, shape, k_min, k_max, d0, onset))
+    c, poses, a1, a2 = _pairs(c, poses, a1, a2)
+    return jnp.sum(one(c, jnp.broadcast_to(jnp.asarray(gammas), a1.shape), poses, a1, a2))
+
+
 def _pairs(c, poses, a1, a2):
     """Points ``(P, 2)`` with their bodies' poses ``(P, 3)`` and semi-axes ``(P,)``, ``(P,)``, broadcast."""
     c = jnp.asarray(c)

@@ -114,7 +114,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from hapticrrt_jax import Goal, Task
-from hapticrrt_jax.contact import closest_gamma, proxy_energy, to_world
+from hapticrrt_jax.contact import closest_gamma, proxies_energy, to_world
 
 PARAMS = {
     "t": 0.005, "delta": 0.0005, "ao": 0.02,
@@ -175,8 +175,9 @@ def potential(z, u, p):
     theta, z_ly, z_rx = z[0], z[1], z[2]
     ctrl = 0.5 * p["Kc_l"] * (u[0] - z_ly) ** 2 + 0.5 * p["Kc_r"] * (u[1] - z_rx) ** 2
     clip = 0.5 * p["k_theta"] * (theta - p["theta0"]) ** 2
-    contact = sum(proxy_energy(c, g, pose, a1, a2, p["shape"], p["k_min"], p["k_max"], p["d0"])
-                  for (c, pose, a1, a2), g in zip(contacts(theta, z_ly, z_rx, p), z[3:6]))
+    # the three contacts as one vmap (a Python sum would unroll each into the Hessian)
+    c, pose, a1, a2 = (jnp.stack([jnp.asarray(x) for x in col]) for col in zip(*contacts(theta, z_ly, z_rx, p)))
+    contact = proxies_energy(c, z[3:6], pose, a1, a2, p["shape"], p["k_min"], p["k_max"], p["d0"])
     return ctrl + clip + contact
 
 

@@ -284,6 +284,41 @@ def test_points_energy_is_the_sum_of_point_energies_with_its_derivatives():
     assert a == pytest.approx(float(C.points_energy(c, POSE, A1, A2, shape, K_MIN, K_MAX, D0)), rel=1e-14)
 
 
+def test_proxies_energy_is_the_sum_of_proxy_energies_with_its_derivatives():
+    """Three contacts on different bodies, each with its own proxy: the vmap equals the Python sum."""
+    shape = 0.5   # integer powers: the two Hessians compile in seconds
+    poses = jnp.asarray([[0.0, 0.0, 0.3], [0.05, 0.01, -0.2], [-0.02, 0.04, 1.1]])
+    a1, a2 = jnp.asarray([0.03, 0.02, 0.01]), jnp.asarray([0.01, 0.015, 0.01])
+
+    def total(x):
+        c, g = x[:6].reshape(3, 2), x[6:]
+        return C.proxies_energy(c, g, poses, a1, a2, shape, K_MIN, K_MAX, D0)
+
+    def loop(x):
+        c, g = x[:6].reshape(3, 2), x[6:]
+        return sum(C.proxy_energy(c[i], g[i], poses[i], a1[i], a2[i], shape, K_MIN, K_MAX, D0) for i in range(3))
+
+    hess_total, hess_loop = jax.jit(jax.hessian(total)), jax.jit(jax.hessian(loop))
+    total = jax.jit(total)
+    for pen in (-2e-3, 0.0, 1e-3):   # pressed in, at the surface, apart
+        g = np.array([0.2, 2.0, -1.3])
+        surf = np.stack([np.asarray(C.proxy_point(g[i], poses[i], a1[i], a2[i], shape)) for i in range(3)])
+        centre = np.asarray(poses[:, :2])
+        out = (surf - centre) / np.linalg.norm(surf - centre, axis=1, keepdims=True)
+        x = np.r_[(surf + pen * out).ravel(), g + 0.05]
+        assert float(total(jnp.asarray(x))) == pytest.approx(float(loop(jnp.asarray(x))), rel=1e-12, abs=1e-300)
+        H1, H2 = hess_total(jnp.asarray(x)), hess_loop(jnp.asarray(x))
+        np.testing.assert_allclose(np.asarray(H1), np.asarray(H2), rtol=1e-10, atol=1e-9 * K_MAX)
+        if pen < 0:   # in contact: against finite differences too
+            check_derivatives(total, x, rtol=2e-3, atol=1e-4 * K_MAX * 1e-4)
+    # one pose and scalar semi-axes broadcast to every pair
+    c = jnp.asarray([[0.04, 0.0], [0.0, 0.02], [-0.03, 0.0]])
+    a = float(C.proxies_energy(c, jnp.zeros(3), jnp.broadcast_to(poses[0], (3, 3)), jnp.full(3, 0.03),
+                               jnp.full(3, 0.01), shape, K_MIN, K_MAX, D0))
+    assert a == pytest.approx(float(C.proxies_energy(c, jnp.zeros(3), poses[0], 0.03, 0.01, shape, K_MIN, K_MAX,
+                                                     D0)), rel=1e-14)
+
+
 def test_a_larger_onset_bounds_the_attracting_band_of_many_points():
     """The onset in points_energy's note: 4 d0 makes the outside curvature >= -7e-5 k_max per point."""
     d = np.linspace(0.0, 20 * D0, 4001)
