@@ -434,6 +434,36 @@ def _abstract(tree):
                           for x in leaves)
 
 
+#: XLA options for every program this package compiles for the CPU (planner, rollout, DMP-BBO).
+#: ``xla_cpu_use_fusion_emitters = False``: XLA:CPU's older elemental emitters instead of its
+#: MLIR fusion emitters. Measured on a 2-core CPU, three seeds each, the same trees to rounding
+#: (last bits): the planner's XLA compile pendulum_push 22.6 -> 19.2 s, book 25.2 -> 21.9 s,
+#: clip 31.6 -> 24.1 s (pendulum 13.2 -> 8.9 s); run times as fast or faster (book 300 nodes
+#: 16.1/17.2/14.0 -> 13.0/13.5/10.1 s, clip 600 nodes 3.0/3.0/4.9 -> 2.6/2.1/4.0 s).
+#: An option the installed XLA does not know is dropped for the rest of the process (JAX
+#: rejects it with "No such compile option"), so a newer jaxlib still compiles; set this to
+#: ``{}`` for XLA's defaults.
+CPU_COMPILER_OPTIONS: dict = {"xla_cpu_use_fusion_emitters": False}
+_REJECTED_OPTIONS: set = set()
+
+
+def _compile(lowered):
+    """``lowered.compile()`` with :data:`CPU_COMPILER_OPTIONS` on the CPU backend."""
+    if jax.default_backend() != "cpu":
+        return lowered.compile()
+    while True:
+        opts = {k: v for k, v in CPU_COMPILER_OPTIONS.items() if k not in _REJECTED_OPTIONS}
+        if not opts:
+            return lowered.compile()
+        try:
+            return lowered.compile(compiler_options=opts)
+        except Exception as e:  # jaxlib's runtime error; only an unknown option is handled
+            bad = [k for k in opts if f"No such compile option: '{k}'" in str(e)]
+            if not bad:
+                raise
+            _REJECTED_OPTIONS.update(bad)
+
+
 def _compiled(kind, static, fn, *args, abstract_args=None):
     """AOT-compile ``fn`` for ``args`` once per static key and argument shapes.
 
@@ -447,7 +477,7 @@ def _compiled(kind, static, fn, *args, abstract_args=None):
     t = time.perf_counter()
     if abstract_args is not None:
         args = abstract_args()
-    compiled = jax.jit(fn).lower(*args).compile()
+    compiled = _compile(jax.jit(fn).lower(*args))
     dt = time.perf_counter() - t
     _COMPILED[k] = compiled
     return compiled, dt

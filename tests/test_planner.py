@@ -279,3 +279,22 @@ def test_goal_connect_extends_the_node_nearest_the_goal_towards_the_goal_control
         h.plan(t, key=0, max_nodes=10, goal_connect=1.5)
     with pytest.raises(ValueError, match="needs a task with a goal"):
         h.plan(cusp_task, key=0, max_nodes=10, goal_connect=0.5)
+
+
+def test_cpu_compiler_options_apply_and_unknown_ones_are_dropped(monkeypatch):
+    """The planner's XLA options reach XLA; one this jaxlib does not know is dropped, a bad value raises."""
+    if jax.default_backend() != "cpu":
+        pytest.skip("CPU_COMPILER_OPTIONS apply to the CPU backend only")
+    rejected = set()
+    monkeypatch.setattr(_planner, "_REJECTED_OPTIONS", rejected)
+    low = jax.jit(lambda x: jnp.sin(x) * 2.0).lower(jnp.asarray(0.5))
+    monkeypatch.setattr(_planner, "CPU_COMPILER_OPTIONS",
+                        dict(_planner.CPU_COMPILER_OPTIONS, xla_no_such_option_for_this_test=True))
+    out = _planner._compile(low)(jnp.asarray(0.5))
+    assert float(out) == pytest.approx(2.0 * np.sin(0.5), rel=1e-15)
+    # the package's own options are known to this jaxlib (else their measured effect is gone)
+    assert rejected == {"xla_no_such_option_for_this_test"}
+    # another error (a value of the wrong type) is not mistaken for an unknown option
+    monkeypatch.setattr(_planner, "CPU_COMPILER_OPTIONS", {"xla_cpu_use_fusion_emitters": "maybe"})
+    with pytest.raises(Exception, match="not a valid bool"):
+        _planner._compile(low)
