@@ -131,8 +131,9 @@ Status (measured on a 2-core CPU, float64; tests/test_book.py):
   that jammed branch (zy 20 mm lower, W 5x higher): a tree that grows by
   nearest neighbours in ``u`` does not grow a second branch where the first
   already covers the controls. Not cured by: epsilon 4 N, goal_bias 0.2,
-  u_theta_max 0.75 (or 0.65: 0 of 3, seeds 0-2, seed 1 too), energy_scale 0.1 or 0.02 J, 8000 nodes, blocks that
-  move with the neighbours (seeds 0 and 2, each). Nor by the planner's state
+  u_theta_max 0.75 (or 0.65: 0 of 3, seeds 0-2, seed 1 too), energy_scale
+  0.1 or 0.02 J, 8000 nodes, blocks that move with the neighbours (seeds 0
+  and 2, each). Nor by the planner's state
   term ``z_weight = 1`` (a Voronoi bias over the book's pose, which does
   grow both sheets of the cusp evenly): x0 1/10 (seed 4: 781 nodes, 19.5 s,
   haptic distance 9.5; seed 1 then fails), x+0.025 0/7 (seeds 0-6, including

@@ -26,8 +26,9 @@ lower nose corner against the object (the clip holding it), ``f`` the
 finger's centre against the lever inflated by ``r``. The three are one
 ``vmap`` (:func:`hapticrrt_jax.contact.proxies_energy`), not a Python sum,
 which unrolled each into the Hessian: measured on one 2-core machine, the
-Hessian's XLA compile 6.7 -> 3.6 s, the planner's compile 47 -> 23 s and a
-600-node tree 2.3x faster (the same trees to rounding).
+Hessian's XLA compile 6.7 -> 3.6 s, the planner's compile 47 -> 23 s, and
+``hapticrrt bench --tasks clip --seeds 10`` 6.23 -> 4.60 ms per node (the
+same trees to rounding).
 
 ================  =====  =====  =================================================
 symbol            shape  unit   meaning
