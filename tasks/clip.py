@@ -22,8 +22,9 @@ positions, ``z_ly``, ``z_rx`` the actual ones, springs ``Kc``. Potential
 
 with ``E`` the proxy energy of :func:`hapticrrt_jax.contact.proxy_energy`:
 ``c1`` the object's front-top corner against the jaw, ``c2`` the jaw's
-lower nose corner against the object (the clip holding it), ``f`` the
-finger's centre against the lever inflated by ``r``. The three are one
+lower nose corner against the object and the solid under it (the clip
+holding it; :func:`support_pose`), ``f`` the finger's centre against the
+lever inflated by ``r``. The three are one
 ``vmap`` (:func:`hapticrrt_jax.contact.proxies_energy`), not a Python sum,
 which unrolled each into the Hessian: measured on one 2-core machine, the
 Hessian's XLA compile 6.7 -> 3.6 s, the planner's compile 47 -> 23 s, and
@@ -64,6 +65,17 @@ symbol            shape  unit   meaning
 ``d0``            ()     m      0.0001, width of the tanh transition (the
                                 stiffness reaches k_max / 2 at 0.2 mm)
 ``depth``         ()     m      0.015, insertion depth of the goal
+``t_support``     ()     m      0.005: the body the nose presses on is the
+                                object with the clip's lower half under it,
+                                at least this thick (top face = the
+                                object's). Against a 1 mm object alone the
+                                nose's corner crossed its mid-plane for
+                                ~2 mJ, less than the spring stores with the
+                                jaw resting on it (2.9 mJ), and the planner's
+                                trees closed the jaw through the object
+                                (clothespin1 0/10); now closing it through
+                                costs ~60 mJ for 1, 3 and 5 mm alike. Equal
+                                to the object alone for ``t >= t_support``
 ================  =====  =====  =================================================
 
 Start: clip closed, left finger 2 mm above the lever (``u_ly = 0.002``),
@@ -100,7 +112,13 @@ inserted node on to ``u_ly >= 0``. Measured with B = 2 (``hapticrrt bench
 clothespin5 10/10, 1.72 s (0.87-3.21), 661 (was 2.51 s, 897);
 clothespin3 10/10, 1.83 s (0.94-2.64), 605; clipboard 10/10 (was 0/5),
 7.57 s (5.59-9.96), 3241; clothespin1 0/10. The greedy paths are longer
-in haptic distance: clothespin5 15.3 median (12.8 without).
+in haptic distance: clothespin5 15.3 median (12.8 without). With
+``t_support`` (the same command, 2026-12-16, on a ~2x slower machine
+shared with the test suite, so the times are high): clothespin1 **10/10**
+(was 0/10), 4.03 s (0.83-7.72), 422.5 nodes, haptic distance 13.0;
+clothespin3 10/10, 5.49 s (2.88-9.38), 516.5 nodes; clothespin5 and
+clipboard the same trees as before (660.5 and 3241 nodes, their model is
+unchanged to the last bit).
 
 Branches: *stuck* — the object pushed before the clip is opened stops at the
 nose (``z_rx ~ 0``, ``z_theta ~ theta0``) while ``W`` grows with the right
@@ -127,7 +145,7 @@ PARAMS = {
     "Ll": 0.03, "tl": 0.01, "lever_angle": float(np.pi), "s_L": 0.8,
     "e_L": (0.0, 1.0), "r": 0.005, "shape": 0.3,
     "theta0": -0.4, "k_theta": 0.5, "Kc_l": 500.0, "Kc_r": 500.0,
-    "k_max": 20000.0, "k_min": 1.0, "d0": 0.0001, "depth": 0.015,
+    "k_max": 20000.0, "k_min": 1.0, "d0": 0.0001, "depth": 0.015, "t_support": 0.005,
 }
 
 
@@ -152,6 +170,26 @@ def object_pose(x_front, p):
     return jnp.stack([x_front + p["ao"], p["delta"] + 0.5 * p["t"], 0.0 * x_front])
 
 
+def support_half_thickness(p):
+    """Half thickness (m) of the body the jaw's nose rests on: the object and the solid under it.
+
+    ``max(t, t_support) / 2``. Below the object is the clip's lower half, so
+    the nose can no more enter there than the object itself; a body at least
+    ``t_support`` thick keeps the nose's corner from crossing a thin object's
+    mid-plane, beyond which the penalty pushes it out through the bottom
+    (crossing a 1 mm object costs only ~1/2 k_max (t/2)^2 = 2.5 mJ, the clip
+    spring's energy at 0.1 rad). Equal to ``t / 2`` (the object alone, the
+    same floats) where ``t >= t_support``.
+    """
+    return 0.5 * p["t"] + 0.5 * jnp.maximum(p["t_support"] - p["t"], 0.0)
+
+
+def support_pose(x_front, p):
+    """Pose of the support body: the object's top face, extended downwards into the lower half."""
+    extra = support_half_thickness(p) - 0.5 * p["t"]
+    return jnp.stack([x_front + p["ao"], p["delta"] + 0.5 * p["t"] - extra, 0.0 * x_front])
+
+
 def finger_base(p):
     """``P_L``: the finger centre touching the closed lever at ``s_L Ll`` from the hinge (m)."""
     e = jnp.asarray(p["e_L"])
@@ -168,11 +206,11 @@ def finger(z_ly, p):
 
 def contacts(theta, z_ly, z_rx, p):
     """The three proxy contacts ``(point, body pose, a1, a2)`` at jaw angle ``theta``."""
-    jaw, lev, obj = jaw_pose(theta, p), lever_pose(theta, p), object_pose(z_rx, p)
+    jaw, lev, sup = jaw_pose(theta, p), lever_pose(theta, p), support_pose(z_rx, p)
     c1 = jnp.stack([z_rx, p["delta"] + p["t"]])                              # object front-top corner
     c2 = to_world(jnp.stack([0.5 * p["Lj"], -0.5 * p["tj"]]), jaw)            # jaw's lower nose corner
     return ((c1, jaw, 0.5 * p["Lj"], 0.5 * p["tj"]),                          # ... on the jaw
-            (c2, obj, p["ao"], 0.5 * p["t"]),                                 # ... on the object
+            (c2, sup, p["ao"], support_half_thickness(p)),                    # ... on the object
             (finger(z_ly, p), lev, 0.5 * p["Ll"] + p["r"], 0.5 * p["tl"] + p["r"]))  # finger on lever
 
 

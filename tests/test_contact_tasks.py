@@ -1,6 +1,7 @@
 """The contact tasks: pendulum_push and clip (paper Sec. IV-V) planned, their branches and forces."""
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -127,3 +128,51 @@ def test_clip_left_arm_force_near_zero_far_away_and_large_at_the_nose(clip_plan)
     # passing the nose the jaw is open by >= ~0.2 rad: k_theta * 0.2 / (s_L Ll) ~ 4 N at the finger
     assert F_left[first_in] > 3.0
     assert F_left[first_in] > 100 * abs(F_left[0])
+
+
+@jax.jit
+def _jaw_closing_energy(p, u, thetas):
+    """W (J) at each fixed jaw angle, the arms at their set-points and the proxies at equilibrium."""
+    from hapticrrt_jax.contact import closest_gamma
+    from hapticrrt_jax.tasks import clip
+
+    def one(th):
+        g0 = jnp.stack([closest_gamma(c, pose, a1, a2, p["shape"])
+                        for c, pose, a1, a2 in clip.contacts(th, u[0], u[1], p)])
+        def W(g):
+            return clip.potential(jnp.concatenate([jnp.stack([th, u[0], u[1]]), g]), u, p)
+        # Newton on the three proxies from the dense search's closest points
+        g = jax.lax.fori_loop(0, 8, lambda _, g: g - jnp.linalg.solve(jax.hessian(W)(g), jax.grad(W)(g)), g0)
+        return W(g), jnp.max(jnp.abs(jax.grad(W)(g)))
+    return jax.vmap(one)(thetas)
+
+
+def test_clip_jaw_released_on_the_object_cannot_close_through_it():
+    """The nose rests on the inserted object: closing the jaw through it costs far more than the spring has.
+
+    The jaw's nose presses on the object through one corner; against the
+    object's own superellipse a 1 mm object let it cross the mid-plane for
+    ~2 mJ, less than the clip spring stores at rest (~3 mJ), and the planner's
+    trees closed the jaw through it. The nose's body is the object plus the
+    solid under it (``t_support``): the barrier is now about 60 mJ for every
+    thickness. Measured: barrier / spring energy 6.2, 10.3, 20.4 for 5, 3, 1 mm
+    (3.5 and 0.68 for 3 and 1 mm without the support).
+    """
+    u = jnp.array([0.002, -0.02])  # the finger released, the object 20 mm in
+    for name in ("clothespin5", "clothespin3", "clothespin1"):
+        task = h.load_task("clip", name)
+        p = task.params
+        th0 = float(p["theta0"])
+        thetas = np.linspace(th0, -0.1, 301)
+        W, residual = (np.asarray(a) for a in _jaw_closing_energy(p, u, jnp.asarray(thetas)))
+        assert np.all(np.isfinite(W)) and residual.max() < 1e-10
+        # the rest angle: the last local minimum (the jaw on the object, open by more than the object's
+        # thickness at the nose)
+        d = np.diff(W)
+        (mins,) = np.nonzero((d[:-1] < 0) & (d[1:] > 0))
+        i_rest = mins[-1] + 1
+        assert thetas[i_rest] > th0 + float(p["t"]) / float(p["Lj"]), name
+        barrier = W[:i_rest].max() - W[i_rest]
+        spring = 0.5 * float(p["k_theta"]) * (thetas[i_rest] - th0) ** 2
+        assert barrier > 5 * spring, (name, barrier, spring)
+        assert barrier > 0.04, name  # J
