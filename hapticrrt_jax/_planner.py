@@ -6,7 +6,9 @@ with ``vmap`` of :func:`._extend.extend`, and appends every extension that moved
 to the tree with its dead-end flag, parent and edge haptic distance. The whole
 loop (``lax.while_loop``) is one compiled program; every numerical setting is a
 traced argument, so changing epsilon, lambda, the goal or the task's ``params``
-never recompiles. Only the capacity, ``B``, the solver and the potential do.
+never recompiles. Only the capacity (the rung of :func:`tree_capacity` that
+holds ``max_nodes``, not ``max_nodes`` itself), ``B``, the solver and the
+potential do.
 
 ``W~`` is the potential shifted to be positive:
 ``W~ = 1 + (W - min_tree W) / energy_scale`` (the paper's ``W^beta`` is
@@ -203,9 +205,10 @@ class PlanParams(NamedTuple):
     goal_u_high: jax.Array
     stop_at_goal: jax.Array
     max_iterations: jax.Array
+    max_nodes: jax.Array
 
 
-def _plan_params(task: Task, s: Settings, stop_at_goal: bool) -> PlanParams:
+def _plan_params(task: Task, s: Settings, stop_at_goal: bool, max_nodes: int | None = None) -> PlanParams:
     f = lambda x: jnp.asarray(x, dtype=jnp.float64)  # noqa: E731
     g = task.goal
     inf = np.full(task.N, np.inf), np.full(task.K, np.inf)
@@ -221,7 +224,31 @@ def _plan_params(task: Task, s: Settings, stop_at_goal: bool) -> PlanParams:
         goal_u_low=f(g.u_low if g is not None else -inf[1]), goal_u_high=f(g.u_high if g is not None else inf[1]),
         stop_at_goal=jnp.asarray(bool(stop_at_goal and g is not None)),
         max_iterations=jnp.asarray(s.max_iterations, jnp.int32),
+        max_nodes=jnp.asarray(np.iinfo(np.int32).max if max_nodes is None else max_nodes, jnp.int32),
     )
+
+
+#: The smallest tree capacity the planner compiles for.
+MIN_CAPACITY = 1024
+
+
+def tree_capacity(max_nodes: int) -> int:
+    """Capacity of the compiled tree arrays for a budget of ``max_nodes`` nodes.
+
+    The capacity is static (one program each), the budget is not: it is the
+    traced limit the loop stops at and the tree's insertions are cut at, so a
+    tree of ``max_nodes`` nodes is the same in any capacity. Budgets share one
+    program per rung of the ladder ``1024, 1536, 2048, 3072, 4096, 6144, ...``
+    (``2^k`` and ``3 * 2^(k-1)``, fewer than 1.5 times the rows asked for): a
+    planner compile costs 10-35 s on a 2-core CPU, and budgets of 10, 400
+    and 1000 nodes all use the 1024-row program. The cost of a larger
+    capacity is memory and a few elementwise passes over the rows per
+    iteration; the nearest-node search runs over the filled rows only.
+    """
+    n = max(int(max_nodes), MIN_CAPACITY)
+    k = (n - 1).bit_length()                      # 2^(k-1) < n <= 2^k
+    mid = 3 << (k - 2)                            # 1.5 * 2^(k-1)
+    return mid if n <= mid else 1 << k
 
 
 # ----------------------------------------------------------------------------
@@ -353,7 +380,7 @@ def _grow(W3, predicate, batch, cfg: ExtendConfig, has_goal, bz, state: LoopStat
     def cond(st: LoopState):
         t = st.tree
         found = jnp.any(t.goal & (idx < t.n))
-        return ((t.n < target_n) & (st.iterations < pp.max_iterations)
+        return ((t.n < jnp.minimum(target_n, pp.max_nodes)) & (st.iterations < pp.max_iterations)
                 & jnp.any(expandable(t)) & ~(pp.stop_at_goal & found))
 
     def body(st: LoopState):
@@ -411,7 +438,7 @@ def _grow(W3, predicate, batch, cfg: ExtendConfig, has_goal, bz, state: LoopStat
             in_goal = jnp.zeros((batch,), bool)
         tree = t.insert(moved, z=r.z, u=r.u, W=r.W, logdet=r.logdet, parent=near.astype(jnp.int32),
                         dead_end=r.dead_end, phi=r.phi, cost=t.cost[near] + r.phi,
-                        length=r.length, status=r.status, goal=in_goal)
+                        length=r.length, status=r.status, goal=in_goal, limit=pp.max_nodes)
         W_min = jnp.minimum(st.W_min, jnp.min(jnp.where(moved, r.W, jnp.inf)))
         zb = r.z[:, bz]
         z_lo = jnp.minimum(st.z_lo, jnp.min(jnp.where(moved[:, None], zb, jnp.inf), axis=0))
@@ -547,11 +574,11 @@ def plan(task: Task, *, key, max_nodes: int = 1000, batch: int | None = None,
         raise ValueError(f"the start lies on the haptic obstacle for lam={s.lam:g} "
                          "(det Wzz(start) <= lam)")
     key = _as_key(key)
-    pp = _plan_params(task, s, stop_at_goal)
+    pp = _plan_params(task, s, stop_at_goal, max_nodes)
     cfg = ExtendConfig(max_steps=s.max_steps, polish_iters=s.polish_iters, solver=s.solver)
     predicate = task.goal.predicate if task.goal is not None else None
     has_goal = task.goal is not None
-    capacity = max_nodes
+    capacity = tree_capacity(max_nodes)
     bz = np.asarray(task.branch_z if task.branch_z is not None else range(task.N), dtype=np.int32)
 
     def init_fn(z0, u0, params, pp, key):
@@ -564,7 +591,7 @@ def plan(task: Task, *, key, max_nodes: int = 1000, batch: int | None = None,
 
     static = (task.W3, predicate, capacity, s.batch, cfg, has_goal, tuple(bz.tolist()))
     init_c, c1 = _compiled("init", static, init_fn, task.z0, task.u0, task.params, pp, key)
-    target = jnp.asarray(capacity, jnp.int32)
+    target = jnp.asarray(max_nodes, jnp.int32)
     grow_c, c2 = _compiled(
         "grow", static, grow_fn, None, target, task.params, pp,
         abstract_args=lambda: (jax.eval_shape(init_fn, task.z0, task.u0, task.params, pp, key),
@@ -576,13 +603,13 @@ def plan(task: Task, *, key, max_nodes: int = 1000, batch: int | None = None,
         jax.block_until_ready(state)
     else:
         chunks = max(1, int(progress_chunks))
-        progress(1, capacity)
+        progress(1, max_nodes)
         for i in range(1, chunks + 1):
-            tgt = jnp.asarray(max(1, round(capacity * i / chunks)), jnp.int32)
+            tgt = jnp.asarray(max(1, round(max_nodes * i / chunks)), jnp.int32)
             state = grow_c(state, tgt, task.params, pp)
             tree = jax.device_get(state.tree)  # host copies: no eager device ops per chunk
             n_now = int(tree.n)
-            progress(n_now, capacity)
+            progress(n_now, max_nodes)
             if stop_at_goal and has_goal and tree.goal[:n_now].any():
                 break
             if not (~tree.dead_end[:n_now]).any() or int(state.iterations) >= s.max_iterations:

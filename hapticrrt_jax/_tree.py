@@ -57,11 +57,17 @@ class Tree(NamedTuple):
         return self.z.shape[0]
 
     def insert(self, mask, *, z, u, W, logdet, parent, dead_end, phi, cost, length, status,
-               goal) -> "Tree":
-        """Append the rows where ``mask`` is True (in order); rows past capacity are dropped."""
+               goal, limit=None) -> "Tree":
+        """Append the rows where ``mask`` is True (in order); rows past ``limit`` are dropped.
+
+        ``limit`` (a traced int, at most the capacity; default the capacity)
+        is the most rows the tree may hold: a planner's ``max_nodes`` in arrays
+        of a larger, shared capacity.
+        """
+        limit = self.capacity if limit is None else jnp.minimum(limit, self.capacity)
         mask = mask.astype(jnp.int32)
         pos = self.n + jnp.cumsum(mask) - 1
-        pos = jnp.where(mask > 0, pos, self.capacity)  # out of range -> dropped
+        pos = jnp.where((mask > 0) & (pos < limit), pos, self.capacity)  # out of range -> dropped
 
         def put(arr, val):
             return arr.at[pos].set(val.astype(arr.dtype), mode="drop")
@@ -71,5 +77,5 @@ class Tree(NamedTuple):
             parent=put(self.parent, parent), dead_end=put(self.dead_end, dead_end),
             phi=put(self.phi, phi), cost=put(self.cost, cost), length=put(self.length, length),
             status=put(self.status, status), goal=put(self.goal, goal),
-            n=jnp.minimum(self.n + jnp.sum(mask), self.capacity).astype(jnp.int32),
+            n=jnp.minimum(self.n + jnp.sum(mask), limit).astype(jnp.int32),
         )

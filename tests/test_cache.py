@@ -52,8 +52,9 @@ def test_a_file_in_the_way_is_an_error(tmp_path, restore_cache_dir):
 
 def test_cli_stores_the_planner_in_the_cache_and_no_cache_turns_it_off(tmp_path, restore_cache_dir):
     folder = tmp_path / "cache"
-    # a capacity no other test uses, so the program is compiled (and stored) here
-    argv = ["plan", "pendulum", "--nodes", "123", "--no-progress", "--json", "--cache-dir", str(folder)]
+    # a capacity no other test uses (1100 nodes: the 1536-row rung), so the program is compiled
+    # (and stored) here
+    argv = ["plan", "pendulum", "--nodes", "1100", "--no-progress", "--json", "--cache-dir", str(folder)]
     assert main(argv) == 0
     assert h.compilation_cache_dir() == str(folder)
     assert glob.glob(str(folder / "jit_grow_fn-*"))  # the planner (7 s to compile) was stored

@@ -118,9 +118,36 @@ def test_no_recompilation_on_second_call(fold_task, fold_tree):
     t2 = fold_task.replace(u0=jnp.array([0.1, 0.2]), haptic_threshold=None)
     r2 = h.plan(t2, key=jax.random.key(5), max_nodes=400, stop_at_goal=False)
     assert r2.compile_s == 0.0 and _planner.TRACE_COUNT == before
-    # a new capacity does compile
+    # another budget on the same rung of the capacity ladder (1024 rows) shares the program too,
+    # and stops at its own budget
     r3 = h.plan(fold_task, key=jax.random.key(5), max_nodes=64, stop_at_goal=False)
-    assert r3.compile_s > 0 and r3.n == 64
+    assert r3.compile_s == 0.0 and _planner.TRACE_COUNT == before and r3.n == 64
+    # a budget beyond it does compile
+    r4 = h.plan(fold_task, key=jax.random.key(5), max_nodes=1100, stop_at_goal=False)
+    assert r4.compile_s > 0 and _planner.TRACE_COUNT["grow"] == before["grow"] + 1
+
+
+def test_capacity_ladder():
+    cap = _planner.tree_capacity
+    assert [cap(n) for n in (1, 400, 1024, 1025, 1536, 1537, 3000, 5000, 10000)] == \
+        [1024, 1024, 1024, 1536, 1536, 2048, 3072, 6144, 12288]
+    for n in range(1, 20000, 37):  # every budget fits, with less than half as many rows again (above the floor)
+        assert n <= cap(n) and (cap(n) == 1024 or cap(n) < 1.5 * n)
+
+
+def test_tree_is_the_same_in_any_capacity(fold_task, fold_tree, monkeypatch):
+    """The budget, not the capacity, ends the tree: a 400-node tree in 1024 rows equals the one in 512.
+
+    B = 32 does not divide 400, so the last iteration's extra extensions are cut at the budget.
+    """
+    assert fold_tree.config["settings"]["batch"] > 1 and 400 % fold_tree.config["settings"]["batch"]
+    monkeypatch.setattr(_planner, "MIN_CAPACITY", 1)
+    assert _planner.tree_capacity(400) == 512
+    small = h.plan(fold_task, key=jax.random.key(1), max_nodes=400, stop_at_goal=False)
+    assert small.compile_s > 0  # a program of its own
+    assert fold_tree.n == small.n == 400
+    for f in ("z", "u", "W", "parent", "dead_end", "phi", "status"):
+        np.testing.assert_array_equal(getattr(small, f), getattr(fold_tree, f))
 
 
 def test_jitted_batch_equals_single_extension(coupled_task, coupled_tree):
