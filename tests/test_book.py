@@ -108,10 +108,11 @@ def planned():
     differently (measured with jax 0.10.2)."""
     task = h.load_task("book", "x+0.025")
     for seed in (1, 0):
-        r = h.plan(task, key=seed, max_nodes=1500)
+        # the budget of the notebook's book tree: the same compiled program (capacity rung 2048)
+        r = h.plan(task, key=seed, max_nodes=2000)
         if r.goal_reached:
             return task, r
-    pytest.fail("HapticRRT reached the book's goal with neither seed 1 nor 0 within 1500 nodes")
+    pytest.fail("HapticRRT reached the book's goal with neither seed 1 nor 0 within 2000 nodes")
 
 
 def test_book_plan_reaches_the_goal_on_the_manifold_and_stays_physical(planned):
@@ -155,36 +156,6 @@ def test_book_plan_shows_the_three_phases_of_the_paper(planned):
     assert Z[-1, 1] > Z[peak, 1]
 
 
-@pytest.fixture(scope="module")
-def full_tree(book):
-    """A full 3000-node tree on the default book (x0, seed 1, not stopped at the goal)."""
-    return h.plan(book, key=1, max_nodes=3000, stop_at_goal=False)
-
-
-def test_book_tree_has_a_jammed_and_a_wedge_in_branch(book, full_tree):
-    """Branch discovery on a planned book tree (paper Fig. 10's two sheets).
-
-    Measured (jax 0.10.2): branches of 1182 nodes (with the goal) and 1818 nodes; 73 jump pairs
-    where they coexist, the other branch storing more energy in 81 % of them (median 5.0x), its
-    book 45 mm less far in (median zy -0.091 vs -0.045); it never gets beyond zy = -0.064.
-    """
-    r = full_tree
-    assert r.goal_reached and r.n == 3000
-    b = h.branches(r)  # over the book's pose (the task's branch_z)
-    assert len(b) == 2
-    (g,) = [br.label for br in b if br.goal]
-    s = 1 - g
-    jam = b.labels == s
-    assert r.z[jam, 1].max() < -0.05 < r.z[~jam, 1].max()  # only the wedge-in branch goes in
-    assert b.jumps[g, s] >= 30
-    ok, stuck = b.jump_pairs(g, s).T
-    assert np.mean(r.W[stuck] > r.W[ok]) > 0.75 and np.median(r.W[stuck] / r.W[ok]) > 3.0
-    assert np.median(r.z[ok, 1]) - np.median(r.z[stuck, 1]) > 0.02
-    # the mesh of both branches over (ux, uy), as in the README picture
-    from hapticrrt_jax.plot import plot_branch_mesh
-
-    fig = plot_branch_mesh(r, b, z_dim=1, u_dims=(0, 1))
-    assert set(fig.surfaces["z"]) == {0, 1} and min(fig.surfaces["z"].values()) > 500
-    import matplotlib.pyplot as plt
-
-    plt.close(fig)
+# The book tree's two branches (paper Fig. 10: jammed and wedge-in, their jump pairs, energies and
+# meshes) are asserted in notebooks/equilibrium_branches.ipynb, which grows that tree to draw them
+# and is executed by tests/test_notebooks.py: one 2000-node tree for both instead of two.
