@@ -1,6 +1,7 @@
 """JAX's persistent compilation cache: compiled planners reused by later processes.
 
-A planner program is compiled once per task, capacity and batch (7-32 s on a
+A planner program is compiled once per task, capacity rung (``_planner.tree_capacity``:
+budgets of up to 1024 nodes share one, then 1536, 2048, 3072, ...) and batch (7-32 s on a
 2-core CPU). With the cache on, a later process that plans on the same task
 loads the compiled program from disk instead: it still traces and lowers the
 program (the cache key is a hash of it), but skips XLA's compilation. Every

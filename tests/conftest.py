@@ -110,12 +110,14 @@ def check_tree_invariants(task, r, dead_end_tol=1e-8):
     assert r.phi[0] == 0.0 and np.all(r.phi >= 0)
     assert np.all(np.isfinite(r.z)) and np.all(np.isfinite(r.W))
     assert np.all(r.u >= np.asarray(task.u_low) - 1e-12) and np.all(r.u <= np.asarray(task.u_high) + 1e-12)
-    # every node on the manifold
-    Wz = np.max(np.abs(np.asarray(jax.vmap(lambda z, u: jax.grad(task.W3)(z, u, task.params))(r.z, r.u))), axis=1)
+    # every node on the manifold, and stable or flagged as a dead end (one jitted program: op by op,
+    # the clip's 3000 nodes took 17 s, jitted 5 s with its compile)
+    Wz, stable = jax.jit(lambda z, u: (
+        jnp.max(jnp.abs(jax.vmap(lambda z, u: jax.grad(task.W3)(z, u, task.params))(z, u)), axis=1),
+        jax.vmap(lambda z, u: h.is_stable(task, z, u))(z, u)))(r.z, r.u)
+    Wz, stable = np.asarray(Wz), np.asarray(stable)
     assert Wz[~r.dead_end].max() <= 1e-8 * task.force_scale
     assert Wz.max() <= dead_end_tol * task.force_scale
-    # every node stable, or flagged as a dead end
-    stable = np.asarray(jax.vmap(lambda z, u: h.is_stable(task, z, u))(r.z, r.u))
     assert np.all(stable | r.dead_end)
     # the cost is the sum of phi along the tree
     np.testing.assert_allclose(r.cost[1:], r.cost[r.parent[1:]] + r.phi[1:], rtol=1e-12)

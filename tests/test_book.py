@@ -1,5 +1,7 @@
 """The bookshelf task (paper Sec. VI): its stuck and wedge-in branches at the same control, by continuation."""
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -108,11 +110,10 @@ def planned():
     differently (measured with jax 0.10.2)."""
     task = h.load_task("book", "x+0.025")
     for seed in (1, 0):
-        # the budget of the notebook's book tree: the same compiled program (capacity rung 2048)
-        r = h.plan(task, key=seed, max_nodes=2000)
+        r = h.plan(task, key=seed, max_nodes=1500)
         if r.goal_reached:
             return task, r
-    pytest.fail("HapticRRT reached the book's goal with neither seed 1 nor 0 within 2000 nodes")
+    pytest.fail("HapticRRT reached the book's goal with neither seed 1 nor 0 within 1500 nodes")
 
 
 def test_book_plan_reaches_the_goal_on_the_manifold_and_stays_physical(planned):
@@ -122,11 +123,14 @@ def test_book_plan_reaches_the_goal_on_the_manifold_and_stays_physical(planned):
     assert float(book.params["x0"]) == 0.025 and planned.control_path[0][0] == pytest.approx(0.025)
     Z, U = np.asarray(planned.object_path), np.asarray(planned.control_path)
     assert bool(book.goal.contains(Z[-1], U[-1])) and abs(Z[-1, 1]) <= float(book.params["tol"])
-    for z, u in zip(Z, U):
-        assert np.max(np.abs(np.asarray(book.Wz(z, u)))) <= 1e-8 * book.force_scale
-        assert h.is_stable(book, z, u)
-        # no corner deeper than 1.5 mm in another body (contacts sit ~0.8 mm deep, the onset)
-        assert float(np.min(np.asarray(contact_distances(z, book.params)))) > -0.0015
+    # every path node (one jitted program): on the manifold, stable, and no corner deeper than
+    # 1.5 mm in another body (contacts sit ~0.8 mm deep, the onset)
+    Wz, stable, deepest = (np.asarray(a) for a in jax.jit(jax.vmap(lambda z, u: (
+        jnp.max(jnp.abs(jax.grad(book.W3)(z, u, book.params))), h.is_stable(book, z, u),
+        jnp.min(contact_distances(z, book.params)))))(Z, U))
+    assert Wz.max() <= 1e-8 * book.force_scale
+    assert np.all(stable)
+    assert deepest.min() > -0.0015
     # executing the control path from the start follows the same branch to the goal
     ex = h.rollout(book, U)
     assert not ex.lost and bool(book.goal.contains(ex.z_end, U[-1]))
@@ -157,5 +161,5 @@ def test_book_plan_shows_the_three_phases_of_the_paper(planned):
 
 
 # The book tree's two branches (paper Fig. 10: jammed and wedge-in, their jump pairs, energies and
-# meshes) are asserted in notebooks/equilibrium_branches.ipynb, which grows that tree to draw them
-# and is executed by tests/test_notebooks.py: one 2000-node tree for both instead of two.
+# meshes) are asserted in notebooks/equilibrium_branches.ipynb, which grows such a tree to draw them
+# and is executed by tests/test_notebooks.py: one tree for both instead of two.
