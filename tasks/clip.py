@@ -113,11 +113,12 @@ clothespin5 10/10, 1.72 s (0.87-3.21), 661 (was 2.51 s, 897);
 clothespin3 10/10, 1.83 s (0.94-2.64), 605; clipboard 10/10 (was 0/5),
 7.57 s (5.59-9.96), 3241; clothespin1 0/10. The greedy paths are longer
 in haptic distance: clothespin5 15.3 median (12.8 without). With
-``t_support`` (the same command, 2026-12-16, on a ~2x slower machine
-shared with the test suite, so the times are high): clothespin1 **10/10**
-(was 0/10), 4.03 s (0.83-7.72), 422.5 nodes, haptic distance 13.0;
-clothespin3 10/10, 5.49 s (2.88-9.38), 516.5 nodes; clothespin5 and
-clipboard the same trees as before (660.5 and 3241 nodes, their model is
+``t_support`` (2026-12-16, a ~2x slower machine, idle; ``hapticrrt bench
+--tasks clip:clothespin1,clip:clothespin3 --seeds 10 --no-cache``):
+clothespin1 **10/10** (was 0/10), 4.50 s (0.96-7.77), 422.5 nodes, haptic
+distance 13.0; clothespin3 10/10, 3.39 s (2.12-5.37), 516.5 nodes (3.37 s
+and 604.5 nodes before on that machine); compile 27.8 s; clothespin5 and
+clipboard the same trees as before (660.5 and 3241 nodes: their model is
 unchanged to the last bit).
 
 Branches: *stuck* — the object pushed before the clip is opened stops at the
