@@ -225,12 +225,18 @@ def potential(z, u, p):
     return ctrl + clip + contact
 
 
+def closest_proxies(theta, z_ly, z_rx, p):
+    """The three proxies ``(3,)`` (rad) at the closest surface points of :func:`contacts` (dense search)."""
+    return jnp.stack([closest_gamma(c, pose, a1, a2, p["shape"])
+                      for c, pose, a1, a2 in contacts(theta, z_ly, z_rx, p)])
+
+
 @jax.jit
 def _start(p, u0):
     """Start state at control ``u0``: clip closed, proxies at the closest points (one compiled program)."""
     theta0 = p["theta0"]
-    g = [closest_gamma(c, pose, a1, a2, p["shape"]) for c, pose, a1, a2 in contacts(theta0, u0[0], u0[1], p)]
-    return jnp.stack([jnp.asarray(theta0), u0[0], u0[1], *g])
+    return jnp.concatenate([jnp.stack([jnp.asarray(theta0), u0[0], u0[1]]),
+                            closest_proxies(theta0, u0[0], u0[1], p)])
 
 
 def make_task(name="clip", **overrides):

@@ -133,12 +133,11 @@ def test_clip_left_arm_force_near_zero_far_away_and_large_at_the_nose(clip_plan)
 @jax.jit
 def _jaw_closing_energy(p, u, thetas):
     """W (J) at each fixed jaw angle, the arms at their set-points and the proxies at equilibrium."""
-    from hapticrrt_jax.contact import closest_gamma
     from hapticrrt_jax.tasks import clip
 
     def one(th):
-        g0 = jnp.stack([closest_gamma(c, pose, a1, a2, p["shape"])
-                        for c, pose, a1, a2 in clip.contacts(th, u[0], u[1], p)])
+        g0 = clip.closest_proxies(th, u[0], u[1], p)
+
         def W(g):
             return clip.potential(jnp.concatenate([jnp.stack([th, u[0], u[1]]), g]), u, p)
         # Newton on the three proxies from the dense search's closest points
