@@ -163,3 +163,29 @@ def clip_task():
 def clip_trees(clip_task):
     """Two full clip trees (3000 nodes, seeds 0 and 1): both reach the goal and cover both branches."""
     return [h.plan(clip_task, key=jax.random.key(s), max_nodes=3000, stop_at_goal=False) for s in (0, 1)]
+
+
+# Parallel runs (pytest-xdist: ``python -m pytest -q -n 2``; ``--dist loadgroup
+# --no-loadscope-reorder`` are set in pyproject.toml). Each test module is one unit of work, run
+# whole by one worker, so that its module fixtures are built once; modules that share an expensive
+# session fixture form one unit: the two 3000-node clip trees (``clip_trees``, ~85 s) serve
+# tests/test_branches.py and tests/test_contact_tasks.py. Units are handed out in the order of the
+# collected tests, so the longest go first, XDIST_FIRST (seconds per unit in a 2-worker run on a
+# 2-core CPU: the clip trees 220, the book 156, the notebooks 190, the contact bricks 246, the
+# planner 147, DMP-BBO 132, the benchmark 113, AtlasRRT 92); the rest keep their files' order.
+# A serial run (no ``-n``) runs them in this order too.
+XDIST_GROUPS = {"test_branches": "clip_trees", "test_contact_tasks": "clip_trees"}
+XDIST_FIRST = ("clip_trees", "test_book", "test_notebooks", "test_contact", "test_planner", "test_dmp_bbo",
+               "test_bench", "test_atlas")
+
+
+def pytest_collection_modifyitems(config, items):
+    def group(item):
+        module = item.module.__name__.rsplit(".", 1)[-1]
+        return XDIST_GROUPS.get(module, module)
+
+    for item in items:
+        if item.get_closest_marker("xdist_group") is None:
+            item.add_marker(pytest.mark.xdist_group(group(item)))
+    rank = {g: k for k, g in enumerate(XDIST_FIRST)}
+    items.sort(key=lambda item: rank.get(group(item), len(rank)))   # stable: files keep their order
