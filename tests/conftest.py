@@ -170,7 +170,7 @@ def clip_trees(clip_task):
 # whole by one worker, so that its module fixtures are built once; modules that share an expensive
 # session fixture form one unit: the two 3000-node clip trees (``clip_trees``, ~85 s) serve
 # tests/test_branches.py and tests/test_contact_tasks.py. Units are handed out in the order of the
-# collected tests, so the longest go first, XDIST_FIRST (seconds per unit in a 2-worker run on a
+# collected tests, so the longest go first, XDIST_FIRST (seconds per unit, 2 workers, a 2.0 GHz
 # 2-core CPU: the clip trees 220, the book 156, the notebooks 190, the contact bricks 246, the
 # planner 147, DMP-BBO 132, the benchmark 113, AtlasRRT 92); the rest keep their files' order.
 # A serial run (no ``-n``) runs them in this order too.
