@@ -37,7 +37,8 @@ class RolloutResult:
     ``haptic_distance`` total; ``lost`` whether the branch was lost;
     ``lost_segment`` its index (-1 if none); ``z_end`` / ``u_end`` the last
     tracked state (the loss point, or the path's end); ``left_box`` whether any
-    control of the path lies outside the task's box.
+    control of the path lies outside the task's box; ``compile_s`` the seconds
+    this call spent compiling (0 when the program was compiled before).
     """
 
     u: np.ndarray
@@ -52,6 +53,7 @@ class RolloutResult:
     z_end: np.ndarray
     u_end: np.ndarray
     left_box: bool
+    compile_s: float = 0.0
 
 
 def _rollout_fn(W3, cfg, z0, u_path, params, eta, log_lambda, rtol, atol, iters):
@@ -125,7 +127,7 @@ def rollout(task: Task, u_path, z0=None, *, eta: float | None = None, lam: float
     m_pad = max(8, 1 << (M - 1).bit_length())
     padded = np.concatenate([u_path, np.repeat(u_path[-1:], m_pad - M, axis=0)], axis=0)
     args = (z0, jnp.asarray(padded), task.params, eta, log_lambda, rtol, atol)
-    compiled, _ = _compiled("rollout", (task.W3, cfg, iters), fn, *args)
+    compiled, compile_s = _compiled("rollout", (task.W3, cfg, iters), fn, *args)
     z_all, forces, Ws, phi, status, lost, z_end, u_end = jax.device_get(compiled(*args))
     z_all, forces, Ws = z_all[:M], forces[:M], Ws[:M]
     phi, status = phi[:M - 1], status[:M - 1]
@@ -141,7 +143,8 @@ def rollout(task: Task, u_path, z0=None, *, eta: float | None = None, lam: float
     return RolloutResult(u=u_path, z=np.asarray(z_all), forces=np.asarray(forces), W=np.asarray(Ws),
                          phi=np.asarray(phi), status=np.asarray(status, dtype=np.int64),
                          haptic_distance=float(np.sum(phi)), lost=lost, lost_segment=lost_segment,
-                         z_end=np.asarray(z_end), u_end=np.asarray(u_end), left_box=left)
+                         z_end=np.asarray(z_end), u_end=np.asarray(u_end), left_box=left,
+                         compile_s=float(compile_s))
 
 
 @dataclasses.dataclass

@@ -47,6 +47,14 @@ def _paper_key(task_name: str) -> str:
     return "pendulum" if task_name.startswith("pendulum") else task_name.split("-")[0]
 
 
+def _paper_method(method: str) -> str:
+    """The paper's method a row is shown beside: every DMP-BBO variant beside DMP-BBO, HapticRRT's beside it."""
+    for base in ("dmp-bbo", "hapticrrt"):
+        if method.startswith(base):
+            return base
+    return method
+
+
 def load_spec(spec: str):
     """``name`` or ``name:variant`` -> (task, name, variant)."""
     from . import load_task
@@ -79,6 +87,36 @@ def run_hapticrrt(task, seed: int, *, budget: int = 5000, **_) -> dict:
     out = {"planned_goal": bool(r.goal_reached), "run_s": float(r.run_s), "compile_s": float(r.compile_s),
            "nodes": int(r.n), "rollouts": None}
     out.update(_executed(task, r.control_path if r.goal_reached else None))
+    return out
+
+
+def run_hapticrrt_shortcut(task, seed: int, *, budget: int = 5000, shortcut_tries: int = 32, **_) -> dict:
+    """HapticRRT, then :func:`hapticrrt_jax.shortcut` on its path (``shortcut_tries`` random shortcuts).
+
+    ``run_s`` and ``compile_s`` are the plan's plus the shortcut's (the
+    shortcut's time is part of this method's time to its answer);
+    ``haptic_distance`` is the shortened path's, executed like every method's;
+    ``planned_haptic_distance`` the plan's own path's, executed.
+    """
+    import jax
+
+    from . import plan, shortcut
+
+    r = plan(task, key=jax.random.key(int(seed)), max_nodes=budget)
+    out = {"planned_goal": bool(r.goal_reached), "run_s": float(r.run_s), "compile_s": float(r.compile_s),
+           "nodes": int(r.n), "rollouts": None}
+    if not r.goal_reached:
+        out.update(_executed(task, None))
+        return out
+    try:
+        s = shortcut(task, r.control_path, tries=shortcut_tries, seed=int(seed))
+    except ValueError:                     # the plan's path does not pass the goal test when executed
+        out.update(_executed(task, r.control_path))
+        return out
+    out.update(run_s=float(r.run_s + s.run_s), compile_s=float(r.compile_s + s.compile_s),
+               shortcut_s=float(s.run_s), shortcut_tries=int(s.tries), shortcut_accepted=int(s.accepted),
+               planned_haptic_distance=float(s.haptic_distance_before))
+    out.update(_executed(task, s.control_path))
     return out
 
 
@@ -149,7 +187,8 @@ def run_dmp_bbo_batched(task, seeds, *, demo=None, **_) -> list[dict]:
     return out
 
 
-METHODS: dict[str, Callable] = {"hapticrrt": run_hapticrrt, "atlas-rrt": run_atlas, "dmp-bbo": run_dmp_bbo,
+METHODS: dict[str, Callable] = {"hapticrrt": run_hapticrrt, "hapticrrt-shortcut": run_hapticrrt_shortcut,
+                                "atlas-rrt": run_atlas, "dmp-bbo": run_dmp_bbo,
                                 "dmp-bbo-batched": run_dmp_bbo_batched, "dmp-bbo-demo": run_dmp_bbo_demo,
                                 "dmp-bbo-demo-batched": run_dmp_bbo_demo_batched}
 #: Methods that need a demonstration per task (``demos``).
@@ -312,7 +351,7 @@ def summarize(records) -> list[dict]:
             "haptic_distance": _med([r.get("haptic_distance") for r in ok]),
             "nodes": _med([r.get("nodes") for r in ok]),
             "rollouts": _med([r.get("rollouts") for r in ok]),
-            "paper": PAPER.get((_paper_key(task), "dmp-bbo" if method.startswith("dmp-bbo") else method), ""),
+            "paper": PAPER.get((_paper_key(task), _paper_method(method)), ""),
         })
     return rows
 

@@ -38,10 +38,21 @@ def test_records_resume_and_summary(tmp_path):
 
 def test_every_dmp_bbo_method_is_shown_beside_the_papers_dmp_bbo():
     recs = [{"task": "clip", "method": m, "seed": 0, "goal_reached": False}
-            for m in ("dmp-bbo", "dmp-bbo-batched", "dmp-bbo-demo", "hapticrrt", "atlas-rrt")]
+            for m in ("dmp-bbo", "dmp-bbo-batched", "dmp-bbo-demo", "hapticrrt", "hapticrrt-shortcut", "atlas-rrt")]
     paper = {r["method"]: r["paper"] for r in bench.summarize(recs)}
     assert paper["dmp-bbo"] == paper["dmp-bbo-batched"] == paper["dmp-bbo-demo"] == bench.PAPER[("clip", "dmp-bbo")]
-    assert paper["hapticrrt"] == bench.PAPER[("clip", "hapticrrt")] and paper["atlas-rrt"] == ""
+    assert paper["hapticrrt"] == paper["hapticrrt-shortcut"] == bench.PAPER[("clip", "hapticrrt")]
+    assert paper["atlas-rrt"] == ""
+
+
+def test_shortcut_method_reports_the_shortened_executed_path_and_adds_its_time():
+    a, b = bench.run(["pendulum"], ["hapticrrt", "hapticrrt-shortcut"], [0], budget=1000,
+                     progress=lambda i, n: None)
+    assert a["method"] == "hapticrrt" and b["method"] == "hapticrrt-shortcut"
+    assert a["goal_reached"] and b["goal_reached"] and b["nodes"] == a["nodes"]
+    assert b["planned_haptic_distance"] == pytest.approx(a["haptic_distance"], rel=1e-9)
+    assert b["haptic_distance"] <= a["haptic_distance"] and b["shortcut_tries"] == 32
+    assert b["run_s"] > b["shortcut_s"] > 0
 
 
 def test_torn_last_line_is_skipped(tmp_path):

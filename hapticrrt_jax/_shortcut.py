@@ -1,0 +1,155 @@
+"""Shortening a control path in the haptic metric by random shortcuts, every candidate executed.
+
+An RRT's path zig-zags in control space: every edge heads for a random
+sample. :func:`shortcut` removes the detours the way sampling planners'
+post-processing does (random shortcuts, Geraerts and Overmars 2007): pick
+two vertices ``i < j - 1`` of the current path at random, replace the
+vertices between them by the straight control segment ``u_i -> u_j``, and
+keep the change only if that segment, executed quasi-statically from the
+path's state at ``u_i``, never loses its equilibrium branch, costs less
+haptic distance than the detour it replaces and ends in the same equilibrium
+at ``u_j`` (so the rest of the path is unchanged). The shortened path is
+then executed whole from the start by :func:`hapticrrt_jax.execute` under
+the task's potential: what is returned passed the goal test and its haptic
+distance is the pure haptic distance of that execution. A straight segment
+between two controls inside the (box-shaped) control box stays inside it.
+
+Each try executes one segment (one compiled program for every try); the
+whole-path executions keep the input's length (removed vertices replaced by
+copies of the last one: zero-length segments, which :func:`rollout` skips),
+one more program.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+
+import numpy as np
+
+from ._rollout import Execution, execute, rollout
+from ._task import Task
+
+
+@dataclasses.dataclass
+class ShortcutResult:
+    """What :func:`shortcut` returns (arrays numpy).
+
+    ``control_path (q, K)``, ``object_path (q, N)`` and ``forces (q, K)``
+    (``-Wu``) of the shortened path, as executed; ``kept (q,)`` the indices of
+    its vertices in the input path (a subsequence, first and last kept);
+    ``haptic_distance`` of the shortened path and ``haptic_distance_before``
+    of the input, both executed from the start; ``tries`` candidates
+    executed, ``accepted`` of them kept; ``run_s`` seconds of the whole call
+    less ``compile_s`` (compiling the rollout, 0 when compiled before);
+    ``execution`` the :class:`~hapticrrt_jax.Execution` of the shortened path.
+    """
+
+    control_path: np.ndarray
+    object_path: np.ndarray
+    forces: np.ndarray
+    kept: np.ndarray
+    haptic_distance: float
+    haptic_distance_before: float
+    tries: int
+    accepted: int
+    run_s: float
+    compile_s: float
+    execution: Execution
+
+
+def _padded(u, keep, m):
+    """The vertices ``keep`` of ``u``, then copies of the last up to ``m`` rows."""
+    v = u[keep]
+    return np.concatenate([v, np.repeat(v[-1:], m - v.shape[0], axis=0)], axis=0)
+
+
+#: A shortcut's end state is the state the path had there when every coordinate differs by at most
+#: this fraction of its scale (its magnitude or its range along the input path, the larger): far
+#: above the rollout's accuracy (rtol 1e-5), far below the distance between two equilibria.
+SAME_STATE_RTOL = 1e-3
+
+
+def shortcut(task: Task, control_path, *, tries: int = 64, seed: int = 0, z0=None,
+             **rollout_kw) -> ShortcutResult:
+    """Shorten ``control_path (M, K)`` in the haptic metric by up to ``tries`` random shortcuts.
+
+    ``control_path`` must reach the task's goal when executed from ``z0``
+    (default the task's start; a planner's ``result.control_path`` does);
+    otherwise there is nothing to keep and ``ValueError`` is raised. ``seed``
+    (an int) draws the vertex pairs, so a call is deterministic. Each try
+    draws ``i`` uniformly among the current path's vertices that have one
+    beyond the next, then ``j`` uniformly in ``i + 2 .. q - 1`` (``q`` the
+    current length), and executes the straight segment ``u_i -> u_j`` from
+    the path's state at ``u_i``. It is kept when the branch is not lost, its
+    haptic distance is less than the path's from ``i`` to ``j``, and it ends
+    in the path's state at ``u_j`` (:data:`SAME_STATE_RTOL`; another
+    equilibrium there would change the rest of the path). The loop stops
+    early when the path is down to its two ends. The shortened path is then
+    executed whole from the start; should it fail the goal test or not be
+    shorter (the kept segments' small state errors adding up), the kept
+    shortcuts are replayed in order, each executed whole, and only those
+    that pass stay. ``rollout_kw`` go to :func:`~hapticrrt_jax.rollout`
+    (``eta``, ``lam``, ``rtol``, ...).
+    """
+    t_start = time.perf_counter()
+    u = np.asarray(control_path, dtype=np.float64)
+    if u.ndim != 2 or u.shape[1] != task.K or u.shape[0] < 2:
+        raise ValueError(f"control_path must have shape (M, {task.K}) with M >= 2, got {u.shape}")
+    if not np.all(np.isfinite(u)):
+        raise ValueError("control_path must be finite")
+    if isinstance(tries, bool) or not isinstance(tries, (int, np.integer)) or tries < 0:
+        raise ValueError(f"tries must be an int >= 0, got {tries!r}")
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
+        raise ValueError(f"seed must be an int, got {seed!r}")
+    m = u.shape[0]
+    first = execute(task, u, z0, **rollout_kw)
+    compile_s = first.rollout.compile_s
+    if not first.goal_reached:
+        raise ValueError("control_path does not reach the task's goal when executed: nothing to shorten"
+                         + (f" (branch lost on segment {first.rollout.lost_segment})" if first.lost else ""))
+    zs = first.rollout.z                                   # (m, N): the state at each kept vertex
+    cost = np.concatenate([[0.0], np.cumsum(first.rollout.phi)])   # haptic distance from the start
+    scale = np.maximum(np.abs(zs).max(axis=0), np.ptp(zs, axis=0))
+    keep = np.arange(m)
+    rng = np.random.default_rng(int(seed))
+    done = 0
+    cuts = []                                              # (i, j) in vertex indices of u, in order
+    while done < tries and keep.size > 2:
+        q = keep.size
+        i = int(rng.integers(0, q - 2))
+        j = int(rng.integers(i + 2, q))
+        a, b = keep[i], keep[j]
+        seg = rollout(task, u[[a, b]], zs[a], **rollout_kw)
+        compile_s += seg.compile_s
+        done += 1
+        phi = float(seg.phi[0])
+        same = np.all(np.abs(seg.z_end - zs[b]) <= SAME_STATE_RTOL * scale)
+        if not seg.lost and same and phi < cost[b] - cost[a]:
+            keep = np.concatenate([keep[:i + 1], keep[j:]])
+            cost[b:] -= cost[b] - cost[a] - phi
+            cuts.append((a, b))
+    best = first
+    final = keep
+    if cuts:
+        ex = execute(task, _padded(u, keep, m), z0, **rollout_kw)
+        compile_s += ex.rollout.compile_s
+        if ex.goal_reached and ex.haptic_distance < first.haptic_distance:
+            best = ex
+        else:                                              # replay the cuts, each checked whole
+            final, kept_cuts = np.arange(m), []
+            for a, b in cuts:
+                cand = final[(final <= a) | (final >= b)]
+                ex = execute(task, _padded(u, cand, m), z0, **rollout_kw)
+                compile_s += ex.rollout.compile_s
+                if ex.goal_reached and ex.haptic_distance < best.haptic_distance:
+                    final, best = cand, ex
+                    kept_cuts.append((a, b))
+            cuts = kept_cuts
+    q = final.size
+    r = best.rollout
+    return ShortcutResult(control_path=u[final], object_path=r.z[:q], forces=r.forces[:q], kept=final,
+                          haptic_distance=float(best.haptic_distance),
+                          haptic_distance_before=float(first.haptic_distance), tries=done, accepted=len(cuts),
+                          run_s=time.perf_counter() - t_start - compile_s, compile_s=float(compile_s),
+                          execution=best)

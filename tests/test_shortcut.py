@@ -1,0 +1,101 @@
+"""Shortening control paths in the haptic metric (hapticrrt_jax.shortcut)."""
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import hapticrrt_jax as h
+from conftest import LAMBDA_CUSP, cusp
+
+G_DIAG = np.array([0.3, 0.6])
+
+
+def linear(z, u):
+    """Quadratic W, N = 1, K = 2: z*(u) = u0 + u1 / 2 and a constant haptic matrix G = diag(0.3, 0.6)."""
+    return 0.5 * (z[0] - u[0] - 0.5 * u[1]) ** 2 + 0.5 * (0.3 * u[0] ** 2 + 0.6 * u[1] ** 2)
+
+
+ZIGZAG = np.array([[0.0, 0.0], [0.5, 0.6], [0.2, -0.5], [0.9, 0.4], [0.6, 0.1]])
+
+
+@pytest.fixture(scope="module")
+def linear_task():
+    end = ZIGZAG[-1]
+    return h.Task(linear, z0=jnp.array([0.0]), u0=jnp.array([0.0, 0.0]), name="linear",
+                  u_low=jnp.array([-1.0, -1.0]), u_high=jnp.array([1.0, 1.0]),
+                  goal=h.Goal.around(z=[end[0] + 0.5 * end[1]], z_tol=[0.01], u=end, u_tol=[0.01, 0.01]))
+
+
+def test_haptic_matrix_of_the_linear_task_is_constant(linear_task):
+    for u in ZIGZAG:
+        z = np.array([u[0] + 0.5 * u[1]])
+        np.testing.assert_allclose(np.asarray(h.haptic_matrix(linear_task, z, u)), np.diag(G_DIAG), atol=1e-12)
+
+
+def test_zigzag_shortens_to_the_straight_segment_with_the_analytic_haptic_distance(linear_task):
+    # constant G: a polyline's haptic distance is sum |G du| >= |G (u_end - u_start)|, equal for the
+    # straight segment, which every shortcut of this path keeps in the goal
+    before = sum(np.linalg.norm(G_DIAG * d) for d in np.diff(ZIGZAG, axis=0))
+    s = h.shortcut(linear_task, ZIGZAG, tries=64, seed=0)
+    assert s.haptic_distance_before == pytest.approx(before, rel=1e-3)
+    assert list(s.kept) == [0, 4]
+    np.testing.assert_array_equal(s.control_path, ZIGZAG[[0, 4]])
+    assert s.haptic_distance == pytest.approx(np.linalg.norm(G_DIAG * (ZIGZAG[-1] - ZIGZAG[0])), rel=1e-3)
+    np.testing.assert_allclose(s.object_path[:, 0], ZIGZAG[[0, 4], 0] + 0.5 * ZIGZAG[[0, 4], 1], atol=1e-7)
+    assert 1 <= s.accepted <= s.tries <= 64 and s.execution.goal_reached
+    assert s.object_path.shape == (2, 1) and s.forces.shape == (2, 2) and s.kept.dtype.kind == "i"
+
+
+def test_shortcuts_across_a_fold_are_refused(cusp_task):
+    # cusp (tests/conftest.py): from u = (1, 0.6), where only the upper sheet exists, to (1, -0.6),
+    # where only the lower one does. The detour round the cusp point (u0 < 0, one sheet) is the
+    # only way: every shortcut runs through the bistable wedge and off its far edge, a fold, where
+    # the tracked branch is lost; so each is executed and refused, and the path stays as it is.
+    path = np.array([[1.0, 0.6], [-0.5, 0.6], [-0.5, -0.6], [1.0, -0.6]])
+    z_goal = min(np.roots([1.0, 0.0, -1.0, 0.6]).real)          # z^3 - u0 z - u1 = 0, lower sheet
+    z_start = max(np.roots([1.0, 0.0, -1.0, -0.6]).real)
+    task = h.Task(cusp, z0=jnp.array([z_start]), u0=jnp.asarray(path[0]), u_low=cusp_task.u_low,
+                  u_high=cusp_task.u_high, haptic_threshold=LAMBDA_CUSP, name="cusp-across",
+                  goal=h.Goal.around(z=[z_goal], z_tol=[0.01], u=path[-1], u_tol=[0.01, 0.01]))
+    assert h.execute(task, path).goal_reached
+    for cut in ([0, 3], [0, 2, 3], [0, 1, 3]):
+        assert h.execute(task, path[cut]).lost
+    s = h.shortcut(task, path, tries=20, seed=0)
+    assert s.tries == 20 and s.accepted == 0 and list(s.kept) == [0, 1, 2, 3]
+    assert s.haptic_distance == s.haptic_distance_before
+    np.testing.assert_allclose(s.object_path[[0, -1], 0], [z_start, z_goal], atol=1e-7)
+
+
+def test_planned_pendulum_path_gets_no_longer_and_stays_valid(pendulum_task, pendulum_tree):
+    r = pendulum_tree
+    assert r.goal_reached
+    s = h.shortcut(pendulum_task, r.control_path, tries=32, seed=1)
+    assert s.haptic_distance <= s.haptic_distance_before
+    assert s.haptic_distance_before == pytest.approx(r.haptic_distance, rel=1e-3)
+    assert s.kept[0] == 0 and s.kept[-1] == r.path.size - 1 and np.all(np.diff(s.kept) > 0)
+    np.testing.assert_array_equal(s.control_path, r.control_path[s.kept])
+    again = h.execute(pendulum_task, s.control_path)       # the shortened path, executed on its own
+    assert again.goal_reached and not again.lost
+    assert again.haptic_distance == pytest.approx(s.haptic_distance, rel=1e-9)
+    np.testing.assert_allclose(again.rollout.z, s.object_path, atol=1e-9)
+    # deterministic in the seed; no tries, no change
+    s2 = h.shortcut(pendulum_task, r.control_path, tries=32, seed=1)
+    np.testing.assert_array_equal(s2.kept, s.kept)
+    s0 = h.shortcut(pendulum_task, r.control_path, tries=0)
+    assert s0.tries == 0 and s0.accepted == 0 and s0.kept.size == r.path.size
+    assert s0.haptic_distance == s0.haptic_distance_before
+
+
+def test_shortcut_bad_input(linear_task):
+    with pytest.raises(ValueError, match="shape"):
+        h.shortcut(linear_task, np.zeros((3, 3)))
+    with pytest.raises(ValueError, match="shape"):
+        h.shortcut(linear_task, np.zeros((1, 2)))
+    with pytest.raises(ValueError, match="finite"):
+        h.shortcut(linear_task, np.array([[0.0, 0.0], [np.inf, 0.0]]))
+    with pytest.raises(ValueError, match="tries"):
+        h.shortcut(linear_task, ZIGZAG, tries=-1)
+    with pytest.raises(ValueError, match="seed"):
+        h.shortcut(linear_task, ZIGZAG, seed=0.5)
+    with pytest.raises(ValueError, match="does not reach the task's goal"):
+        h.shortcut(linear_task, ZIGZAG[:3])
