@@ -69,13 +69,24 @@ def _rollout_fn(W3, cfg, z0, u_path, params, eta, log_lambda, rtol, atol, iters)
         d = d_raw / jnp.where(L > 0, L, 1.0)
         ep = ExtendParams(epsilon=jnp.inf, eta=eta, log_lambda=log_lambda, max_length=L,
                           u_low=-inf, u_high=inf, rtol=rtol, atol=atol)
-        r = extend(W3, params, z, u, d, ep, cfg, use_epsilon=False, use_box=False)
         run = ~lost & (L > 0)
-        failed = run & (r.status != Status.MAX_LENGTH)
-        z_new = jnp.where(run, r.z, z)
-        u_new = jnp.where(run, r.u, u)
-        status = jnp.where(lost, -1, jnp.where(L > 0, r.status, Status.MAX_LENGTH))
-        phi = jnp.where(run, r.phi, 0.0)
+
+        def go(_):
+            r = extend(W3, params, z, u, d, ep, cfg, use_epsilon=False, use_box=False)
+            return r.z, r.u, r.status.astype(jnp.int32), r.phi.astype(z.dtype)
+
+        def skip(_):
+            return z, u, jnp.asarray(Status.MAX_LENGTH, jnp.int32), jnp.zeros((), z.dtype)
+
+        # a padding (zero-length) segment or one after the loss is not integrated at all: an
+        # extension of length 0 still costs ~10 ms on the clip. (Under vmap, as in DMP-BBO's
+        # cost, cond becomes a select and both branches run, as before.)
+        r_z, r_u, r_status, r_phi = jax.lax.cond(run, go, skip, None)
+        failed = run & (r_status != Status.MAX_LENGTH)
+        z_new = jnp.where(run, r_z, z)
+        u_new = jnp.where(run, r_u, u)
+        status = jnp.where(lost, -1, jnp.where(L > 0, r_status, Status.MAX_LENGTH))
+        phi = jnp.where(run, r_phi, 0.0)
         return (z_new, u_new, lost | failed), (z_new, status, phi, lost | failed)
 
     (z_end, u_end, lost), (zs, status, phi, lost_after) = jax.lax.scan(

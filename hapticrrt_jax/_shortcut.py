@@ -14,10 +14,10 @@ the task's potential: what is returned passed the goal test and its haptic
 distance is the pure haptic distance of that execution. A straight segment
 between two controls inside the (box-shaped) control box stays inside it.
 
-Each try executes one segment (one compiled program for every try); the
-whole-path executions keep the input's length (removed vertices replaced by
-copies of the last one: zero-length segments, which :func:`rollout` skips),
-one more program.
+Every execution, of one segment or of a whole path, keeps the input's
+length (removed vertices replaced by copies of the last one: zero-length
+segments, which :func:`rollout` does not integrate), so one compiled rollout
+program serves the whole call.
 """
 
 from __future__ import annotations
@@ -37,7 +37,8 @@ class ShortcutResult:
 
     ``control_path (q, K)``, ``object_path (q, N)`` and ``forces (q, K)``
     (``-Wu``) of the shortened path, as executed; ``kept (q,)`` the indices of
-    its vertices in the input path (a subsequence, first and last kept);
+    its vertices in the input path refined by ``subdivide`` (a subsequence,
+    first and last kept);
     ``haptic_distance`` of the shortened path and ``haptic_distance_before``
     of the input, both executed from the start; ``tries`` candidates
     executed, ``accepted`` of them kept; ``run_s`` seconds of the whole call
@@ -70,9 +71,25 @@ def _padded(u, keep, m):
 SAME_STATE_RTOL = 1e-3
 
 
-def shortcut(task: Task, control_path, *, tries: int = 64, seed: int = 0, z0=None,
+def subdivided(u, k: int):
+    """The polyline ``u (M, K)`` with each segment cut into ``k`` equal pieces: ``((M - 1) k + 1, K)``."""
+    u = np.asarray(u, dtype=np.float64)
+    if k == 1 or u.shape[0] < 2:
+        return u
+    f = (np.arange(k) / k)[None, :, None]
+    inner = u[:-1, None, :] + f * (u[1:] - u[:-1])[:, None, :]
+    return np.concatenate([inner.reshape(-1, u.shape[1]), u[-1:]], axis=0)
+
+
+def shortcut(task: Task, control_path, *, tries: int = 64, subdivide: int = 2, seed: int = 0, z0=None,
              **rollout_kw) -> ShortcutResult:
     """Shorten ``control_path (M, K)`` in the haptic metric by up to ``tries`` random shortcuts.
+
+    ``subdivide`` first cuts every segment into that many equal pieces (the
+    same polyline, more vertices), so that a shortcut can also leave or join
+    the path part way along a segment; ``kept`` then indexes that refined
+    path (:func:`subdivided`; input vertex ``i`` is refined vertex
+    ``i * subdivide``).
 
     ``control_path`` must reach the task's goal when executed from ``z0``
     (default the task's start; a planner's ``result.control_path`` does);
@@ -102,6 +119,9 @@ def shortcut(task: Task, control_path, *, tries: int = 64, seed: int = 0, z0=Non
         raise ValueError(f"tries must be an int >= 0, got {tries!r}")
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
         raise ValueError(f"seed must be an int, got {seed!r}")
+    if isinstance(subdivide, bool) or not isinstance(subdivide, (int, np.integer)) or subdivide < 1:
+        raise ValueError(f"subdivide must be an int >= 1, got {subdivide!r}")
+    u = subdivided(u, int(subdivide))
     m = u.shape[0]
     first = execute(task, u, z0, **rollout_kw)
     compile_s = first.rollout.compile_s
@@ -120,7 +140,7 @@ def shortcut(task: Task, control_path, *, tries: int = 64, seed: int = 0, z0=Non
         i = int(rng.integers(0, q - 2))
         j = int(rng.integers(i + 2, q))
         a, b = keep[i], keep[j]
-        seg = rollout(task, u[[a, b]], zs[a], **rollout_kw)
+        seg = rollout(task, _padded(u, [a, b], m), zs[a], **rollout_kw)   # the whole paths' program
         compile_s += seg.compile_s
         done += 1
         phi = float(seg.phi[0])

@@ -90,8 +90,8 @@ def run_hapticrrt(task, seed: int, *, budget: int = 5000, **_) -> dict:
     return out
 
 
-def run_hapticrrt_shortcut(task, seed: int, *, budget: int = 5000, shortcut_tries: int = 32, **_) -> dict:
-    """HapticRRT, then :func:`hapticrrt_jax.shortcut` on its path (``shortcut_tries`` random shortcuts).
+def run_hapticrrt_shortcut(task, seed: int, *, budget: int = 5000, **_) -> dict:
+    """HapticRRT, then :func:`hapticrrt_jax.shortcut` on its path (its defaults: 64 tries, segments halved).
 
     ``run_s`` and ``compile_s`` are the plan's plus the shortcut's (the
     shortcut's time is part of this method's time to its answer);
@@ -109,7 +109,7 @@ def run_hapticrrt_shortcut(task, seed: int, *, budget: int = 5000, shortcut_trie
         out.update(_executed(task, None))
         return out
     try:
-        s = shortcut(task, r.control_path, tries=shortcut_tries, seed=int(seed))
+        s = shortcut(task, r.control_path, seed=int(seed))
     except ValueError:                     # the plan's path does not pass the goal test when executed
         out.update(_executed(task, r.control_path))
         return out

@@ -77,6 +77,26 @@ def _cmd_plan(args) -> int:
         fig.savefig(args.plot, dpi=120)
     summary = result.summary()
     summary["seed"] = args.seed
+    path = result.control_path
+    if args.shortcut and result.goal_reached:
+        from . import shortcut
+
+        sc = shortcut(task, result.control_path, tries=args.shortcut, seed=args.seed)
+        path = sc.control_path
+        summary["shortcut"] = {"haptic_distance": sc.haptic_distance, "planned_haptic_distance":
+                               sc.haptic_distance_before, "path_nodes": int(sc.kept.size), "tries": sc.tries,
+                               "accepted": sc.accepted, "run_s": sc.run_s, "compile_s": sc.compile_s}
+    if args.path_out:
+        if not result.goal_reached:
+            print(f"hapticrrt: goal not reached, no control path written to {args.path_out}", file=sys.stderr)
+        else:
+            header = ("control path of HapticRRT" + (" after shortcuts" if "shortcut" in summary else "")
+                      + f", task {task.name}, seed {args.seed}; columns: "
+                      + ", ".join(task.u_names or [f"u{k}" for k in range(task.K)]))
+            import numpy as np
+
+            np.savetxt(args.path_out, path, delimiter=",", header=header)
+            summary["path_out"] = args.path_out
     if args.out:
         summary["out"] = args.out
     if args.plot:
@@ -90,8 +110,15 @@ def _cmd_plan(args) -> int:
               + (f", haptic distance {hd:.4g} over {summary['path_nodes'] - 1} edges" if hd is not None else ""))
         print(f"compile {summary['compile_s']:.2f} s, run {summary['run_s'] * 1e3:.1f} ms "
               f"({summary['extensions']} extensions in {summary['iterations']} iterations)")
+        if "shortcut" in summary:
+            sc = summary["shortcut"]
+            print(f"shortcuts: haptic distance {sc['planned_haptic_distance']:.4g} -> {sc['haptic_distance']:.4g} "
+                  f"over {sc['path_nodes'] - 1} edges ({sc['accepted']} of {sc['tries']} tries kept, "
+                  f"{sc['run_s']:.2f} s, compile {sc['compile_s']:.2f} s)")
         if args.out:
             print(f"tree saved to {args.out}")
+        if "path_out" in summary:
+            print(f"control path saved to {args.path_out}")
         if args.plot:
             print(f"picture saved to {args.plot}")
     return 0
@@ -263,6 +290,13 @@ def _positive_int(text: str) -> int:
     return v
 
 
+def _nonnegative_int(text: str) -> int:
+    v = int(text)
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 0, got {v}")
+    return v
+
+
 def _positive_float(text: str) -> float:
     v = float(text)
     if not (v > 0 and math.isfinite(v)):
@@ -309,6 +343,10 @@ def build_parser() -> argparse.ArgumentParser:
                     help="probability of a greedy extension from the node nearest the goal towards the goal's "
                          "controls (default: the task's setting, else 0)")
     pp.add_argument("--full", action="store_true", help="grow all --nodes instead of stopping at the goal")
+    pp.add_argument("--shortcut", type=_nonnegative_int, default=0, metavar="TRIES",
+                    help="shorten the path by this many random shortcuts (hapticrrt_jax.shortcut; default 0)")
+    pp.add_argument("--path-out", default=None,
+                    help="save the control path (after --shortcut) as CSV, one control per row")
     pp.add_argument("--out", default=None, help="save the tree as .npz")
     pp.add_argument("--plot", default=None, help="save a picture of the tree (PNG)")
     pp.add_argument("--json", action="store_true", help="print one JSON object on stdout")

@@ -50,8 +50,8 @@ def test_shortcut_method_reports_the_shortened_executed_path_and_adds_its_time()
                      progress=lambda i, n: None)
     assert a["method"] == "hapticrrt" and b["method"] == "hapticrrt-shortcut"
     assert a["goal_reached"] and b["goal_reached"] and b["nodes"] == a["nodes"]
-    assert b["planned_haptic_distance"] == pytest.approx(a["haptic_distance"], rel=1e-9)
-    assert b["haptic_distance"] <= a["haptic_distance"] and b["shortcut_tries"] == 32
+    assert b["planned_haptic_distance"] == pytest.approx(a["haptic_distance"], rel=1e-5)   # midpoints added
+    assert b["haptic_distance"] <= a["haptic_distance"] and b["shortcut_tries"] == 64
     assert b["run_s"] > b["shortcut_s"] > 0
 
 

@@ -26,6 +26,25 @@ def test_plan_json_and_files(tmp_path, capsys):
     assert png.stat().st_size > 10_000 and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
+def test_plan_shortcut_and_path_out(tmp_path, capsys):
+    from hapticrrt_jax.bench import load_demo
+
+    csv = tmp_path / "path.csv"
+    assert main(["plan", "pendulum", "--nodes", "400", "--json", "--no-progress", "--shortcut", "16",
+                 "--path-out", str(csv)]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    sc = summary["shortcut"]
+    assert sc["tries"] == 16 and 0 <= sc["accepted"] <= 16 and summary["path_out"] == str(csv)
+    assert sc["haptic_distance"] <= sc["planned_haptic_distance"]
+    assert abs(sc["planned_haptic_distance"] / summary["haptic_distance"] - 1) < 1e-3   # the tree's vs executed
+    u = load_demo(str(csv))                                 # the file is the shortened path, re-executable
+    assert u.shape == (sc["path_nodes"], 2) and csv.read_text().startswith("# control path of HapticRRT after")
+    ex = h.execute(h.load_task("pendulum"), u)
+    assert ex.goal_reached and abs(ex.haptic_distance / sc["haptic_distance"] - 1) < 1e-9
+    assert main(["plan", "pendulum", "--nodes", "400", "--no-progress", "--shortcut", "8"]) == 0
+    assert "shortcuts: haptic distance" in capsys.readouterr().out
+
+
 def test_plan_human_summary_and_variant(capsys, tmp_path):
     out = tmp_path / "heavy.npz"
     assert main(["plan", "pendulum", "--variant", "heavy", "--nodes", "400", "--no-progress"]) == 0

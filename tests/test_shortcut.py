@@ -36,7 +36,7 @@ def test_zigzag_shortens_to_the_straight_segment_with_the_analytic_haptic_distan
     # constant G: a polyline's haptic distance is sum |G du| >= |G (u_end - u_start)|, equal for the
     # straight segment, which every shortcut of this path keeps in the goal
     before = sum(np.linalg.norm(G_DIAG * d) for d in np.diff(ZIGZAG, axis=0))
-    s = h.shortcut(linear_task, ZIGZAG, tries=64, seed=0)
+    s = h.shortcut(linear_task, ZIGZAG, tries=64, subdivide=1, seed=0)
     assert s.haptic_distance_before == pytest.approx(before, rel=1e-3)
     assert list(s.kept) == [0, 4]
     np.testing.assert_array_equal(s.control_path, ZIGZAG[[0, 4]])
@@ -44,6 +44,20 @@ def test_zigzag_shortens_to_the_straight_segment_with_the_analytic_haptic_distan
     np.testing.assert_allclose(s.object_path[:, 0], ZIGZAG[[0, 4], 0] + 0.5 * ZIGZAG[[0, 4], 1], atol=1e-7)
     assert 1 <= s.accepted <= s.tries <= 64 and s.execution.goal_reached
     assert s.object_path.shape == (2, 1) and s.forces.shape == (2, 2) and s.kept.dtype.kind == "i"
+    # refined first (the same polyline with midpoints): the same straight answer, indices into the refinement
+    s3 = h.shortcut(linear_task, ZIGZAG, tries=64, subdivide=3, seed=0)
+    assert list(s3.kept) == [0, 12] and s3.haptic_distance == pytest.approx(s.haptic_distance, rel=1e-6)
+    assert s3.haptic_distance_before == pytest.approx(before, rel=1e-3)
+
+
+def test_subdivided_is_the_same_polyline():
+    r = h._shortcut.subdivided(ZIGZAG, 3)
+    assert r.shape == (13, 2)
+    np.testing.assert_array_equal(r[::3], ZIGZAG)
+    np.testing.assert_allclose(r[1], ZIGZAG[0] + (ZIGZAG[1] - ZIGZAG[0]) / 3, atol=1e-15)
+    np.testing.assert_allclose(np.linalg.norm(np.diff(r, axis=0), axis=1).sum(),
+                               np.linalg.norm(np.diff(ZIGZAG, axis=0), axis=1).sum(), rtol=1e-12)
+    assert h._shortcut.subdivided(ZIGZAG, 1) is not None and h._shortcut.subdivided(ZIGZAG, 1).shape == (5, 2)
 
 
 def test_shortcuts_across_a_fold_are_refused(cusp_task):
@@ -60,7 +74,7 @@ def test_shortcuts_across_a_fold_are_refused(cusp_task):
     assert h.execute(task, path).goal_reached
     for cut in ([0, 3], [0, 2, 3], [0, 1, 3]):
         assert h.execute(task, path[cut]).lost
-    s = h.shortcut(task, path, tries=20, seed=0)
+    s = h.shortcut(task, path, tries=20, subdivide=1, seed=0)
     assert s.tries == 20 and s.accepted == 0 and list(s.kept) == [0, 1, 2, 3]
     assert s.haptic_distance == s.haptic_distance_before
     np.testing.assert_allclose(s.object_path[[0, -1], 0], [z_start, z_goal], atol=1e-7)
@@ -69,11 +83,11 @@ def test_shortcuts_across_a_fold_are_refused(cusp_task):
 def test_planned_pendulum_path_gets_no_longer_and_stays_valid(pendulum_task, pendulum_tree):
     r = pendulum_tree
     assert r.goal_reached
-    s = h.shortcut(pendulum_task, r.control_path, tries=32, seed=1)
+    s = h.shortcut(pendulum_task, r.control_path, tries=32, seed=1)        # subdivide=2
     assert s.haptic_distance <= s.haptic_distance_before
     assert s.haptic_distance_before == pytest.approx(r.haptic_distance, rel=1e-3)
-    assert s.kept[0] == 0 and s.kept[-1] == r.path.size - 1 and np.all(np.diff(s.kept) > 0)
-    np.testing.assert_array_equal(s.control_path, r.control_path[s.kept])
+    assert s.kept[0] == 0 and s.kept[-1] == 2 * (r.path.size - 1) and np.all(np.diff(s.kept) > 0)
+    np.testing.assert_array_equal(s.control_path, h._shortcut.subdivided(r.control_path, 2)[s.kept])
     again = h.execute(pendulum_task, s.control_path)       # the shortened path, executed on its own
     assert again.goal_reached and not again.lost
     assert again.haptic_distance == pytest.approx(s.haptic_distance, rel=1e-9)
@@ -81,7 +95,7 @@ def test_planned_pendulum_path_gets_no_longer_and_stays_valid(pendulum_task, pen
     # deterministic in the seed; no tries, no change
     s2 = h.shortcut(pendulum_task, r.control_path, tries=32, seed=1)
     np.testing.assert_array_equal(s2.kept, s.kept)
-    s0 = h.shortcut(pendulum_task, r.control_path, tries=0)
+    s0 = h.shortcut(pendulum_task, r.control_path, tries=0, subdivide=1)
     assert s0.tries == 0 and s0.accepted == 0 and s0.kept.size == r.path.size
     assert s0.haptic_distance == s0.haptic_distance_before
 
@@ -95,6 +109,8 @@ def test_shortcut_bad_input(linear_task):
         h.shortcut(linear_task, np.array([[0.0, 0.0], [np.inf, 0.0]]))
     with pytest.raises(ValueError, match="tries"):
         h.shortcut(linear_task, ZIGZAG, tries=-1)
+    with pytest.raises(ValueError, match="subdivide"):
+        h.shortcut(linear_task, ZIGZAG, subdivide=0)
     with pytest.raises(ValueError, match="seed"):
         h.shortcut(linear_task, ZIGZAG, seed=0.5)
     with pytest.raises(ValueError, match="does not reach the task's goal"):
