@@ -56,7 +56,7 @@ class RolloutResult:
     compile_s: float = 0.0
 
 
-def _rollout_fn(W3, cfg, z0, u_path, params, eta, log_lambda, rtol, atol, iters):
+def _rollout_fn(W3, cfg, z0, u_path, params, eta, log_lambda, rtol, atol, iters, skip_idle=True):
     u_path = jnp.asarray(u_path)
     z0, _ = newton_project(W3, z0, u_path[0], params, iters=iters)
     seg = u_path[1:] - u_path[:-1]
@@ -78,10 +78,11 @@ def _rollout_fn(W3, cfg, z0, u_path, params, eta, log_lambda, rtol, atol, iters)
         def skip(_):
             return z, u, jnp.asarray(Status.MAX_LENGTH, jnp.int32), jnp.zeros((), z.dtype)
 
-        # a padding (zero-length) segment or one after the loss is not integrated at all: an
-        # extension of length 0 still costs ~10 ms on the clip. (Under vmap, as in DMP-BBO's
-        # cost, cond becomes a select and both branches run, as before.)
-        r_z, r_u, r_status, r_phi = jax.lax.cond(run, go, skip, None)
+        # skip_idle: a padding (zero-length) segment or one after the loss is not integrated at
+        # all (an extension of length 0 still costs ~10 ms on the clip). Under vmap a cond
+        # becomes a select that runs both branches, so vmapped callers (DMP-BBO's cost) pass
+        # skip_idle=False and keep the plain program.
+        r_z, r_u, r_status, r_phi = jax.lax.cond(run, go, skip, None) if skip_idle else go(None)
         failed = run & (r_status != Status.MAX_LENGTH)
         z_new = jnp.where(run, r_z, z)
         u_new = jnp.where(run, r_u, u)

@@ -216,7 +216,8 @@ def _optimize(task: Task, keys, *, single, samples: int = 16, max_updates: int =
     def evaluate(theta, z0, params, c):
         u, viol = path_of(theta)
         z_all, forces, Ws, phi, status, lost, z_end, u_end = _rollout_fn(
-            task.W3, ecfg, z0, u, params, c["eta"], c["log_lambda"], c["rtol"], c["atol"], iters)
+            task.W3, ecfg, z0, u, params, c["eta"], c["log_lambda"], c["rtol"], c["atol"], iters,
+            skip_idle=False)   # vmapped: a cond would run both branches
         hd = jnp.sum(phi)
         d_goal = goal.distance(z_end, u_end) / min(1.0, d_start)
         cost = hd + c["w_goal"] * d_goal + c["w_lost"] * lost + c["w_box"] * viol
