@@ -13,6 +13,8 @@ then executed whole from the start by :func:`hapticrrt_jax.execute` under
 the task's potential: what is returned passed the goal test and its haptic
 distance is the pure haptic distance of that execution. A straight segment
 between two controls inside the (box-shaped) control box stays inside it.
+Then the few vertices left are moved by a local random search, each move
+executed and kept on the same conditions.
 
 Every execution, of one segment or of a whole path, keeps the input's
 length (removed vertices replaced by copies of the last one: zero-length
@@ -23,6 +25,7 @@ program serves the whole call.
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
 
 import numpy as np
@@ -41,7 +44,9 @@ class ShortcutResult:
     first and last kept);
     ``haptic_distance`` of the shortened path and ``haptic_distance_before``
     of the input, both executed from the start; ``tries`` candidates
-    executed, ``accepted`` of them kept; ``run_s`` seconds of the whole call
+    executed, ``accepted`` of them kept; ``moves`` vertex moves executed,
+    ``moved`` of them kept (a moved vertex is no longer the refined path's
+    vertex ``kept[k]``: ``control_path`` holds where it went); ``run_s`` seconds of the whole call
     less ``compile_s`` (compiling the rollout, 0 when compiled before);
     ``execution`` the :class:`~hapticrrt_jax.Execution` of the shortened path.
     """
@@ -54,6 +59,8 @@ class ShortcutResult:
     haptic_distance_before: float
     tries: int
     accepted: int
+    moves: int
+    moved: int
     run_s: float
     compile_s: float
     execution: Execution
@@ -81,8 +88,8 @@ def subdivided(u, k: int):
     return np.concatenate([inner.reshape(-1, u.shape[1]), u[-1:]], axis=0)
 
 
-def shortcut(task: Task, control_path, *, tries: int = 64, subdivide: int = 2, seed: int = 0, z0=None,
-             **rollout_kw) -> ShortcutResult:
+def shortcut(task: Task, control_path, *, tries: int = 64, subdivide: int = 2, moves: int = 64,
+             move_scale: float = 0.3, seed: int = 0, z0=None, **rollout_kw) -> ShortcutResult:
     """Shorten ``control_path (M, K)`` in the haptic metric by up to ``tries`` random shortcuts.
 
     ``subdivide`` first cuts every segment into that many equal pieces (the
@@ -106,8 +113,17 @@ def shortcut(task: Task, control_path, *, tries: int = 64, subdivide: int = 2, s
     executed whole from the start; should it fail the goal test or not be
     shorter (the kept segments' small state errors adding up), the kept
     shortcuts are replayed in order, each executed whole, and only those
-    that pass stay. ``rollout_kw`` go to :func:`~hapticrrt_jax.rollout`
-    (``eta``, ``lam``, ``rtol``, ...).
+    that pass stay.
+
+    Then up to ``moves`` vertex moves (a local search on the few vertices
+    left): an interior vertex ``k`` drawn uniformly is displaced by a normal
+    step of ``move_scale`` times its shorter adjacent segment (clipped to
+    the control box), the two segments ``u_{k-1} -> u_k' -> u_{k+1}``
+    executed from the state at ``u_{k-1}``, and the move kept on the same
+    three conditions. A moved path is executed whole like a shortened one;
+    if it fails, the moves are dropped (the shortcuts alone are checked as
+    above). ``rollout_kw`` go to :func:`~hapticrrt_jax.rollout` (``eta``,
+    ``lam``, ``rtol``, ...).
     """
     t_start = time.perf_counter()
     u = np.asarray(control_path, dtype=np.float64)
@@ -121,6 +137,10 @@ def shortcut(task: Task, control_path, *, tries: int = 64, subdivide: int = 2, s
         raise ValueError(f"seed must be an int, got {seed!r}")
     if isinstance(subdivide, bool) or not isinstance(subdivide, (int, np.integer)) or subdivide < 1:
         raise ValueError(f"subdivide must be an int >= 1, got {subdivide!r}")
+    if isinstance(moves, bool) or not isinstance(moves, (int, np.integer)) or moves < 0:
+        raise ValueError(f"moves must be an int >= 0, got {moves!r}")
+    if not (math.isfinite(move_scale) and move_scale > 0):
+        raise ValueError(f"move_scale must be positive and finite, got {move_scale!r}")
     u = subdivided(u, int(subdivide))
     m = u.shape[0]
     first = execute(task, u, z0, **rollout_kw)
@@ -128,7 +148,7 @@ def shortcut(task: Task, control_path, *, tries: int = 64, subdivide: int = 2, s
     if not first.goal_reached:
         raise ValueError("control_path does not reach the task's goal when executed: nothing to shorten"
                          + (f" (branch lost on segment {first.rollout.lost_segment})" if first.lost else ""))
-    zs = first.rollout.z                                   # (m, N): the state at each kept vertex
+    zs = np.array(first.rollout.z)                         # (m, N): the state at each kept vertex
     cost = np.concatenate([[0.0], np.cumsum(first.rollout.phi)])   # haptic distance from the start
     scale = np.maximum(np.abs(zs).max(axis=0), np.ptp(zs, axis=0))
     keep = np.arange(m)
@@ -149,14 +169,36 @@ def shortcut(task: Task, control_path, *, tries: int = 64, subdivide: int = 2, s
             keep = np.concatenate([keep[:i + 1], keep[j:]])
             cost[b:] -= cost[b] - cost[a] - phi
             cuts.append((a, b))
+    def same_state(z_new, k):
+        return np.all(np.abs(z_new - zs[k]) <= SAME_STATE_RTOL * scale)
+
+    um = u.copy()                                          # the vertices, moved
+    lo, hi = np.asarray(task.u_low, dtype=np.float64), np.asarray(task.u_high, dtype=np.float64)
+    n_moves = n_moved = 0
+    while n_moves < moves and keep.size > 2:
+        k = int(rng.integers(1, keep.size - 1))
+        a, c, b = keep[k - 1], keep[k], keep[k + 1]
+        step = min(np.linalg.norm(um[c] - um[a]), np.linalg.norm(um[b] - um[c]))
+        cand = np.clip(um[c] + move_scale * step * rng.standard_normal(task.K), lo, hi)
+        three = np.stack([um[a], cand, um[b]])
+        seg = rollout(task, np.concatenate([three, np.repeat(three[-1:], m - 3, axis=0)]), zs[a], **rollout_kw)
+        compile_s += seg.compile_s
+        n_moves += 1
+        phi = float(seg.phi[0] + seg.phi[1])
+        if not seg.lost and same_state(seg.z_end, b) and phi < cost[b] - cost[a]:
+            um[c], zs[c] = cand, seg.z[1]
+            cost[b:] -= cost[b] - cost[a] - phi
+            cost[c] = cost[a] + float(seg.phi[0])
+            n_moved += 1
     best = first
     final = keep
-    if cuts:
-        ex = execute(task, _padded(u, keep, m), z0, **rollout_kw)
+    if cuts or n_moved:
+        ex = execute(task, _padded(um, keep, m), z0, **rollout_kw)
         compile_s += ex.rollout.compile_s
         if ex.goal_reached and ex.haptic_distance < first.haptic_distance:
-            best = ex
-        else:                                              # replay the cuts, each checked whole
+            best, u = ex, um
+        else:                                              # drop the moves, replay the cuts, each checked whole
+            n_moved = 0
             final, kept_cuts = np.arange(m), []
             for a, b in cuts:
                 cand = final[(final <= a) | (final >= b)]
@@ -171,5 +213,6 @@ def shortcut(task: Task, control_path, *, tries: int = 64, subdivide: int = 2, s
     return ShortcutResult(control_path=u[final], object_path=r.z[:q], forces=r.forces[:q], kept=final,
                           haptic_distance=float(best.haptic_distance),
                           haptic_distance_before=float(first.haptic_distance), tries=done, accepted=len(cuts),
+                          moves=n_moves, moved=n_moved,
                           run_s=time.perf_counter() - t_start - compile_s, compile_s=float(compile_s),
                           execution=best)

@@ -91,7 +91,7 @@ def run_hapticrrt(task, seed: int, *, budget: int = 5000, **_) -> dict:
 
 
 def run_hapticrrt_shortcut(task, seed: int, *, budget: int = 5000, **_) -> dict:
-    """HapticRRT, then :func:`hapticrrt_jax.shortcut` on its path (its defaults: 64 tries, segments halved).
+    """HapticRRT, then :func:`hapticrrt_jax.shortcut` on its path (its defaults: segments halved, 64 tries, 64 moves).
 
     ``run_s`` and ``compile_s`` are the plan's plus the shortcut's (the
     shortcut's time is part of this method's time to its answer);
@@ -115,6 +115,7 @@ def run_hapticrrt_shortcut(task, seed: int, *, budget: int = 5000, **_) -> dict:
         return out
     out.update(run_s=float(r.run_s + s.run_s), compile_s=float(r.compile_s + s.compile_s),
                shortcut_s=float(s.run_s), shortcut_tries=int(s.tries), shortcut_accepted=int(s.accepted),
+               shortcut_moved=int(s.moved),
                planned_haptic_distance=float(s.haptic_distance_before))
     out.update(_executed(task, s.control_path))
     return out

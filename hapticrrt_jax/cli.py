@@ -85,7 +85,8 @@ def _cmd_plan(args) -> int:
         path = sc.control_path
         summary["shortcut"] = {"haptic_distance": sc.haptic_distance, "planned_haptic_distance":
                                sc.haptic_distance_before, "path_nodes": int(sc.kept.size), "tries": sc.tries,
-                               "accepted": sc.accepted, "run_s": sc.run_s, "compile_s": sc.compile_s}
+                               "accepted": sc.accepted, "moved": sc.moved, "run_s": sc.run_s,
+                               "compile_s": sc.compile_s}
     if args.path_out:
         if not result.goal_reached:
             print(f"hapticrrt: goal not reached, no control path written to {args.path_out}", file=sys.stderr)
@@ -113,7 +114,8 @@ def _cmd_plan(args) -> int:
         if "shortcut" in summary:
             sc = summary["shortcut"]
             print(f"shortcuts: haptic distance {sc['planned_haptic_distance']:.4g} -> {sc['haptic_distance']:.4g} "
-                  f"over {sc['path_nodes'] - 1} edges ({sc['accepted']} of {sc['tries']} tries kept, "
+                  f"over {sc['path_nodes'] - 1} edges ({sc['accepted']} of {sc['tries']} tries and "
+                  f"{sc['moved']} moves kept, "
                   f"{sc['run_s']:.2f} s, compile {sc['compile_s']:.2f} s)")
         if args.out:
             print(f"tree saved to {args.out}")

@@ -50,6 +50,20 @@ def test_zigzag_shortens_to_the_straight_segment_with_the_analytic_haptic_distan
     assert s3.haptic_distance_before == pytest.approx(before, rel=1e-3)
 
 
+def test_vertex_moves_straighten_a_bent_path_towards_the_analytic_bound(linear_task):
+    # no shortcuts: the one interior vertex, off the straight line, is only moved. Each kept move lowers
+    # sum |G du| of the two segments, never below |G (u_end - u_start)|; the ends stay where they were
+    path = np.array([ZIGZAG[0], [0.5, -0.4], ZIGZAG[-1]])
+    bound = np.linalg.norm(G_DIAG * (ZIGZAG[-1] - ZIGZAG[0]))
+    before = sum(np.linalg.norm(G_DIAG * d) for d in np.diff(path, axis=0))
+    s = h.shortcut(linear_task, path, tries=0, subdivide=1, moves=200, seed=0)
+    assert s.moves == 200 and s.moved >= 5 and s.accepted == 0 and list(s.kept) == [0, 1, 2]
+    assert bound * (1 - 1e-3) <= s.haptic_distance < before - 0.5 * (before - bound)
+    np.testing.assert_array_equal(s.control_path[[0, 2]], path[[0, 2]])
+    hd = sum(np.linalg.norm(G_DIAG * d) for d in np.diff(s.control_path, axis=0))
+    assert s.haptic_distance == pytest.approx(hd, rel=1e-3) and s.execution.goal_reached
+
+
 def test_subdivided_is_the_same_polyline():
     r = h._shortcut.subdivided(ZIGZAG, 3)
     assert r.shape == (13, 2)
@@ -74,16 +88,21 @@ def test_shortcuts_across_a_fold_are_refused(cusp_task):
     assert h.execute(task, path).goal_reached
     for cut in ([0, 3], [0, 2, 3], [0, 1, 3]):
         assert h.execute(task, path[cut]).lost
-    s = h.shortcut(task, path, tries=20, subdivide=1, seed=0)
+    s = h.shortcut(task, path, tries=20, subdivide=1, moves=0, seed=0)
     assert s.tries == 20 and s.accepted == 0 and list(s.kept) == [0, 1, 2, 3]
     assert s.haptic_distance == s.haptic_distance_before
     np.testing.assert_allclose(s.object_path[[0, -1], 0], [z_start, z_goal], atol=1e-7)
+    # vertex moves may tighten the detour round the cusp, but every kept path still executes into the goal
+    sm = h.shortcut(task, path, tries=20, subdivide=1, seed=0)
+    assert sm.haptic_distance <= s.haptic_distance and sm.accepted == 0
+    ex = h.execute(task, sm.control_path)
+    assert ex.goal_reached and not ex.lost and ex.haptic_distance == pytest.approx(sm.haptic_distance, rel=1e-9)
 
 
 def test_planned_pendulum_path_gets_no_longer_and_stays_valid(pendulum_task, pendulum_tree):
     r = pendulum_tree
     assert r.goal_reached
-    s = h.shortcut(pendulum_task, r.control_path, tries=32, seed=1)        # subdivide=2
+    s = h.shortcut(pendulum_task, r.control_path, tries=32, moves=0, seed=1)        # subdivide=2
     assert s.haptic_distance <= s.haptic_distance_before
     assert s.haptic_distance_before == pytest.approx(r.haptic_distance, rel=1e-3)
     assert s.kept[0] == 0 and s.kept[-1] == 2 * (r.path.size - 1) and np.all(np.diff(s.kept) > 0)
@@ -93,9 +112,15 @@ def test_planned_pendulum_path_gets_no_longer_and_stays_valid(pendulum_task, pen
     assert again.haptic_distance == pytest.approx(s.haptic_distance, rel=1e-9)
     np.testing.assert_allclose(again.rollout.z, s.object_path, atol=1e-9)
     # deterministic in the seed; no tries, no change
-    s2 = h.shortcut(pendulum_task, r.control_path, tries=32, seed=1)
+    s2 = h.shortcut(pendulum_task, r.control_path, tries=32, moves=0, seed=1)
     np.testing.assert_array_equal(s2.kept, s.kept)
-    s0 = h.shortcut(pendulum_task, r.control_path, tries=0, subdivide=1)
+    # with the vertex moves (default 64): no longer again, still valid, deterministic
+    sm = h.shortcut(pendulum_task, r.control_path, tries=32, seed=1)
+    assert sm.moves == 64 and sm.haptic_distance <= s.haptic_distance
+    assert h.execute(pendulum_task, sm.control_path).haptic_distance == pytest.approx(sm.haptic_distance, rel=1e-9)
+    np.testing.assert_array_equal(h.shortcut(pendulum_task, r.control_path, tries=32, seed=1).control_path,
+                                  sm.control_path)
+    s0 = h.shortcut(pendulum_task, r.control_path, tries=0, subdivide=1, moves=0)
     assert s0.tries == 0 and s0.accepted == 0 and s0.kept.size == r.path.size
     assert s0.haptic_distance == s0.haptic_distance_before
 
@@ -111,6 +136,10 @@ def test_shortcut_bad_input(linear_task):
         h.shortcut(linear_task, ZIGZAG, tries=-1)
     with pytest.raises(ValueError, match="subdivide"):
         h.shortcut(linear_task, ZIGZAG, subdivide=0)
+    with pytest.raises(ValueError, match="moves"):
+        h.shortcut(linear_task, ZIGZAG, moves=-2)
+    with pytest.raises(ValueError, match="move_scale"):
+        h.shortcut(linear_task, ZIGZAG, move_scale=0.0)
     with pytest.raises(ValueError, match="seed"):
         h.shortcut(linear_task, ZIGZAG, seed=0.5)
     with pytest.raises(ValueError, match="does not reach the task's goal"):
