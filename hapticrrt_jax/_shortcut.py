@@ -46,8 +46,8 @@ class ShortcutResult:
     of the input, both executed from the start; ``tries`` candidates
     executed, ``accepted`` of them kept; ``moves`` vertex moves executed,
     ``moved`` of them kept (a moved vertex is no longer the refined path's
-    vertex ``kept[k]``: ``control_path`` holds where it went); ``run_s`` seconds of the whole call
-    less ``compile_s`` (compiling the rollout, 0 when compiled before);
+    vertex ``kept[k]``: ``control_path`` holds where it went); ``run_s``
+    seconds of the whole call less ``compile_s`` (compiling the rollout, 0 when compiled before);
     ``execution`` the :class:`~hapticrrt_jax.Execution` of the shortened path.
     """
 
@@ -66,9 +66,8 @@ class ShortcutResult:
     execution: Execution
 
 
-def _padded(u, keep, m):
-    """The vertices ``keep`` of ``u``, then copies of the last up to ``m`` rows."""
-    v = u[keep]
+def _padded(v, m):
+    """The vertices ``v (q, K)``, then copies of the last up to ``m`` rows."""
     return np.concatenate([v, np.repeat(v[-1:], m - v.shape[0], axis=0)], axis=0)
 
 
@@ -153,6 +152,10 @@ def shortcut(task: Task, control_path, *, tries: int = 64, subdivide: int = 2, m
     scale = np.maximum(np.abs(zs).max(axis=0), np.ptp(zs, axis=0))
     keep = np.arange(m)
     rng = np.random.default_rng(int(seed))
+
+    def same_state(z_new, k):
+        return np.all(np.abs(z_new - zs[k]) <= SAME_STATE_RTOL * scale)
+
     done = 0
     cuts = []                                              # (i, j) in vertex indices of u, in order
     while done < tries and keep.size > 2:
@@ -160,17 +163,14 @@ def shortcut(task: Task, control_path, *, tries: int = 64, subdivide: int = 2, m
         i = int(rng.integers(0, q - 2))
         j = int(rng.integers(i + 2, q))
         a, b = keep[i], keep[j]
-        seg = rollout(task, _padded(u, [a, b], m), zs[a], **rollout_kw)   # the whole paths' program
+        seg = rollout(task, _padded(u[[a, b]], m), zs[a], **rollout_kw)   # the whole paths' program
         compile_s += seg.compile_s
         done += 1
         phi = float(seg.phi[0])
-        same = np.all(np.abs(seg.z_end - zs[b]) <= SAME_STATE_RTOL * scale)
-        if not seg.lost and same and phi < cost[b] - cost[a]:
+        if not seg.lost and same_state(seg.z_end, b) and phi < cost[b] - cost[a]:
             keep = np.concatenate([keep[:i + 1], keep[j:]])
             cost[b:] -= cost[b] - cost[a] - phi
             cuts.append((a, b))
-    def same_state(z_new, k):
-        return np.all(np.abs(z_new - zs[k]) <= SAME_STATE_RTOL * scale)
 
     um = u.copy()                                          # the vertices, moved
     lo, hi = np.asarray(task.u_low, dtype=np.float64), np.asarray(task.u_high, dtype=np.float64)
@@ -180,8 +180,7 @@ def shortcut(task: Task, control_path, *, tries: int = 64, subdivide: int = 2, m
         a, c, b = keep[k - 1], keep[k], keep[k + 1]
         step = min(np.linalg.norm(um[c] - um[a]), np.linalg.norm(um[b] - um[c]))
         cand = np.clip(um[c] + move_scale * step * rng.standard_normal(task.K), lo, hi)
-        three = np.stack([um[a], cand, um[b]])
-        seg = rollout(task, np.concatenate([three, np.repeat(three[-1:], m - 3, axis=0)]), zs[a], **rollout_kw)
+        seg = rollout(task, _padded(np.stack([um[a], cand, um[b]]), m), zs[a], **rollout_kw)
         compile_s += seg.compile_s
         n_moves += 1
         phi = float(seg.phi[0] + seg.phi[1])
@@ -193,7 +192,7 @@ def shortcut(task: Task, control_path, *, tries: int = 64, subdivide: int = 2, m
     best = first
     final = keep
     if cuts or n_moved:
-        ex = execute(task, _padded(um, keep, m), z0, **rollout_kw)
+        ex = execute(task, _padded(um[keep], m), z0, **rollout_kw)
         compile_s += ex.rollout.compile_s
         if ex.goal_reached and ex.haptic_distance < first.haptic_distance:
             best, u = ex, um
@@ -202,7 +201,7 @@ def shortcut(task: Task, control_path, *, tries: int = 64, subdivide: int = 2, m
             final, kept_cuts = np.arange(m), []
             for a, b in cuts:
                 cand = final[(final <= a) | (final >= b)]
-                ex = execute(task, _padded(u, cand, m), z0, **rollout_kw)
+                ex = execute(task, _padded(u[cand], m), z0, **rollout_kw)
                 compile_s += ex.rollout.compile_s
                 if ex.goal_reached and ex.haptic_distance < best.haptic_distance:
                     final, best = cand, ex

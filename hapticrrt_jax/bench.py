@@ -78,14 +78,19 @@ def _executed(task, control_path) -> dict:
             "final_error": None if not math.isfinite(ex.final_error) else float(ex.final_error)}
 
 
-def run_hapticrrt(task, seed: int, *, budget: int = 5000, **_) -> dict:
+def _planned(task, seed: int, budget: int):
+    """One HapticRRT plan and the fields of its record that do not depend on how its path is judged."""
     import jax
 
     from . import plan
 
     r = plan(task, key=jax.random.key(int(seed)), max_nodes=budget)
-    out = {"planned_goal": bool(r.goal_reached), "run_s": float(r.run_s), "compile_s": float(r.compile_s),
-           "nodes": int(r.n), "rollouts": None}
+    return r, {"planned_goal": bool(r.goal_reached), "run_s": float(r.run_s), "compile_s": float(r.compile_s),
+               "nodes": int(r.n), "rollouts": None}
+
+
+def run_hapticrrt(task, seed: int, *, budget: int = 5000, **_) -> dict:
+    r, out = _planned(task, seed, budget)
     out.update(_executed(task, r.control_path if r.goal_reached else None))
     return out
 
@@ -98,13 +103,9 @@ def run_hapticrrt_shortcut(task, seed: int, *, budget: int = 5000, **_) -> dict:
     ``haptic_distance`` is the shortened path's, executed like every method's;
     ``planned_haptic_distance`` the plan's own path's, executed.
     """
-    import jax
+    from . import shortcut
 
-    from . import plan, shortcut
-
-    r = plan(task, key=jax.random.key(int(seed)), max_nodes=budget)
-    out = {"planned_goal": bool(r.goal_reached), "run_s": float(r.run_s), "compile_s": float(r.compile_s),
-           "nodes": int(r.n), "rollouts": None}
+    r, out = _planned(task, seed, budget)
     if not r.goal_reached:
         out.update(_executed(task, None))
         return out

@@ -81,7 +81,7 @@ def _cmd_plan(args) -> int:
     if args.shortcut and result.goal_reached:
         from . import shortcut
 
-        sc = shortcut(task, result.control_path, tries=args.shortcut, seed=args.seed)
+        sc = shortcut(task, result.control_path, tries=args.shortcut, moves=args.shortcut, seed=args.seed)
         path = sc.control_path
         summary["shortcut"] = {"haptic_distance": sc.haptic_distance, "planned_haptic_distance":
                                sc.haptic_distance_before, "path_nodes": int(sc.kept.size), "tries": sc.tries,
@@ -346,7 +346,8 @@ def build_parser() -> argparse.ArgumentParser:
                          "controls (default: the task's setting, else 0)")
     pp.add_argument("--full", action="store_true", help="grow all --nodes instead of stopping at the goal")
     pp.add_argument("--shortcut", type=_nonnegative_int, default=0, metavar="TRIES",
-                    help="shorten the path by this many random shortcuts (hapticrrt_jax.shortcut; default 0)")
+                    help="shorten the path by this many random shortcuts, then as many vertex moves "
+                         "(hapticrrt_jax.shortcut; default 0: none)")
     pp.add_argument("--path-out", default=None,
                     help="save the control path (after --shortcut) as CSV, one control per row")
     pp.add_argument("--out", default=None, help="save the tree as .npz")
