@@ -26,6 +26,9 @@ The solve ends, in this order of precedence, with one :class:`Status`:
 * ``SOLVER_LIMIT`` - the solver used all its steps without any of the above
   (extremely stiff region); the node returned is the last accepted state, a dead end.
 
+``FORCE_LIMIT`` is never returned by :func:`extend`: the planner gives it to a
+node whose control force exceeds its ``force_limit`` (a dead end).
+
 After the solve ``z`` is polished at the final control by a few guarded Newton
 steps, so every returned node satisfies ``max_i |Wz_i| <= 1e-8 * force_scale``
 whenever the state is finite (the returned ``residual`` says what was reached).
@@ -54,10 +57,11 @@ class Status(enum.IntEnum):
     MAX_LENGTH = 3
     NONFINITE = 4
     SOLVER_LIMIT = 5
+    FORCE_LIMIT = 6
 
     @property
     def is_dead_end(self) -> bool:
-        return self in (Status.HAPTIC_OBSTACLE, Status.NONFINITE, Status.SOLVER_LIMIT)
+        return self in (Status.HAPTIC_OBSTACLE, Status.NONFINITE, Status.SOLVER_LIMIT, Status.FORCE_LIMIT)
 
 
 def status_name(code) -> str:

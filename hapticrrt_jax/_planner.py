@@ -28,7 +28,7 @@ import numpy as np
 
 from . import _derivatives as _d
 from . import _task
-from ._extend import ExtendConfig, ExtendParams, extend
+from ._extend import ExtendConfig, ExtendParams, Status, extend
 from ._task import Task
 from ._tree import Tree
 
@@ -47,6 +47,7 @@ DEFAULTS = dict(
     goal_bias=0.05,        # used only when the goal bounds u
     z_weight=0.0,          # 0: nearest node by control alone (the paper)
     goal_connect=0.0,      # 0: no greedy extensions from the node nearest the goal (the paper)
+    force_limit=math.inf,  # inf: no limit on the control force (the paper)
     rtol=1e-5,
     atol=1e-8,
     solver="dopri5",
@@ -92,6 +93,15 @@ class Settings:
     extending whichever branch covers the controls; a greedy extension
     carries on from the state that is closest to done (the clip: the object
     inserted, the finger still pressing; then the release).
+    ``force_limit``: ``(K,)`` largest control force ``|-dW/du_k|`` the robot may
+    apply per control coordinate (units of W per unit of ``u_k``: N, N m; a
+    scalar means the same for all; ``inf``, the default, is the paper's
+    planner). A new node beyond it is a dead end (status ``FORCE_LIMIT``):
+    kept in the tree, never extended. Along an extension the force changes by
+    ``dF/dt = -G u'``, so by at most the edge's haptic distance (``<= epsilon``):
+    no node is more than ``epsilon`` past the limit. It prunes branches that
+    only a hard push reaches (the book: a tilted book jammed against a
+    neighbour's front face, 45-80 N, against <= 12 N on the wedge-in paths).
     ``batch``: ``B``. ``rtol`` / ``atol``: ODE step-size control.
     ``solver``, ``max_steps``, ``polish_iters``: static solver choices.
     ``max_iterations``: safety cap on loop iterations.
@@ -107,6 +117,7 @@ class Settings:
     goal_bias: float
     z_weight: float
     goal_connect: float
+    force_limit: tuple
     batch: int
     rtol: float
     atol: float
@@ -119,6 +130,13 @@ class Settings:
         d = dataclasses.asdict(self)
         d["sigma"] = [list(r) for r in self.sigma]
         return d
+
+
+def _force_limit(value, K: int) -> tuple:
+    f = np.asarray(value, dtype=np.float64)
+    if f.shape not in ((), (K,)):
+        raise ValueError(f"force_limit must be a scalar or have shape ({K},), got shape {f.shape}")
+    return tuple(float(x) for x in np.broadcast_to(f, (K,)))
 
 
 def resolve_settings(task: Task, max_nodes: int, **overrides) -> Settings:
@@ -160,7 +178,9 @@ def resolve_settings(task: Task, max_nodes: int, **overrides) -> Settings:
         epsilon=epsilon, max_length=max_length, eta=eta, lam=lam, beta=beta,
         sigma=tuple(tuple(float(x) for x in r) for r in sig), energy_scale=energy_scale,
         goal_bias=goal_bias, z_weight=float(given.get("z_weight", DEFAULTS["z_weight"])),
-        goal_connect=float(given.get("goal_connect", DEFAULTS["goal_connect"])), batch=batch,
+        goal_connect=float(given.get("goal_connect", DEFAULTS["goal_connect"])),
+        force_limit=_force_limit(given.get("force_limit", DEFAULTS["force_limit"]), task.K),
+        batch=batch,
         rtol=float(given.get("rtol", DEFAULTS["rtol"])), atol=float(given.get("atol", DEFAULTS["atol"])),
         solver=str(given.get("solver", DEFAULTS["solver"])),
         max_steps=int(given.get("max_steps", DEFAULTS["max_steps"])),
@@ -175,6 +195,8 @@ def resolve_settings(task: Task, max_nodes: int, **overrides) -> Settings:
         raise ValueError(f"eta must be non-negative, got {s.eta}")
     if not (s.z_weight >= 0 and math.isfinite(s.z_weight)):
         raise ValueError(f"z_weight must be non-negative and finite, got {s.z_weight}")
+    if any(not (f > 0) for f in s.force_limit):
+        raise ValueError(f"force_limit must be positive (inf: no limit), got {s.force_limit}")
     if not (0.0 <= s.goal_bias <= 1.0):
         raise ValueError(f"goal_bias must be in [0, 1], got {s.goal_bias}")
     if not (0.0 <= s.goal_connect <= 1.0):
@@ -198,6 +220,7 @@ class PlanParams(NamedTuple):
     goal_bias: jax.Array
     z_weight: jax.Array
     goal_connect: jax.Array
+    force_limit: jax.Array
     goal_u: jax.Array
     goal_z_low: jax.Array
     goal_z_high: jax.Array
@@ -219,7 +242,8 @@ def _plan_params(task: Task, s: Settings, stop_at_goal: bool, max_nodes: int | N
                          rtol=f(s.rtol), atol=f(s.atol)),
         beta=f(s.beta), sigma_inv=f(np.linalg.inv(np.asarray(s.sigma))),
         energy_scale=f(s.energy_scale), goal_bias=f(s.goal_bias if has_u else 0.0), z_weight=f(s.z_weight),
-        goal_connect=f(s.goal_connect), goal_u=f(g.u_target if has_u else np.zeros(task.K)),
+        goal_connect=f(s.goal_connect), force_limit=f(s.force_limit),
+        goal_u=f(g.u_target if has_u else np.zeros(task.K)),
         goal_z_low=f(g.z_low if g is not None else -inf[0]), goal_z_high=f(g.z_high if g is not None else inf[0]),
         goal_u_low=f(g.u_low if g is not None else -inf[1]), goal_u_high=f(g.u_high if g is not None else inf[1]),
         stop_at_goal=jnp.asarray(bool(stop_at_goal and g is not None)),
@@ -430,6 +454,11 @@ def _grow(W3, predicate, batch, cfg: ExtendConfig, has_goal, bz, state: LoopStat
         d = jnp.where(norm > 0, step / jnp.where(norm > 0, norm, 1.0), rnd)
 
         r = ext(z_near, u_near, d)
+        # Force limit: a node where the robot would push harder than allowed is a dead end.
+        Wu = jax.vmap(jax.grad(W3, argnums=1), in_axes=(0, 0, None))(r.z, r.u, params)
+        over = jnp.any(jnp.abs(Wu) > pp.force_limit, axis=1) & ~r.dead_end
+        r = r._replace(dead_end=r.dead_end | over,
+                       status=jnp.where(over, jnp.int32(Status.FORCE_LIMIT), r.status))
         # per lane: one lane ending non-finite must not discard the whole batch
         moved = (r.length > 0) & jnp.all(jnp.isfinite(r.z), axis=1) & jnp.isfinite(r.W) & jnp.isfinite(r.phi)
         if has_goal:
@@ -530,8 +559,8 @@ def plan(task: Task, *, key, max_nodes: int = 1000, batch: int | None = None,
          epsilon: float | None = None, eta: float | None = None, lam: float | None = None,
          beta: float | None = None, sigma=None, max_length: float | None = None,
          goal_bias: float | None = None, energy_scale: float | None = None, z_weight: float | None = None,
-         goal_connect: float | None = None, rtol: float | None = None, atol: float | None = None,
-         solver: str | None = None,
+         goal_connect: float | None = None, force_limit=None, rtol: float | None = None,
+         atol: float | None = None, solver: str | None = None,
          max_steps: int | None = None, max_iterations: int | None = None,
          stop_at_goal: bool = True, progress: Callable[[int, int], Any] | None = None,
          progress_chunks: int = 20):
@@ -546,7 +575,7 @@ def plan(task: Task, *, key, max_nodes: int = 1000, batch: int | None = None,
         Capacity of the tree (root included). Growth stops there, or at the
         first goal node when ``stop_at_goal`` and the task has a goal.
     batch, epsilon, eta, lam, beta, sigma, max_length, goal_bias, energy_scale, z_weight, goal_connect,
-    rtol, atol, solver, max_steps, max_iterations :
+    force_limit, rtol, atol, solver, max_steps, max_iterations :
         Planner settings; see :class:`Settings` for meanings, units and the
         defaults (``hapticrrt_jax._planner.DEFAULTS``). ``None`` means: the
         task's ``options`` if it has the setting, else the default.
@@ -567,8 +596,8 @@ def plan(task: Task, *, key, max_nodes: int = 1000, batch: int | None = None,
         raise ValueError(f"max_nodes must be at least 1, got {max_nodes}")
     s = resolve_settings(task, max_nodes, batch=batch, epsilon=epsilon, eta=eta, lam=lam, beta=beta,
                          sigma=sigma, max_length=max_length, goal_bias=goal_bias,
-                         energy_scale=energy_scale, z_weight=z_weight, goal_connect=goal_connect, rtol=rtol,
-                         atol=atol, solver=solver,
+                         energy_scale=energy_scale, z_weight=z_weight, goal_connect=goal_connect,
+                         force_limit=force_limit, rtol=rtol, atol=atol, solver=solver,
                          max_steps=max_steps, max_iterations=max_iterations)
     if math.log(s.lam) >= task.logdet_start:
         raise ValueError(f"the start lies on the haptic obstacle for lam={s.lam:g} "

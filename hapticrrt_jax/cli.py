@@ -48,13 +48,23 @@ class _Progress:
             self.stream.flush()
 
 
+def _force_limit_arg(text: str):
+    try:
+        values = [float(x) for x in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected numbers separated by commas, got {text!r}") from None
+    if any(not v > 0 for v in values):
+        raise argparse.ArgumentTypeError(f"force limits must be positive, got {text!r}")
+    return values[0] if len(values) == 1 else values
+
+
 def _cmd_plan(args) -> int:
     import jax
 
     from . import load_task, plan
 
     task = load_task(args.task, args.variant)
-    overrides = {k: getattr(args, k) for k in ("batch", "epsilon", "z_weight", "goal_connect")
+    overrides = {k: getattr(args, k) for k in ("batch", "epsilon", "z_weight", "goal_connect", "force_limit")
                  if getattr(args, k) is not None}
     progress = None if args.no_progress else _Progress(f"planning {task.name}")
     if progress is not None and sys.stderr.isatty():
@@ -344,6 +354,9 @@ def build_parser() -> argparse.ArgumentParser:
     pp.add_argument("--goal-connect", type=float, default=None,
                     help="probability of a greedy extension from the node nearest the goal towards the goal's "
                          "controls (default: the task's setting, else 0)")
+    pp.add_argument("--force-limit", type=_force_limit_arg, default=None, metavar="F[,F...]",
+                    help="largest control force |dW/du| per control coordinate, one value or one per "
+                         "coordinate (default: the task's setting, else none); nodes beyond it are dead ends")
     pp.add_argument("--full", action="store_true", help="grow all --nodes instead of stopping at the goal")
     pp.add_argument("--shortcut", type=_nonnegative_int, default=0, metavar="TRIES",
                     help="shorten the path by this many random shortcuts, then as many vertex moves "

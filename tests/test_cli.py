@@ -6,6 +6,7 @@ import sys
 import textwrap
 
 import numpy as np
+import pytest
 
 import hapticrrt_jax as h
 from hapticrrt_jax.cli import main
@@ -142,3 +143,19 @@ def test_variants_listed_without_importing(tmp_path):
         variants = {name: task.replace(name=name) for name in ("a", "b")}
     """))
     assert task_variants(str(f)) == ["a", "b"]
+
+
+def test_plan_force_limit_option(tmp_path, capsys):
+    """--force-limit takes one value or one per control coordinate, reaches the planner's settings,
+    and rejects non-positive or non-numeric input."""
+    out = tmp_path / "tree.npz"
+    rc = main(["plan", "pendulum", "--nodes", "50", "--full", "--force-limit", "0.5,inf", "--out", str(out),
+               "--json", "--no-progress"])
+    assert rc == 0
+    json.loads(capsys.readouterr().out)
+    r = h.load(out)
+    assert r.config["settings"]["force_limit"] == [0.5, float("inf")]
+    for bad in ("-1", "1,abc", "0"):
+        with pytest.raises(SystemExit):
+            main(["plan", "pendulum", "--force-limit", bad])
+        assert "force" in capsys.readouterr().err

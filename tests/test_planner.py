@@ -325,3 +325,46 @@ def test_cpu_compiler_options_apply_and_unknown_ones_are_dropped(monkeypatch):
     monkeypatch.setattr(_planner, "CPU_COMPILER_OPTIONS", {"xla_cpu_use_fusion_emitters": "maybe"})
     with pytest.raises(Exception, match="not a valid bool"):
         _planner._compile(low)
+
+
+# --- the force limit ---------------------------------------------------------------------------
+
+def _control_forces(task, r):
+    return np.asarray(jax.vmap(jax.grad(task.W3, argnums=1), in_axes=(0, 0, None))(
+        jnp.asarray(r.z), jnp.asarray(r.u), task.params))
+
+
+def test_force_limit_makes_nodes_past_it_dead_ends(coupled_task, coupled_tree):
+    """Nodes where |dW/du_k| > force_limit_k are dead ends (FORCE_LIMIT), never extended, and at most
+    their edge's haptic distance past the limit (dF = -G du along an extension); inf is no limit."""
+    same = h.plan(coupled_task, key=jax.random.key(2), max_nodes=400, stop_at_goal=False, force_limit=np.inf)
+    np.testing.assert_array_equal(same.z, coupled_tree.z)
+    np.testing.assert_array_equal(same.parent, coupled_tree.parent)
+    F_free = np.abs(_control_forces(coupled_task, coupled_tree))
+    limit = np.quantile(F_free, 0.4, axis=0)          # a limit that the free tree crosses often
+    r = h.plan(coupled_task, key=jax.random.key(2), max_nodes=400, stop_at_goal=False, force_limit=limit)
+    _check_tree_invariants(coupled_task, r)
+    assert r.config["settings"]["force_limit"] == pytest.approx(list(limit))
+    F = np.abs(_control_forces(coupled_task, r))
+    limited = r.status == h.Status.FORCE_LIMIT
+    assert 10 <= limited.sum() < r.n - 10
+    assert np.all(r.dead_end[limited])
+    assert np.all(np.any(F[limited] > limit, axis=1))
+    eps = r.config["settings"]["epsilon"]
+    assert np.all(F[limited] <= limit + r.phi[limited, None] + 1e-6 * eps)
+    assert np.all(r.phi[limited] <= eps * (1 + 1e-6))
+    # every node extended from is within the limit; nodes past it have no children
+    parents = np.unique(r.parent[1:])
+    assert np.all(F[parents] <= limit * (1 + 1e-9))
+    assert not np.any(limited[parents])
+    # the free tree went beyond the limit where this one stops
+    assert np.max(F_free) > np.max(F)
+
+
+def test_force_limit_validation(fold_task):
+    with pytest.raises(ValueError, match="force_limit must be positive"):
+        h.plan(fold_task, key=0, max_nodes=10, force_limit=-1.0)
+    with pytest.raises(ValueError, match="force_limit must be positive"):
+        h.plan(fold_task, key=0, max_nodes=10, force_limit=[1.0, 0.0])
+    with pytest.raises(ValueError, match="shape"):
+        h.plan(fold_task, key=0, max_nodes=10, force_limit=[1.0, 2.0, 3.0])
