@@ -8,10 +8,12 @@ so it cannot go straight in. Each neighbour is held about its rest pose by a
 spring ``K_i = diag(kx, ky, kth)`` (the books beyond it and the shelf's back).
 Beyond each neighbour a fixed block of width ``wo`` (the rest of the shelf)
 keeps the book from going round the neighbours. The robot holds the book with
-an impedance ``Kc = diag(kc, kc, kc_th)`` about the commanded pose ``u``.
-Potential (paper Eq. 16)::
+an impedance ``Kc = diag(kc, kc, kc_th)`` about the commanded pose ``u`` of
+its compliance frame, ``c`` ahead of the book's centre on its axis (the pose
+``p(z_b)`` of :func:`compliance_frame`; ``c = D/2``: the book's front face).
+Potential (paper Eq. 16, the book's pose taken at the compliance frame)::
 
-    W = 1/2 (u - z_b)^T Kc (u - z_b)                                   (W_ctrl)
+    W = 1/2 (u - p(z_b))^T Kc (u - p(z_b))                             (W_ctrl)
       + sum_i 1/2 (z_i - z_i0)^T K_i (z_i - z_i0)                      (W_resist)
       + sum_j 1/2 k(d_j + onset) d_j^2                                 (W_contact)
 
@@ -44,7 +46,9 @@ symbol          shape  unit     meaning
                                 zy = 0: fully inserted, level with the neighbours
 ``z[3:6]``             m,m,rad  left neighbour pose z_1
 ``z[6:9]``             m,m,rad  right neighbour pose z_2
-``u``           (3,)   m,m,rad  commanded book pose (ux, uy, utheta)
+``u``           (3,)   m,m,rad  commanded pose (ux, uy, utheta) of the
+                                compliance frame; at rest ``u = p(z_b)``:
+                                ``(zx - c sin ztheta, zy + c cos ztheta, ztheta)``
 ``w1``          ()     m        0.03, book width (variant ``big``: 0.036)
 ``w2``          ()     m        0.024, slot width: 6 mm narrower than the book
 ``wn``          ()     m        0.03, neighbour width
@@ -57,6 +61,15 @@ symbol          shape  unit     meaning
                                 back), and tilt
 ``kc, kc_th``   ()     N/m,     1000, 20: the gripper's impedance (a 30 mm
                        N m/rad  lag of the set-point pushes with 30 N)
+``c``           ()     m        0.05 = D/2: the compliance centre at the
+                                book's front face, a remote centre of
+                                compliance as in peg-in-hole insertion
+                                (Whitney 1982). Turning the set-point turns
+                                the book about its front, so a tilt does not
+                                swing the front off the slot; with ``c = 0``
+                                (the book's centre, this file's model until
+                                2026-12-17) a tilt of 0.64 rad swings it
+                                30 mm sideways, onto a neighbour.
 ``k_max``       ()     N/m      1e5 per corner contact
 ``k_min``       ()     N/m      0.01: the far-field stiffness, small enough
                                 that the bodies hardly attract (< 2 mN at the
@@ -83,19 +96,29 @@ symbol          shape  unit     meaning
 
 Start: the book straight (``ztheta = 0``) with its front face 10 mm in front
 of the shelf (``zy = -D - 0.01``), at ``zx = x0``; the neighbours at rest;
-nothing in contact. Control box: ``ux`` in ``[-0.08, 0.08]`` m, ``uy`` in
-``[-D - 0.03, 0.01]`` m, ``utheta`` in ``[-0.9, 0.9]`` rad (``make_task(u_theta_max=)``).
+nothing in contact; ``u = p(z_b) = (x0, -D - 0.01 + c, 0)``. Control box:
+``ux`` in ``[-0.08, 0.08]`` m, ``uy`` in ``[-D - 0.03 + c, 0.01 + c]`` m,
+``utheta`` in ``[-0.9, 0.9]`` rad (``make_task(u_theta_max=)``).
 Geometry: the book's front face only fits into the unopened slot when
 tilted by ``w1 cos(theta) < w2``, i.e. ``|theta| > 0.64 rad``.
 Goal: fully inserted, ``|zy| <= tol``, the book within 0.1 rad of straight
 and between the neighbours (``|zx| <= 0.01`` m), the gripper's set-point there
-too (``|ux| <= 0.01``, ``|uy| <= 0.01``, ``|utheta| <= 0.1``; bounding ``u``
+too (``|ux| <= 0.01``, ``|uy - c| <= 0.01``, ``|utheta| <= 0.1``; bounding ``u``
 turns on the planner's goal bias).
 
-Planner setting: ``epsilon = 2 N`` (``options``): nothing touches at the
+Planner settings (``options``): ``epsilon = 2 N``: nothing touches at the
 start, so the default derived from ``G(start)`` (the bare gripper: G = 0)
 does not measure contact work. With 0.5 N no run reached the goal (seed 0,
 3000 and 10000 nodes); with 2 N seed 1 does, in 859 nodes.
+``z_weight = 1``: the planner's state term (see ``hapticrrt_jax.plan``), so
+that nodes whose book pose is unusual for their control get extended too.
+``force_limit = (15 N, 15 N, 1.2 N m)``: the robot pushes no harder than
+that (a node beyond it is a dead end). The wedge-in paths found without a
+limit pushed with at most 6 / 11 N and 1.1 N m; the trees that failed
+spent their nodes on a jam that takes 45-80 N (the book tilted against a
+neighbour's front face and a fixed block, the neighbour shoved 29 mm
+aside and 10 mm back). The paper's experiments failed where "the book was
+pushed too hard, causing deformation and slippage".
 
 Branches: *stuck* — pushing straight, the book's front face meets both
 neighbours' front faces, ``zy`` plateaus in front of the shelf (the
@@ -108,49 +131,48 @@ of the neighbours.
 Variants (paper Table V): ``x-0.05``, ``x-0.025``, ``x0`` (default),
 ``x+0.025``, ``x+0.05`` (initial x offset, m) and ``big`` (``w1 = 0.036``).
 
-Status (measured on a 2-core CPU, float64; tests/test_book.py):
+Status (measured 2026-12-17 on a 2-core CPU, float64; tests/test_book.py):
 
-* Both branches exist at the same control ``u = (0, -0.07, 0)``: *stuck*,
+* Both branches exist at the same control ``u = p(0, -0.07, 0)``: *stuck*,
   continued from the start along the straight push (``zy = -0.097``, the
-  neighbours pushed back, ``W = 0.40 J`` and rising), and *wedge-in*,
+  neighbours pushed back 2.7 mm, ``W = 0.40 J`` and rising), and *wedge-in*,
   continued from the book placed in the slot with the neighbours 3 mm
-  aside (``zy = -0.070``, ``W`` 96x lower); continued on to ``u = 0`` the
+  aside (``zy = -0.070``, ``W`` 98x lower); continued on to ``u = p(0)`` the
   wedge-in branch reaches the goal (``W`` = the neighbours' squeeze).
-* HapticRRT reaches the goal, but rarely: variant ``x0`` in 1 of 10 seeds
-  (seed 1: 859 nodes, 17 s, haptic distance 33.6: tilt to +0.63 rad with
-  ux = +26 mm, push the leading corner in shoving the right neighbour
-  aside, slide in tilted, straighten at the bottom; the paper's three force
-  phases), ``x+0.025`` in 3 of 10 (seeds 0-2: 651-1279 nodes, 13-29 s;
-  the three phases tested on seed 1), 3000 nodes each; ``x-0.05`` 3 of 10
-  (seeds 4, 8, 9: 271-1076 nodes, 6-30 s), ``x-0.025`` 1 of 10 (seed 3),
-  ``x+0.05`` 0 of 10, ``big`` 0 of 10 (3000 nodes each). The target (9 of
-  10) is MISSED. The failing trees jam at ``zy = -0.062``: the
-  book tilted 0.85 rad with its front corner against a neighbour's front
-  face and a fixed block, one neighbour shoved ~29 mm aside (W ~1.8 J). At
-  the controls of the successful path those trees do have nodes, but on
-  that jammed branch (zy 20 mm lower, W 5x higher): a tree that grows by
-  nearest neighbours in ``u`` does not grow a second branch where the first
-  already covers the controls. Not cured by: epsilon 4 N, goal_bias 0.2,
-  u_theta_max 0.75 (or 0.65: 0 of 3, seeds 0-2, seed 1 too), energy_scale
-  0.1 or 0.02 J, 8000 nodes, blocks that move with the neighbours (seeds 0
-  and 2, each). Nor by the planner's state
-  term ``z_weight = 1`` (a Voronoi bias over the book's pose, which does
-  grow both sheets of the cusp evenly): x0 1/10 (seed 4: 781 nodes, 19.5 s,
-  haptic distance 9.5; seed 1 then fails), x+0.025 0/7 (seeds 0-6, including
-  the three that the default solves). Nor by fewer extensions per
-  iteration (``batch = 2``, which made the clip 2.4x faster): x0 1/10 (seed
-  1 in 84 nodes, 1.3 s; seed 3 reached ``zy = +0.003`` with the book 18 mm
-  left of the slot and tilted 0.2 rad, not the goal), x+0.025 0/4 (seeds
-  0-3, of which the default solves 0-2); short trees are no better (x0,
-  B = 2, 300 nodes: 1 of 30 seeds), so restarting short trees is no cure
-  either. A model with the neighbours
-  stopped by the fixed blocks (a 5 or 10 mm gap; here they pass through
-  them, and the failing trees shove one ~29 mm aside) jammed the same way
-  (x0 seeds 0, 2, 3 each: deepest zy -0.064 .. -0.069); a hand-made wedge
-  path (tilt 0.3-0.6 rad, push, straighten) lost the branch at a fold.
-* Cost: planner compile ~17 s alone (26-28 s with two runs sharing the two
-  cores), 3000 nodes in 62-86 s (targets: 2 s per solve, compile 15 s:
-  MISSED).
+* HapticRRT with this file's settings, 5000 nodes, seeds 0-9
+  (``hapticrrt bench --tasks book:VARIANT --budget 5000``, two benchmarks
+  sharing the two cores): ``x-0.05`` 10/10, ``x-0.025`` 10/10, ``x0`` 9/10,
+  ``x+0.025`` 9/10, ``x+0.05`` 10/10, ``big`` 10/10 (the target, 9 of 10
+  each: met). Run to the goal, medians: 28-44 s (3.3-79 s), 2019-3206
+  nodes; haptic distance medians 22.7-32.2 (paper: 35.78). The path of
+  ``x+0.025`` seed 3 (1363 nodes) tilts the book 0.5 rad, pushes its front
+  into the slot shoving the left neighbour 24 mm aside, slides in and
+  straightens: the paper's three force phases (tested). Not every path
+  pushes that hard: ``x+0.025`` seed 0 (223 nodes) tilts 0.2 rad and
+  slides in with at most 2.4 N, haptic distance 6.3.
+* How it got there (3000 nodes, seeds 0-9, variant ``x0`` unless said):
+  until 2026-12-17 this task had ``c = 0``, no force limit and no state
+  term: x0 1/10, x+0.025 3/10, x-0.05 3/10, x-0.025 1/10, x+0.05 0/10,
+  big 0/10. The force limit alone (20 N, 20 N, 1.5 N m): 3/10. ``c = D/2``
+  alone: 0/10 (the trees jam at 45-60 N). Both, (20, 20, 1.5): 5/10;
+  (15, 15, 1.2): 7/10; 5000 nodes: x0 8/10, x+0.025 8/10, x-0.025 7/10,
+  x-0.05 5/10, x+0.05 9/10, big 8/10. The failing trees then jammed within
+  the limit (the book tilted 0.8-0.9 rad, its front on the left
+  neighbour's face, ``zy`` about -0.067). Adding the planner's state term
+  ``z_weight = 1`` (a Voronoi bias over the book's pose) grows the second
+  branch under controls the jam already covers: the numbers above. Worse:
+  ``goal_connect = 0.1`` (5/10 with the limit), ``u_theta_max = 0.78``
+  (2/10), a 10 N limit (x0 seed 1 still failed). Nodes past the limit are
+  about a third to a half of each tree (dead ends); not inserting them
+  grows the same trees but runs out of time instead of nodes.
+* Tried before, with ``c = 0`` and no limit, none of which cured the jam:
+  epsilon 4 N, goal_bias 0.2, u_theta_max 0.75 or 0.65, energy_scale 0.1 or
+  0.02 J, 8000 nodes, blocks that move with the neighbours or that stop
+  them, the state term ``z_weight = 1`` (x0 1/10, x+0.025 0/7), ``batch = 2``
+  (x0 1/10; 300-node trees: 1 of 30), ``goal_connect = 0.1`` (0/5).
+* Cost: planner compile 12.8 s cold (two benchmarks sharing the cores),
+  3.5-3.7 s from the persistent cache; the target of 2 s per solve is
+  MISSED (medians 28-44 s, two benchmarks sharing the cores).
 """
 
 import jax.numpy as jnp
@@ -167,7 +189,7 @@ from hapticrrt_jax.contact import (
 PARAMS = {
     "w1": 0.03, "w2": 0.024, "wn": 0.03, "wo": 0.1, "D": 0.1, "r": 0.0015,
     "kx": 500.0, "ky": 5000.0, "kth": 50.0, "kc": 1000.0, "kc_th": 20.0,
-    "k_max": 1e5, "k_min": 0.01, "d0": 0.0002, "x0": 0.0, "tol": 0.005,
+    "k_max": 1e5, "k_min": 0.01, "d0": 0.0002, "x0": 0.0, "tol": 0.005, "c": 0.05,
 }
 
 #: Contact onset, in units of ``d0`` (see :func:`hapticrrt_jax.contact.penalty`).
@@ -223,13 +245,18 @@ def contact_distances(z, p):
     return rounded_box_distances(centres, poses, a1, a2, p["r"], disk_radius=p["r"])
 
 
+def compliance_frame(zb, p):
+    """Pose ``(3,)`` of the gripper's compliance frame on a book at pose ``zb``: ``c`` ahead of its centre."""
+    return jnp.stack([zb[0] - p["c"] * jnp.sin(zb[2]), zb[1] + p["c"] * jnp.cos(zb[2]), zb[2]])
+
+
 def potential(z, u, p):
     """Paper Eq. (16): ``W_ctrl + W_resist + W_contact`` (J)."""
     zb, z1, z2 = z[0:3], z[3:6], z[6:9]
     kc = jnp.stack([p["kc"], p["kc"], p["kc_th"]])
     kn = jnp.stack([p["kx"], p["ky"], p["kth"]])
     rest = rest_poses(p)
-    w_ctrl = 0.5 * jnp.sum(kc * (u - zb) ** 2)
+    w_ctrl = 0.5 * jnp.sum(kc * (u - compliance_frame(zb, p)) ** 2)
     w_resist = 0.5 * jnp.sum(kn * (z1 - rest[0]) ** 2) + 0.5 * jnp.sum(kn * (z2 - rest[1]) ** 2)
     centres, poses, a1, a2 = contact_pairs(z, p)
     w_contact = rounded_box_energy(centres, poses, a1, a2, p["r"], p["k_min"], p["k_max"], p["d0"],
@@ -257,18 +284,19 @@ def make_task(name="book", u_theta_max=0.9, **overrides):
     D = p["D"]
     zb = jnp.array([p["x0"], -D - 0.01, 0.0])
     z0 = jnp.concatenate([zb, rest_poses(jp).ravel()])
+    c = p["c"]
     nan = np.nan
     return Task(
         potential,
         z0=z0,
-        u0=zb,
-        u_low=jnp.array([-0.08, -D - 0.03, -u_theta_max]),
-        u_high=jnp.array([0.08, 0.01, u_theta_max]),
+        u0=zb + jnp.array([0.0, c, 0.0]),
+        u_low=jnp.array([-0.08, -D - 0.03 + c, -u_theta_max]),
+        u_high=jnp.array([0.08, 0.01 + c, u_theta_max]),
         goal=Goal.around(z=[0.0, 0.0, 0.0] + [nan] * 6, z_tol=[0.01, p["tol"], 0.1] + [0.0] * 6,
-                         u=[0.0, 0.0, 0.0], u_tol=[0.01, 0.01, 0.1]),
+                         u=[0.0, c, 0.0], u_tol=[0.01, 0.01, 0.1]),
         params=jp,
         name=name,
-        options={"epsilon": 2.0},
+        options={"epsilon": 2.0, "force_limit": [15.0, 15.0, 1.2], "z_weight": 1.0},
         z_names=["book zx (m)", "book zy (m)", "book ztheta (rad)",
                  "left z1x (m)", "left z1y (m)", "left z1theta (rad)",
                  "right z2x (m)", "right z2y (m)", "right z2theta (rad)"],
