@@ -455,8 +455,8 @@ def _grow(W3, predicate, batch, cfg: ExtendConfig, has_goal, bz, state: LoopStat
 
         r = ext(z_near, u_near, d)
         # Force limit: a node where the robot would push harder than allowed is a dead end.
-        Wu = jax.vmap(jax.grad(W3, argnums=1), in_axes=(0, 0, None))(r.z, r.u, params)
-        over = jnp.any(jnp.abs(Wu) > pp.force_limit, axis=1) & ~r.dead_end
+        force = _d._forces_padded(W3, r.z, r.u, params)                      # (B, K): -Wu
+        over = jnp.any(jnp.abs(force) > pp.force_limit, axis=1) & ~r.dead_end
         r = r._replace(dead_end=r.dead_end | over,
                        status=jnp.where(over, jnp.int32(Status.FORCE_LIMIT), r.status))
         # per lane: one lane ending non-finite must not discard the whole batch

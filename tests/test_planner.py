@@ -330,8 +330,9 @@ def test_cpu_compiler_options_apply_and_unknown_ones_are_dropped(monkeypatch):
 # --- the force limit ---------------------------------------------------------------------------
 
 def _control_forces(task, r):
-    return np.asarray(jax.vmap(jax.grad(task.W3, argnums=1), in_axes=(0, 0, None))(
-        jnp.asarray(r.z), jnp.asarray(r.u), task.params))
+    from hapticrrt_jax._derivatives import control_forces_along
+
+    return control_forces_along(task.W3, r.z, r.u, task.params)
 
 
 def test_force_limit_makes_nodes_past_it_dead_ends(coupled_task, coupled_tree):

@@ -43,7 +43,10 @@ def test_zigzag_shortens_to_the_straight_segment_with_the_analytic_haptic_distan
     assert s.haptic_distance == pytest.approx(np.linalg.norm(G_DIAG * (ZIGZAG[-1] - ZIGZAG[0])), rel=1e-3)
     np.testing.assert_allclose(s.object_path[:, 0], ZIGZAG[[0, 4], 0] + 0.5 * ZIGZAG[[0, 4], 1], atol=1e-7)
     # stopped early, down to its two ends: no interior vertex is left to move
-    assert 1 <= s.accepted <= s.tries < 64 and s.moves == 0 and s.execution.goal_reached
+    assert s.accepted >= 1 and s.accepted <= s.tries
+    assert s.tries < 64            # the early stop: fewer tries than allowed
+    assert s.moves == 0
+    assert s.execution.goal_reached
     assert s.object_path.shape == (2, 1) and s.forces.shape == (2, 2) and s.kept.dtype.kind == "i"
     # refined first (the same polyline with midpoints): the same straight answer, indices into the refinement
     s3 = h.shortcut(linear_task, ZIGZAG, tries=64, subdivide=3, seed=0)
