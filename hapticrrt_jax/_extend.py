@@ -37,6 +37,7 @@ whenever the state is finite (the returned ``residual`` says what was reached).
 from __future__ import annotations
 
 import enum
+import math
 from typing import NamedTuple
 
 import diffrax
@@ -170,6 +171,23 @@ class _EighthFirstStep(diffrax.PIDController):
         return super().init(terms, t0, t1, y0, dt0, args, func, error_order)
 
 
+#: The obstacle margin's Newton look-ahead is evaluated only where ``det Wzz``
+#: is below this multiple of ``lambda``. Measured on a 2-core CPU: re-running
+#: the extensions of one tree (613 clip / 1326 book / 890 pendulum_push edges),
+#: the same nodes and statuses to the last bit on clip and book and to 4e-16
+#: on pendulum_push, 18 % / 13 % / 0 % less time per extension; whole plans
+#: (``hapticrrt bench``, seeds 0-9 / 0-4 / 0-9, the same trees) 7 % / 6 % / 5 %
+#: less run time (median of the per-seed ratios).
+LOOKAHEAD_FACTOR = 100.0
+_LOG_LOOKAHEAD = math.log(LOOKAHEAD_FACTOR)
+
+try:  # a batch-wide "any" that keeps a loop's predicate unbatched under vmap (diffrax uses it too)
+    from equinox.internal import unvmap_any as _unvmap_any
+except ImportError:  # pragma: no cover - then every margin looks ahead, as before
+    def _unvmap_any(x):
+        return jnp.asarray(True)
+
+
 _SOLVERS = {
     "tsit5": diffrax.Tsit5,
     "dopri5": diffrax.Dopri5,
@@ -207,16 +225,28 @@ def extend(W3, params, z0, u0, d, ep: ExtendParams, cfg: ExtendConfig = ExtendCo
         """
         u = u0 + t * d
 
-        # Two passes of one loop body (so the Hessian is compiled once per
-        # margin, not twice): pass 0 at the state, giving log det and the
-        # Newton step; pass 1 at the stepped state.
-        def look(i, c):
-            z, lds = c
+        # Up to two passes of one loop body (so the Hessian is compiled once
+        # per margin, not twice): pass 0 at the state, giving log det and the
+        # Newton step; pass 1 at the stepped state, only where the state is
+        # near the obstacle (det Wzz < LOOKAHEAD_FACTOR lambda): far from it the
+        # look-ahead cannot change the margin's sign, and skipping it saves one
+        # z-Hessian per evaluation. Under vmap pass 1 runs for every lane when
+        # any lane needs it, and the lanes that do not keep their own log det,
+        # so a lane's result does not depend on the other lanes.
+        def look(c):
+            i, z, lds = c
             _, Wz, Wzz = _d.z_grad_hessian(W3, z, u, params)
             L, logdet = _d.cholesky_logdet(Wzz)
-            return z - _la.cho_solve(L, Wz), lds.at[i].set(logdet)
+            return i + 1, z - _la.cho_solve(L, Wz), lds.at[i].set(logdet)
 
-        _, (logdet0, logdet1) = jax.lax.fori_loop(0, 2, look, (y[:n], jnp.zeros(2, y.dtype)))
+        def again(c):
+            i, _, lds = c
+            return (i == 0) | ((i == 1) & _unvmap_any(_near(lds[0])))
+
+        _near = lambda logdet: logdet - ep.log_lambda < _LOG_LOOKAHEAD  # noqa: E731
+        _, _, (logdet0, logdet1) = jax.lax.while_loop(
+            again, look, (jnp.asarray(0), y[:n], jnp.zeros(2, y.dtype)))
+        logdet1 = jnp.where(_near(logdet0), logdet1, logdet0)
         # Where the Newton step itself overshoots into a region where Wzz is not
         # positive definite (a sharp contact transition ahead, while the state is
         # well clear of any fold), the look-ahead says nothing about this state:

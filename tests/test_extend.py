@@ -105,3 +105,36 @@ def test_extension_program_holds_no_host_callback(coupled_task):
     text = lowered.as_text()
     assert "stablehlo.while" in text  # the solve is in there
     assert "callback" not in text
+
+
+def test_look_ahead_only_near_the_obstacle_changes_nothing(fold_task, monkeypatch):
+    """The obstacle margin's Newton look-ahead runs only where det Wzz < LOOKAHEAD_FACTOR * lambda.
+
+    Lanes towards the fold (the look-ahead matters there) and away from it, in
+    one vmap: each lane equals the same extension alone, and equals the
+    extension that looks ahead at every margin evaluation (the rule before the
+    gate), so skipping it far from the obstacle changes no node.
+    """
+    from hapticrrt_jax import _extend
+
+    ep = params_for(fold_task, 1e6, 2.0)
+    D = jnp.asarray([[-1.0, 0.0], [1.0, 0.0], [0.0, 1.0], [-np.sqrt(0.5), np.sqrt(0.5)]])
+
+    def batch():
+        f = jax.vmap(lambda d: extend(fold_task.W3, fold_task.params, fold_task.z0, fold_task.u0, d, ep))
+        return jax.jit(f)(D)
+
+    gated = batch()
+    assert [int(gated.status[i]) for i in (0, 3)] == [S.HAPTIC_OBSTACLE] * 2  # the fold lanes need the look-ahead
+    # two lanes stay far from it the whole way (det Wzz >= 650 lambda at their ends): gated there
+    assert [int(c) for c in gated.status[1:3]] == [S.LEFT_BOX, S.LEFT_BOX]
+    assert np.all(np.asarray(gated.logdet[1:3]) - math.log(LAMBDA_FOLD) > math.log(_extend.LOOKAHEAD_FACTOR))
+    monkeypatch.setattr(_extend, "_LOG_LOOKAHEAD", math.inf)  # read when traced: every margin looks ahead
+    always = batch()
+    for i in range(D.shape[0]):
+        single = jax.jit(lambda d: extend(fold_task.W3, fold_task.params, fold_task.z0, fold_task.u0, d, ep))(D[i])
+        for name in ("z", "u", "phi", "status", "dead_end"):
+            np.testing.assert_allclose(np.asarray(getattr(gated, name))[i], np.asarray(getattr(always, name))[i],
+                                       rtol=1e-12, atol=1e-14, err_msg=f"lane {i} {name}: gated vs always")
+            np.testing.assert_allclose(np.asarray(getattr(single, name)), np.asarray(getattr(always, name))[i],
+                                       rtol=1e-12, atol=1e-14, err_msg=f"lane {i} {name}: single vs batch")
