@@ -119,6 +119,14 @@ spent their nodes on a jam that takes 45-80 N (the book tilted against a
 neighbour's front face and a fixed block, the neighbour shoved 29 mm
 aside and 10 mm back). The paper's experiments failed where "the book was
 pushed too hard, causing deformation and slippage".
+``batch = 8`` extensions per iteration (the default is 32): an iteration
+lasts as long as its slowest lane's solve, and a tree grown in smaller
+batches picks each node knowing more of the tree. Measured (x0, seeds 0-9,
+5000 nodes, one process on an idle 2-core machine, 2026-12-18): B = 16
+9/10, 21.1 s median; **B = 8 10/10, 11.0 s (5.4-23.1), 1470 nodes**; B = 4
+10/10, 15.6 s, 2520 nodes. B = 32: 9/10, 36.4 s (2026-12-17, two
+benchmarks sharing the cores; alone on 2026-12-18, seeds 0-4: 15.3-39.7 s,
+seed 2 unsolved).
 
 Branches: *stuck* — pushing straight, the book's front face meets both
 neighbours' front faces, ``zy`` plateaus in front of the shelf (the
@@ -140,16 +148,22 @@ Status (measured 2026-12-17 on a 2-core CPU, float64; tests/test_book.py):
   aside (``zy = -0.070``, ``W`` 98x lower); continued on to ``u = p(0)`` the
   wedge-in branch reaches the goal (``W`` = the neighbours' squeeze).
 * HapticRRT with this file's settings, 5000 nodes, seeds 0-9
-  (``hapticrrt bench --tasks book:VARIANT --budget 5000``, two benchmarks
-  sharing the two cores): ``x-0.05`` 10/10, ``x-0.025`` 10/10, ``x0`` 9/10,
-  ``x+0.025`` 9/10, ``x+0.05`` 10/10, ``big`` 10/10 (the target, 9 of 10
-  each: met). Run to the goal, medians: 28-44 s (3.3-79 s), 2019-3206
-  nodes; haptic distance medians 22.7-32.2 (paper: 35.78). The path of
-  ``x+0.025`` seed 3 (1363 nodes) tilts the book 0.5 rad, pushes its front
-  into the slot shoving the left neighbour 24 mm aside, slides in and
-  straightens: the paper's three force phases (tested). Not every path
-  pushes that hard: ``x+0.025`` seed 0 (223 nodes) tilts 0.2 rad and
-  slides in with at most 2.4 N, haptic distance 6.3.
+  (``hapticrrt bench --tasks book:x-0.05,...,book:big --budget 5000``,
+  2026-12-18): **60 of 60 runs reach the goal** (10/10 for every variant;
+  the target, 9 of 10 each: met). Run to the goal, medians (min-max):
+  x-0.05 14.7 s (5.6-27.9), x-0.025 17.4 s (10.5-35.9), x0 12.1 s
+  (5.5-23.5), x+0.025 22.7 s (3.2-38.5), x+0.05 20.3 s (2.5-48.9), big
+  16.3 s (3.6-33.8); nodes medians 1470-2718; haptic distance medians
+  22.8-34.0 (paper: 35.78). Only x-0.05 ran on an idle machine; the other
+  variants shared the two cores with test runs part of the time. With
+  ``batch = 32`` (until 2026-12-18): x0 and x+0.025 9/10, the others
+  10/10, medians 28-44 s. The path of ``x0`` seed 2 (1173 nodes) tilts the
+  book 0.34 rad, shoves a neighbour aside with up to 9 N, pushes it 40 mm
+  deeper with a rising forward force (2.5 N), then slides in and
+  straightens: the paper's three force phases (tested). The B = 8 paths
+  push more gently than the B = 32 ones (forward forces 2.2-3.7 N at their
+  peak on x0 seeds 0-4 and x-0.05 seeds 0, 3, 8, against 6.4 N on the
+  earlier x+0.025 seed 3 path).
 * How it got there (3000 nodes, seeds 0-9, variant ``x0`` unless said):
   until 2026-12-17 this task had ``c = 0``, no force limit and no state
   term: x0 1/10, x+0.025 3/10, x-0.05 3/10, x-0.025 1/10, x+0.05 0/10,
@@ -170,9 +184,9 @@ Status (measured 2026-12-17 on a 2-core CPU, float64; tests/test_book.py):
   0.02 J, 8000 nodes, blocks that move with the neighbours or that stop
   them, the state term ``z_weight = 1`` (x0 1/10, x+0.025 0/7), ``batch = 2``
   (x0 1/10; 300-node trees: 1 of 30), ``goal_connect = 0.1`` (0/5).
-* Cost: planner compile 12.8 s cold (two benchmarks sharing the cores),
-  3.5-3.7 s from the persistent cache; the target of 2 s per solve is
-  MISSED (medians 28-44 s, two benchmarks sharing the cores).
+* Cost: planner compile 10.0 s cold (B = 8; 12.8 s at B = 32 with two
+  benchmarks sharing the cores), 3.5-3.7 s from the persistent cache; the
+  target of 2 s per solve is MISSED (medians 12.1-22.7 s).
 """
 
 import jax.numpy as jnp
@@ -296,7 +310,7 @@ def make_task(name="book", u_theta_max=0.9, **overrides):
                          u=[0.0, c, 0.0], u_tol=[0.01, 0.01, 0.1]),
         params=jp,
         name=name,
-        options={"epsilon": 2.0, "force_limit": [15.0, 15.0, 1.2], "z_weight": 1.0},
+        options={"epsilon": 2.0, "force_limit": [15.0, 15.0, 1.2], "z_weight": 1.0, "batch": 8},
         z_names=["book zx (m)", "book zy (m)", "book ztheta (rad)",
                  "left z1x (m)", "left z1y (m)", "left z1theta (rad)",
                  "right z2x (m)", "right z2y (m)", "right z2theta (rad)"],

@@ -134,15 +134,15 @@ def test_book_variants_and_parameters(book):
 
 @pytest.fixture(scope="module")
 def planned():
-    """A HapticRRT plan on the book started 25 mm right of the slot (variant x+0.025), which the
-    planner solves for 9 of 10 seeds within 5000 nodes (see tasks/book.py). Seed 3 reaches the goal
-    in 1363 nodes (measured with jax 0.10.2). Not every path shows the paper's three force phases:
-    seed 0's (223 nodes, haptic distance 6.3) tilts the book by 0.2 rad only and slides it in
-    pushing with at most 2.4 N, without a push-forward phase; seed 3's tilts 0.5 rad."""
-    task = h.load_task("book", "x+0.025")
-    r = h.plan(task, key=3, max_nodes=1500)
+    """A HapticRRT plan on the default book (variant x0), which the planner solves for 10 of 10
+    seeds within 5000 nodes (see tasks/book.py). Seed 2 reaches the goal in 1173 nodes (measured
+    with jax 0.10.2). Not every path shows the paper's three force phases as clearly: the book goes
+    40 mm deeper between first contact and the forward-force peak on this one, 3-10 mm on seeds 0, 1
+    and 4 (816-865 nodes), which push forward with at most 2.5-3.7 N."""
+    task = h.load_task("book", "x0")
+    r = h.plan(task, key=2, max_nodes=1500)
     if not r.goal_reached:
-        pytest.fail("HapticRRT did not reach the book's goal with seed 3 within 1500 nodes")
+        pytest.fail("HapticRRT did not reach the book's goal with seed 2 within 1500 nodes")
     return task, r
 
 
@@ -150,7 +150,7 @@ def test_book_plan_reaches_the_goal_on_the_manifold_and_stays_physical(planned):
     from hapticrrt_jax.tasks.book import contact_distances
 
     book, planned = planned
-    assert float(book.params["x0"]) == 0.025 and planned.control_path[0][0] == pytest.approx(0.025)
+    assert float(book.params["x0"]) == 0.0 and planned.control_path[0][0] == pytest.approx(0.0)
     Z, U = np.asarray(planned.object_path), np.asarray(planned.control_path)
     assert bool(book.goal.contains(Z[-1], U[-1])) and abs(Z[-1, 1]) <= float(book.params["tol"])
     # every path node (one jitted program): on the manifold, stable, and no corner deeper than
