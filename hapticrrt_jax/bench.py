@@ -133,28 +133,32 @@ def run_atlas(task, seed: int, *, atlas_time: float = 10.0, **_) -> dict:
     return out
 
 
-def run_dmp_bbo(task, seed: int, *, demo=None, **_) -> dict:
+def _dmp_options(dmp_sigma) -> dict:
+    return {} if dmp_sigma is None else {"sigma": float(dmp_sigma)}
+
+
+def run_dmp_bbo(task, seed: int, *, demo=None, dmp_sigma=None, **_) -> dict:
     from .baselines import dmp_bbo
 
-    r = dmp_bbo.optimize(task, key=int(seed), demo=demo)
+    r = dmp_bbo.optimize(task, key=int(seed), demo=demo, **_dmp_options(dmp_sigma))
     out = {"planned_goal": bool(r.goal_reached), "run_s": float(r.run_s), "compile_s": float(r.compile_s),
            "nodes": None, "rollouts": int(r.rollouts), "updates": int(r.updates)}
     out.update(_executed(task, r.control_path))
     return out
 
 
-def run_dmp_bbo_demo(task, seed: int, *, demo=None, **_) -> dict:
+def run_dmp_bbo_demo(task, seed: int, *, demo=None, dmp_sigma=None, **_) -> dict:
     """DMP-BBO from a DMP fitted to a demonstrated control path (``demos`` of :func:`run`, ``--dmp-demo``)."""
     if demo is None:
         raise ValueError("dmp-bbo-demo needs a demonstration for this task")
-    return run_dmp_bbo(task, seed, demo=demo)
+    return run_dmp_bbo(task, seed, demo=demo, dmp_sigma=dmp_sigma)
 
 
-def run_dmp_bbo_demo_batched(task, seeds, *, demo=None, **_) -> list[dict]:
+def run_dmp_bbo_demo_batched(task, seeds, *, demo=None, dmp_sigma=None, **_) -> list[dict]:
     """:func:`run_dmp_bbo_batched` from a DMP fitted to a demonstration (as :func:`run_dmp_bbo_demo`)."""
     if demo is None:
         raise ValueError("dmp-bbo-demo-batched needs a demonstration for this task")
-    return run_dmp_bbo_batched(task, seeds, demo=demo)
+    return run_dmp_bbo_batched(task, seeds, demo=demo, dmp_sigma=dmp_sigma)
 
 
 def load_demo(path: str) -> np.ndarray:
@@ -168,7 +172,7 @@ def load_demo(path: str) -> np.ndarray:
     return np.asarray(demo, dtype=np.float64)
 
 
-def run_dmp_bbo_batched(task, seeds, *, demo=None, **_) -> list[dict]:
+def run_dmp_bbo_batched(task, seeds, *, demo=None, dmp_sigma=None, **_) -> list[dict]:
     """DMP-BBO for all ``seeds`` as one compiled batch (``vmap`` over keys): one record per seed.
 
     ``run_s`` is the batch's run time divided by its size (the amortised
@@ -178,7 +182,7 @@ def run_dmp_bbo_batched(task, seeds, *, demo=None, **_) -> list[dict]:
     """
     from .baselines import dmp_bbo
 
-    rs = dmp_bbo.optimize_batch(task, keys=[int(s) for s in seeds], demo=demo)
+    rs = dmp_bbo.optimize_batch(task, keys=[int(s) for s in seeds], demo=demo, **_dmp_options(dmp_sigma))
     out = []
     for r in rs:
         rec = {"planned_goal": bool(r.goal_reached), "run_s": float(r.run_s), "compile_s": float(r.compile_s),
@@ -228,16 +232,20 @@ def read_jsonl(path) -> list[dict]:
 
 
 def run(tasks, methods, seeds, *, masses=None, json_path=None, resume: bool = False, progress=None,
-        budget: int = 5000, atlas_time: float = 10.0, demos=None) -> list[dict]:
+        budget: int = 5000, atlas_time: float = 10.0, demos=None, dmp_sigma=None) -> list[dict]:
     """Run every (task, mass, method, seed); returns all records (those resumed from the file too).
 
     ``tasks``: specs ``name[:variant]``; ``methods``: names in :data:`METHODS`;
     ``seeds``: an int (0..seeds-1) or a list; ``masses``: None or values of
     the task parameter ``m`` (kg); ``demos``: ``{spec: path or (M, K)
     array}``, the demonstrated control paths ``dmp-bbo-demo`` starts from
-    (each record keeps the path, or ``"array"``, as ``demo``). A method that
+    (each record keeps the path, or ``"array"``, as ``demo``); ``dmp_sigma``:
+    the DMP-BBO methods' exploration ``sigma`` (None: :func:`dmp_bbo.optimize`'s
+    default; every DMP-BBO record keeps it as ``dmp_sigma``). A method that
     raises becomes a record with ``error`` set and ``goal_reached`` false.
     """
+    if dmp_sigma is not None and not (float(dmp_sigma) > 0 and math.isfinite(float(dmp_sigma))):
+        raise ValueError(f"dmp_sigma must be positive and finite, got {dmp_sigma}")
     unknown = [m for m in methods if m not in METHODS]
     if unknown:
         raise ValueError(f"unknown methods {unknown}; known: {sorted(METHODS)}")
@@ -293,7 +301,11 @@ def run(tasks, methods, seeds, *, masses=None, json_path=None, resume: bool = Fa
             if uses_demo:
                 for rec in base:
                     rec["demo"] = demo_label[spec]
-            kw = dict(budget=budget, atlas_time=atlas_time, demo=demos.get(spec) if uses_demo else None)
+            if method.startswith("dmp-bbo"):
+                for rec in base:
+                    rec["dmp_sigma"] = None if dmp_sigma is None else float(dmp_sigma)
+            kw = dict(budget=budget, atlas_time=atlas_time, demo=demos.get(spec) if uses_demo else None,
+                      dmp_sigma=dmp_sigma)
             t0 = time.perf_counter()
             try:
                 if method in BATCHED:

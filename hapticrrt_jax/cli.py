@@ -154,7 +154,7 @@ def _cmd_bench(args) -> int:
         demos[spec.strip()] = path.strip()
     records = bench.run(_csv(args.tasks), _csv(args.methods), seeds, masses=masses, json_path=args.json,
                         resume=args.resume, progress=progress, budget=args.budget, atlas_time=args.atlas_time,
-                        demos=demos)
+                        demos=demos, dmp_sigma=args.dmp_sigma)
     if progress is not None:
         progress.close()
     print(bench.format_table(bench.summarize(records)))
@@ -188,7 +188,9 @@ def _cmd_optimize(args) -> int:
         from .bench import load_demo
 
         demo = load_demo(args.demo)
-    r = dmp_bbo.optimize(task, key=args.seed, samples=args.samples, max_updates=args.updates, demo=demo)
+    extra = {} if args.sigma is None else {"sigma": args.sigma}
+    r = dmp_bbo.optimize(task, key=args.seed, samples=args.samples, max_updates=args.updates, demo=demo,
+                         **extra)
     summary = r.summary()
     summary["seed"] = args.seed
     if args.demo:
@@ -380,6 +382,9 @@ def build_parser() -> argparse.ArgumentParser:
     po.add_argument("--demo", default=None,
                     help="a demonstrated control path (M x K; .npy, or text with commas or blanks) from the "
                          "task's start control: the DMP is fitted to it before optimising")
+    po.add_argument("--sigma", type=_positive_float, default=None,
+                    help="exploration: initial standard deviation of the weights, relative to the control box "
+                         "(default 0.2; the book from its demonstration: 0.01)")
     po.add_argument("--plot", default=None, help="save the learning curve (PNG)")
     po.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     _add_cache_options(po)
@@ -405,6 +410,8 @@ def build_parser() -> argparse.ArgumentParser:
     pb.add_argument("--dmp-demo", action="append", default=None, metavar="TASK=FILE",
                     help="demonstrated control path for dmp-bbo-demo[-batched] on TASK[:VARIANT] (as optimize --demo); "
                          "repeat per task")
+    pb.add_argument("--dmp-sigma", type=_positive_float, default=None,
+                    help="the DMP-BBO methods' exploration sigma (as optimize --sigma; default 0.2)")
     pb.add_argument("--no-progress", action="store_true", help="no progress bar")
     _add_cache_options(pb)
     pb.set_defaults(func=_cmd_bench)

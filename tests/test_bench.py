@@ -186,3 +186,47 @@ def test_dmp_bbo_demo_takes_a_demonstration_file_per_task(tmp_path, capsys):
     (b,) = bench.run(["pendulum"], ["dmp-bbo-demo-batched"], [0], demos={"pendulum": demo})
     assert b["demo"] == "array" and b["batch"] == 1 and "error" not in b
     assert b["haptic_distance"] == pytest.approx(rec["haptic_distance"], rel=1e-6)
+
+
+def test_dmp_sigma_reaches_every_dmp_bbo_run_and_is_recorded(tmp_path, monkeypatch, capsys):
+    """``dmp_sigma`` (``--dmp-sigma``, ``optimize --sigma``) is DMP-BBO's exploration, passed through
+    to ``dmp_bbo.optimize`` / ``optimize_batch`` and kept in each DMP-BBO record; bad values are errors."""
+    import types
+
+    import numpy as np
+
+    from hapticrrt_jax.baselines import dmp_bbo
+
+    seen = []
+
+    def fake(task, *, key=None, keys=None, **kw):
+        seen.append(kw.get("sigma", "default"))
+        u = np.asarray([task.u0, task.u0])
+        r = types.SimpleNamespace(goal_reached=False, run_s=0.1, compile_s=0.2, rollouts=3, updates=1,
+                                  control_path=u, haptic_distance=0.0, converged=False,
+                                  summary=lambda: {"haptic_distance": 0.0})
+        return r if keys is None else [r for _ in keys]
+
+    monkeypatch.setattr(dmp_bbo, "optimize", fake)
+    monkeypatch.setattr(dmp_bbo, "optimize_batch", fake)
+    out = tmp_path / "s.jsonl"
+    recs = bench.run(["pendulum"], ["dmp-bbo", "dmp-bbo-batched", "hapticrrt"], [0], json_path=str(out),
+                     dmp_sigma=0.03, budget=200)
+    assert seen == [0.03, 0.03]
+    by = {r["method"]: r for r in recs}
+    assert by["dmp-bbo"]["dmp_sigma"] == by["dmp-bbo-batched"]["dmp_sigma"] == 0.03
+    assert "dmp_sigma" not in by["hapticrrt"]
+    assert json.loads(out.read_text().splitlines()[0])["dmp_sigma"] == 0.03
+    (rec,) = bench.run(["pendulum"], ["dmp-bbo"], [0])
+    assert seen[-1] == "default" and rec["dmp_sigma"] is None
+    for bad in (0.0, -1.0, float("nan")):
+        with pytest.raises(ValueError, match="dmp_sigma"):
+            bench.run(["pendulum"], ["dmp-bbo"], [0], dmp_sigma=bad)
+    assert main(["optimize", "pendulum", "--sigma", "0.05", "--json"]) == 0
+    assert seen[-1] == 0.05
+    capsys.readouterr()
+    assert main(["bench", "--tasks", "pendulum", "--methods", "dmp-bbo", "--seeds", "1", "--dmp-sigma", "0.07",
+                 "--no-progress"]) == 0
+    assert seen[-1] == 0.07
+    with pytest.raises(SystemExit):
+        main(["optimize", "pendulum", "--sigma", "-1"])

@@ -190,6 +190,30 @@ def test_book_plan_shows_the_three_phases_of_the_paper(planned):
     assert Z[-1, 1] > Z[peak, 1]
 
 
+
+def test_book_demonstration_for_dmp_bbo_wedges_the_book_in(book):
+    """``benchmarks/demos/book.csv`` (DMP-BBO's start on the book) is executed into the goal: the
+    book, tilted about its centre, pushes the right neighbour aside by more than 5 mm and ends fully
+    inserted; the same path tilted about the front face instead (the first waypoint's set-point
+    not moved left: u_x = 0 at 0.18 rad) stays in front of the shelf and loses its branch."""
+    import pathlib
+
+    from hapticrrt_jax.bench import load_demo
+
+    demo = load_demo(str(pathlib.Path(__file__).parents[1] / "benchmarks" / "demos" / "book.csv"))
+    assert demo.shape == (41, 3)
+    np.testing.assert_allclose(demo[0], book.u0, atol=1e-12)
+    ex = h.execute(book, demo)
+    assert ex.goal_reached and not ex.lost
+    Z = np.asarray(ex.rollout.z)
+    assert Z[:, 6].max() - 0.027 > 0.005 and abs(Z[-1, 1]) <= float(book.params["tol"])
+    front = demo.copy()
+    front[1:11, 0] = 0.0                                  # u_x = 0 while tilting
+    front[11:21, 0] = np.linspace(0.0, 0.012, 11)[1:]
+    bad = h.execute(book, front)
+    assert bad.lost and not bad.goal_reached
+    assert np.nanmax(np.asarray(bad.rollout.z)[:, 1]) < -0.08
+
 # The book tree's two branches (paper Fig. 10: jammed and wedge-in, their jump pairs, energies and
 # meshes) are asserted in notebooks/equilibrium_branches.ipynb, which grows such a tree to draw them
 # and is executed by tests/test_notebooks.py: one tree for both instead of two.
