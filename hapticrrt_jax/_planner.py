@@ -293,11 +293,24 @@ class LoopState(NamedTuple):
 _NEAREST_BLOCK = 256
 
 
+def _rows(x):
+    """``x`` as a function of a block of rows ``(start, size)``: a callable as it is, an array sliced."""
+    if callable(x):
+        return x
+    return lambda start, size: jax.lax.dynamic_slice_in_dim(x, start, size, axis=0)
+
+
 def _nearest(tree: Tree, u_rand, sigma_inv, weight, expandable, extra=None):
     """Index of the expandable node minimising ``weight * |u - u_rand|_Sigma``, per sample.
 
-    ``extra``: optional ``(X (C, D), X_rand (B, D))`` of further coordinates,
-    already scaled, whose squared differences add to the squared distance.
+    ``weight``, ``expandable``: per node, ``(C,)`` arrays or functions of a
+    block of rows ``(start, size)`` returning that block's values (the
+    planner's, so that the search computes nothing the size of the tree's
+    capacity per iteration: such passes, whitened controls, weights and
+    state coordinates of every row, cost the clip ~0.13 ms per iteration
+    at 6144 rows, 8 % of its run). ``extra``: optional ``(X, X_rand (B, D))`` of
+    further coordinates, already scaled, whose squared differences add to
+    the squared distance; ``X`` a ``(C, D)`` array or a function of a block.
 
     Minimises the equivalent ``weight^2 * |u - u_rand|^2_Sigma`` (no square
     root), in coordinates whitened by the Cholesky factor of ``Sigma^-1`` (so
@@ -320,21 +333,26 @@ def _nearest(tree: Tree, u_rand, sigma_inv, weight, expandable, extra=None):
     n_blocks = (tree.n + blk - 1) // blk
     Lw = jnp.linalg.cholesky(sigma_inv)            # sigma_inv = Lw Lw^T
     R = u_rand @ Lw                                  # (B, K) whitened samples
-    Uw = tree.u @ Lw                                 # (C, K) whitened nodes
+    u_of, w_of, ok_of = _rows(tree.u), _rows(weight), _rows(expandable)
+    x_of = None
     if extra is not None:
-        Uw = jnp.concatenate([Uw, extra[0]], axis=1)
+        x_of = _rows(extra[0])
         R = jnp.concatenate([R, extra[1]], axis=1)
-        K = Uw.shape[1]
-    w2 = jnp.where(expandable, weight * weight, jnp.inf)
+    D = R.shape[1]
 
     def start_of(b):
         return jnp.minimum(b * blk, C - blk)  # the last block may overlap its neighbour
 
     def block_cost(start, rows):
-        U = jax.lax.dynamic_slice_in_dim(Uw, start, blk, axis=0)           # (blk, K)
-        w = jax.lax.dynamic_slice_in_dim(w2, start, blk)
-        d2 = sum((rows[..., k, None] - U[:, k]) ** 2 for k in range(K))
-        return w * d2
+        U = u_of(start, blk) @ Lw                                            # (blk, K) whitened
+        cols = [U[:, k] for k in range(K)]
+        if x_of is not None:
+            X = x_of(start, blk)
+            cols += [X[:, k] for k in range(D - K)]
+        w = w_of(start, blk)
+        w2 = jnp.where(ok_of(start, blk), w * w, jnp.inf)
+        d2 = sum((rows[..., k, None] - cols[k]) ** 2 for k in range(D))
+        return w2 * d2
 
     def body(b, mins):
         m = jnp.min(block_cost(start_of(b), R), axis=-1)                    # (B,)
@@ -417,9 +435,14 @@ def _grow(W3, predicate, batch, cfg: ExtendConfig, has_goal, bz, state: LoopStat
         jitter = 0.01 * (hi - lo) * jax.random.normal(k_j, (batch, K), dtype=jnp.float64)
         u_rand = jnp.where(biased[:, None], jnp.clip(pp.goal_u + jitter, lo, hi), u_rand)
 
-        # Nearest expandable node by W~^beta * |u - u_rand|_Sigma.
-        W_rel = 1.0 + jnp.maximum(t.W - st.W_min, 0.0) / pp.energy_scale
-        weight = jnp.where(pp.beta == 0, 1.0, W_rel ** pp.beta)
+        # Nearest expandable node by W~^beta * |u - u_rand|_Sigma, every per-node quantity
+        # computed on the blocks of rows the search visits (functions of (start, size)).
+        def weight(start, size):
+            W_rel = 1.0 + jnp.maximum(_rows(t.W)(start, size) - st.W_min, 0.0) / pp.energy_scale
+            return jnp.where(pp.beta == 0, 1.0, W_rel ** pp.beta)
+
+        def expandable_rows(start, size):
+            return (_rows(idx)(start, size) < t.n) & ~_rows(t.dead_end)(start, size)
         # State targets in the tree's bounding box (goal-biased lanes: within the
         # goal's finite z bounds), coordinates scaled by the box widths.
         width = st.z_hi - st.z_lo
@@ -428,8 +451,9 @@ def _grow(W3, predicate, batch, cfg: ExtendConfig, has_goal, bz, state: LoopStat
                                     dtype=jnp.float64)
         g_lo, g_hi = pp.goal_z_low[bz], pp.goal_z_high[bz]
         z_rand = jnp.where(biased[:, None], jnp.clip(z_rand, g_lo, g_hi), z_rand)  # unbounded: +-inf
-        extra = ((t.z[:, bz] - st.z_lo) * scale, (z_rand - st.z_lo) * scale)
-        near = _nearest(t, u_rand, pp.sigma_inv, weight, expandable(t), extra)
+        extra = (lambda start, size: (_rows(t.z)(start, size)[:, bz] - st.z_lo) * scale,
+                 (z_rand - st.z_lo) * scale)
+        near = _nearest(t, u_rand, pp.sigma_inv, weight, expandable_rows, extra)
         near = jnp.minimum(near, capacity - 1)  # cond guarantees a candidate exists
         if has_goal:
             # Greedy lanes: from the expandable node nearest the goal, towards the goal's controls.

@@ -243,6 +243,39 @@ def test_nearest_with_state_coordinates_picks_by_state_where_controls_tie():
     assert set(np.asarray(_planner._nearest(t, u_rand, sig, jnp.ones(8), expandable, extra))) == {3}
 
 
+def test_nearest_reads_blocks_of_rows_as_the_whole_arrays_would():
+    """The planner hands ``_nearest`` its per-node weight, expandability and state coordinates as
+    functions of a block of rows (nothing capacity-sized per iteration); over several blocks, with
+    the last one overlapping, they pick the same nodes as the same values given as arrays."""
+    from hapticrrt_jax._tree import Tree
+    C, n = 700, 613                                   # 3 blocks of 256, the last overlapping
+    rng = np.random.default_rng(0)
+    z, u = jnp.asarray(rng.normal(size=(n, 2))), jnp.asarray(rng.normal(size=(n, 3)))
+    dead = jnp.asarray(rng.random(n) < 0.3)
+    t = Tree.empty(C, 2, 3).insert(jnp.ones(n, bool), z=z, u=u, W=jnp.asarray(rng.random(n)),
+                                   logdet=jnp.zeros(n), parent=jnp.zeros(n, jnp.int32), dead_end=dead,
+                                   phi=jnp.zeros(n), cost=jnp.zeros(n), length=jnp.zeros(n),
+                                   status=jnp.zeros(n, jnp.int32), goal=jnp.zeros(n, bool))
+    weight = 1.0 + t.W ** 1.5
+    expandable = (jnp.arange(C) < t.n) & ~t.dead_end
+    X = 0.7 * t.z
+    u_rand, x_rand = jnp.asarray(rng.normal(size=(5, 3))), jnp.asarray(rng.normal(size=(5, 2)))
+    sig = jnp.asarray(np.diag([1.0, 4.0, 0.25]))
+    rows = _planner._rows
+    a = _planner._nearest(t, u_rand, sig, weight, expandable, (X, x_rand))
+    b = _planner._nearest(t, u_rand, sig, lambda s, m: 1.0 + rows(t.W)(s, m) ** 1.5,
+                          lambda s, m: (rows(jnp.arange(C))(s, m) < t.n) & ~rows(t.dead_end)(s, m),
+                          (lambda s, m: 0.7 * rows(t.z)(s, m), x_rand))
+    np.testing.assert_array_equal(a, b)
+    # and both are the brute-force answer
+    Lw = np.linalg.cholesky(np.asarray(sig))
+    d2 = (((np.asarray(u)[None] - np.asarray(u_rand)[:, None]) @ Lw) ** 2).sum(-1) \
+        + ((0.7 * np.asarray(z)[None] - np.asarray(x_rand)[:, None]) ** 2).sum(-1)
+    cost = np.where(np.asarray(dead)[None], np.inf, np.asarray(weight[:n])[None] ** 2 * d2)
+    np.testing.assert_array_equal(a, cost.argmin(axis=1))
+    assert np.all(~np.asarray(dead)[np.asarray(a)])
+
+
 def _sheets(r):
     """Nodes inside the cusp's bistable wedge on the upper and on the lower sheet."""
     inside = np.abs(r.u[:, 1]) < cusp_wedge(r.u[:, 0])
