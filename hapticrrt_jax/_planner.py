@@ -376,7 +376,7 @@ def _in_goal(pp: PlanParams, predicate, z, u):
     return inside
 
 
-def _nearest_goal(pp: PlanParams, z, u, expandable):
+def _nearest_goal(pp: PlanParams, z, u, expandable, n=None, active=True):
     """The expandable node whose state is nearest the goal, ties broken by its control.
 
     Lexicographic: first the state's distance to the goal's ``z`` box, then,
@@ -386,12 +386,44 @@ def _nearest_goal(pp: PlanParams, z, u, expandable):
     object is where the goal wants it but whose control is not (the clip:
     inserted, the finger still pressing) is nearer than one at the goal's
     controls with its object stuck.
+
+    ``z``, ``u``, ``expandable``: arrays over the rows, or (``expandable``)
+    a function of a block of rows (:func:`_rows`). Two scans over the blocks
+    of the first ``n`` rows (default all), as :func:`_nearest`, none where
+    ``active`` is false (then 0): the planner calls it every iteration
+    and only its greedy lanes use it, and a ``lax.cond`` around a pass over
+    every row cost the clip ~6 % of its run at 6144 rows. Ties go to the
+    lowest index; 0 when no row is expandable.
     """
-    d_z = jnp.where(expandable, _task.box_sq_distance(z, pp.goal_z_low, pp.goal_z_high), jnp.inf)
-    d_u = _task.box_sq_distance(u, pp.goal_u_low, pp.goal_u_high)
-    best = jnp.min(d_z)
-    tie = expandable & (d_z <= best * (1.0 + 1e-9) + 1e-300)
-    return jnp.argmin(jnp.where(tie, d_u, jnp.inf)).astype(jnp.int32)
+    C = z.shape[0]
+    blk = min(_NEAREST_BLOCK, C)
+    n = C if n is None else n
+    n_blocks = jnp.where(active, (n + blk - 1) // blk, 0)
+    z_of, u_of, ok_of = _rows(z), _rows(u), _rows(expandable)
+
+    def start_of(b):
+        return jnp.minimum(b * blk, C - blk)  # the last block may overlap its neighbour
+
+    def d_z_of(start):
+        d = _task.box_sq_distance(z_of(start, blk), pp.goal_z_low, pp.goal_z_high)
+        return jnp.where(ok_of(start, blk), d, jnp.inf)
+
+    best = jax.lax.fori_loop(0, n_blocks, lambda b, m: jnp.minimum(m, jnp.min(d_z_of(start_of(b)))),
+                             jnp.asarray(jnp.inf, z.dtype))
+
+    def body(b, carry):
+        val, idx = carry
+        start = start_of(b)
+        ok = ok_of(start, blk)
+        d_z = jnp.where(ok, _task.box_sq_distance(z_of(start, blk), pp.goal_z_low, pp.goal_z_high), jnp.inf)
+        tie = ok & (d_z <= best * (1.0 + 1e-9) + 1e-300)
+        d_u = jnp.where(tie, _task.box_sq_distance(u_of(start, blk), pp.goal_u_low, pp.goal_u_high), jnp.inf)
+        i = jnp.argmin(d_u)
+        better = d_u[i] < val
+        return jnp.where(better, d_u[i], val), jnp.where(better, (start + i).astype(jnp.int32), idx)
+
+    _, idx = jax.lax.fori_loop(0, n_blocks, body, (jnp.asarray(jnp.inf, z.dtype), jnp.asarray(0, jnp.int32)))
+    return idx.astype(jnp.int32)
 
 
 def _init_state(W3, predicate, capacity, z0, u0, params, pp: PlanParams, key, has_goal, bz):
@@ -458,9 +490,8 @@ def _grow(W3, predicate, batch, cfg: ExtendConfig, has_goal, bz, state: LoopStat
         if has_goal:
             # Greedy lanes: from the expandable node nearest the goal, towards the goal's controls.
             greedy = jax.random.uniform(jax.random.fold_in(k_d, 2), (batch,)) < pp.goal_connect
-            # a pass over every node: only in iterations with a greedy lane (none at goal_connect = 0)
-            g_near = jax.lax.cond(jnp.any(greedy), lambda: _nearest_goal(pp, t.z, t.u, expandable(t)),
-                                  lambda: jnp.asarray(0, jnp.int32))
+            # scans of the filled rows, only in iterations with a greedy lane (none at goal_connect = 0)
+            g_near = _nearest_goal(pp, t.z, t.u, expandable_rows, t.n, jnp.any(greedy))
             u_g = t.u[g_near]
             lo_g, hi_g = pp.goal_u_low, pp.goal_u_high
             both = jnp.isfinite(lo_g) & jnp.isfinite(hi_g)

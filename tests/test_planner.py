@@ -402,3 +402,42 @@ def test_force_limit_validation(fold_task):
         h.plan(fold_task, key=0, max_nodes=10, force_limit=[1.0, 0.0])
     with pytest.raises(ValueError, match="shape"):
         h.plan(fold_task, key=0, max_nodes=10, force_limit=[1.0, 2.0, 3.0])
+
+
+def test_nearest_goal_scans_the_filled_blocks_lexicographically():
+    """The greedy lanes' node: least state distance to the goal box, ties (here: many nodes inside
+    it, in different blocks, one in the overlapping last block) broken by the control's distance,
+    then by the lowest index; non-expandable rows never; nothing scanned, 0, when inactive."""
+    import types
+
+    C, n = 700, 690
+    rng = np.random.default_rng(1)
+    z = rng.normal(size=(C, 2))
+    z[:, 0] -= 3.0                                    # every node below the goal box ...
+    u = rng.normal(size=(C, 3))
+    pp = types.SimpleNamespace(goal_z_low=jnp.array([0.5, -jnp.inf]), goal_z_high=jnp.array([1.0, jnp.inf]),
+                               goal_u_low=jnp.array([-0.1, -0.1, -jnp.inf]),
+                               goal_u_high=jnp.array([0.1, 0.1, jnp.inf]))
+    z[[10, 300, 650, 680], 0] = 0.75                  # ... but four, inside it: tied at distance 0
+    u[[10, 300, 650, 680]] = [[0.5, 0.0, 0.0], [0.3, 0.0, 0.0], [0.2, 0.0, 0.0], [0.2, 0.0, 9.0]]
+    ok = np.arange(C) < n
+    ok[650] = False                                   # the best of the ties, but a dead end
+    zj, uj, okj = jnp.asarray(z), jnp.asarray(u), jnp.asarray(ok)
+    got = int(_planner._nearest_goal(pp, zj, uj, okj, jnp.asarray(n, jnp.int32), jnp.asarray(True)))
+
+    def box(x, lo, hi):
+        from hapticrrt_jax._task import box_sq_distance
+        return np.asarray(box_sq_distance(jnp.asarray(x), lo, hi))
+
+    d_z = np.where(ok, box(z, pp.goal_z_low, pp.goal_z_high), np.inf)
+    tie = ok & (d_z <= d_z.min() * (1 + 1e-9) + 1e-300)
+    want = int(np.argmin(np.where(tie, box(u, pp.goal_u_low, pp.goal_u_high), np.inf)))
+    # 680 ties with 650 in u (the third coordinate is unbounded), and 650 is a dead end
+    assert got == want and got == 680
+    rows = lambda s, m: jax.lax.dynamic_slice_in_dim(okj, s, m)  # noqa: E731
+    assert int(_planner._nearest_goal(pp, zj, uj, rows, jnp.asarray(n, jnp.int32), jnp.asarray(True))) == 680
+    assert int(_planner._nearest_goal(pp, zj, uj, okj, jnp.asarray(n, jnp.int32), jnp.asarray(False))) == 0
+    ok[650] = True                                    # equal in both distances: the lower index
+    assert int(_planner._nearest_goal(pp, zj, uj, jnp.asarray(ok), jnp.asarray(n, jnp.int32), True)) == 650
+    ok[[650, 680]] = False
+    assert int(_planner._nearest_goal(pp, zj, uj, jnp.asarray(ok), jnp.asarray(n, jnp.int32), True)) == 300
