@@ -300,6 +300,13 @@ def _rows(x):
     return lambda start, size: jax.lax.dynamic_slice_in_dim(x, start, size, axis=0)
 
 
+def _blocks(C: int, n):
+    """Block size, number of blocks covering the first ``n`` of ``C`` rows, and each block's first row
+    (the last block may overlap its neighbour, so that every block is whole)."""
+    blk = min(_NEAREST_BLOCK, C)
+    return blk, (n + blk - 1) // blk, lambda b: jnp.minimum(b * blk, C - blk)
+
+
 def _nearest(tree: Tree, u_rand, sigma_inv, weight, expandable, extra=None):
     """Index of the expandable node minimising ``weight * |u - u_rand|_Sigma``, per sample.
 
@@ -328,9 +335,8 @@ def _nearest(tree: Tree, u_rand, sigma_inv, weight, expandable, extra=None):
     Ties go to the lowest index.
     """
     C, K = tree.u.shape
-    blk = min(_NEAREST_BLOCK, C)
+    blk, n_blocks, start_of = _blocks(C, tree.n)
     max_blocks = -(-C // blk)
-    n_blocks = (tree.n + blk - 1) // blk
     Lw = jnp.linalg.cholesky(sigma_inv)            # sigma_inv = Lw Lw^T
     R = u_rand @ Lw                                  # (B, K) whitened samples
     u_of, w_of, ok_of = _rows(tree.u), _rows(weight), _rows(expandable)
@@ -339,9 +345,6 @@ def _nearest(tree: Tree, u_rand, sigma_inv, weight, expandable, extra=None):
         x_of = _rows(extra[0])
         R = jnp.concatenate([R, extra[1]], axis=1)
     D = R.shape[1]
-
-    def start_of(b):
-        return jnp.minimum(b * blk, C - blk)  # the last block may overlap its neighbour
 
     def block_cost(start, rows):
         U = u_of(start, blk) @ Lw                                            # (blk, K) whitened
@@ -396,26 +399,24 @@ def _nearest_goal(pp: PlanParams, z, u, expandable, n=None, active=True):
     lowest index; 0 when no row is expandable.
     """
     C = z.shape[0]
-    blk = min(_NEAREST_BLOCK, C)
-    n = C if n is None else n
-    n_blocks = jnp.where(active, (n + blk - 1) // blk, 0)
+    blk, n_blocks, start_of = _blocks(C, C if n is None else n)
+    n_blocks = jnp.where(active, n_blocks, 0)
     z_of, u_of, ok_of = _rows(z), _rows(u), _rows(expandable)
 
-    def start_of(b):
-        return jnp.minimum(b * blk, C - blk)  # the last block may overlap its neighbour
+    def d_z_of(start, ok):
+        return jnp.where(ok, _task.box_sq_distance(z_of(start, blk), pp.goal_z_low, pp.goal_z_high), jnp.inf)
 
-    def d_z_of(start):
-        d = _task.box_sq_distance(z_of(start, blk), pp.goal_z_low, pp.goal_z_high)
-        return jnp.where(ok_of(start, blk), d, jnp.inf)
+    def least(b, m):
+        start = start_of(b)
+        return jnp.minimum(m, jnp.min(d_z_of(start, ok_of(start, blk))))
 
-    best = jax.lax.fori_loop(0, n_blocks, lambda b, m: jnp.minimum(m, jnp.min(d_z_of(start_of(b)))),
-                             jnp.asarray(jnp.inf, z.dtype))
+    best = jax.lax.fori_loop(0, n_blocks, least, jnp.asarray(jnp.inf, z.dtype))
 
     def body(b, carry):
         val, idx = carry
         start = start_of(b)
         ok = ok_of(start, blk)
-        d_z = jnp.where(ok, _task.box_sq_distance(z_of(start, blk), pp.goal_z_low, pp.goal_z_high), jnp.inf)
+        d_z = d_z_of(start, ok)
         tie = ok & (d_z <= best * (1.0 + 1e-9) + 1e-300)
         d_u = jnp.where(tie, _task.box_sq_distance(u_of(start, blk), pp.goal_u_low, pp.goal_u_high), jnp.inf)
         i = jnp.argmin(d_u)
@@ -423,7 +424,7 @@ def _nearest_goal(pp: PlanParams, z, u, expandable, n=None, active=True):
         return jnp.where(better, d_u[i], val), jnp.where(better, (start + i).astype(jnp.int32), idx)
 
     _, idx = jax.lax.fori_loop(0, n_blocks, body, (jnp.asarray(jnp.inf, z.dtype), jnp.asarray(0, jnp.int32)))
-    return idx.astype(jnp.int32)
+    return idx
 
 
 def _init_state(W3, predicate, capacity, z0, u0, params, pp: PlanParams, key, has_goal, bz):
@@ -474,7 +475,7 @@ def _grow(W3, predicate, batch, cfg: ExtendConfig, has_goal, bz, state: LoopStat
             return jnp.where(pp.beta == 0, 1.0, W_rel ** pp.beta)
 
         def expandable_rows(start, size):
-            return (_rows(idx)(start, size) < t.n) & ~_rows(t.dead_end)(start, size)
+            return (start + jnp.arange(size) < t.n) & ~_rows(t.dead_end)(start, size)
         # State targets in the tree's bounding box (goal-biased lanes: within the
         # goal's finite z bounds), coordinates scaled by the box widths.
         width = st.z_hi - st.z_lo

@@ -190,7 +190,6 @@ def test_book_plan_shows_the_three_phases_of_the_paper(planned):
     assert Z[-1, 1] > Z[peak, 1]
 
 
-
 def test_book_demonstration_for_dmp_bbo_wedges_the_book_in(book):
     """``benchmarks/demos/book.csv`` (DMP-BBO's start on the book) is executed into the goal: the
     book, tilted about its centre, pushes the right neighbour aside by more than 5 mm and ends fully
@@ -213,6 +212,7 @@ def test_book_demonstration_for_dmp_bbo_wedges_the_book_in(book):
     bad = h.execute(book, front)
     assert bad.lost and not bad.goal_reached
     assert np.nanmax(np.asarray(bad.rollout.z)[:, 1]) < -0.08
+
 
 # The book tree's two branches (paper Fig. 10: jammed and wedge-in, their jump pairs, energies and
 # meshes) are asserted in notebooks/equilibrium_branches.ipynb, which grows such a tree to draw them

@@ -24,8 +24,10 @@ def test_zero_weight_dmp_is_the_critically_damped_solution_first_order_in_the_st
         ref = dmp.critically_damped(cfg, g, y0, jnp.linspace(0.0, 1.0, 51))
         errs.append(float(jnp.max(jnp.abs(y - ref))))
     assert errs[-1] < 0.01 * float(jnp.max(jnp.abs(g - y0)))
-    # semi-implicit Euler: halving the step halves the error
-    assert 1.7 < errs[0] / errs[1] < 2.3 and 1.7 < errs[1] / errs[2] < 2.3
+    # semi-implicit Euler is first order: halving the step halves the error (measured: 2.003, 2.001;
+    # a second-order scheme would give ~4, an error floor ~1)
+    for coarse, fine in zip(errs[:-1], errs[1:]):
+        assert 1.7 < coarse / fine < 2.3
     np.testing.assert_allclose(y[0], y0)
 
 
