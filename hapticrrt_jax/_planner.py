@@ -53,6 +53,7 @@ DEFAULTS = dict(
     solver="dopri5",
     max_steps=64,
     polish_iters=2,
+    lanes="vmap",
 )
 
 
@@ -105,6 +106,24 @@ class Settings:
     ``batch``: ``B``. ``rtol`` / ``atol``: ODE step-size control.
     ``solver``, ``max_steps``, ``polish_iters``: static solver choices.
     ``max_iterations``: safety cap on loop iterations.
+    ``lanes``: how the ``B`` extensions of an iteration run (static; the
+    samples, nearest nodes and insertion are the same either way).
+    ``"vmap"`` (the default): one vectorised solve of all ``B`` lanes, the
+    choice on a GPU and for cheap potentials. Its adaptive loop runs until the
+    slowest lane is done, every lane paying for every step. ``"map"``
+    (``lax.map``): one lane after another inside the compiled iteration, each
+    taking only its own steps. On a 2-core CPU (2026-12-18) the book's lanes
+    took 11.7 ODE steps on average and the slowest of each 8 took 37: ``map``
+    ran its plans 2.2x faster (seeds 0-4, 5000 nodes: median 9.6 -> 4.4 s),
+    the clip's (``B = 2``) 1.15-1.25x; the cheap pendulums (``B = 32``) ran
+    4-27 % slower. Under ``vmap`` a lane's end state can also depend on the
+    other lanes: when any lane's solve stops on an event, diffrax runs its root
+    finder for every lane, and a lane that ran out of steps (no event) then
+    gets its state from the last step's interpolant (non-finite where that
+    step was rejected), so its node is dropped instead of kept as a
+    ``SOLVER_LIMIT`` dead end (book seed 0: 17 of 832 extensions). Under
+    ``map`` every lane is solved on its own. The two modes round differently
+    in the last bits, so their trees are alike but not identical.
     """
 
     epsilon: float
@@ -125,6 +144,7 @@ class Settings:
     max_steps: int
     polish_iters: int
     max_iterations: int
+    lanes: str = "vmap"
 
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)
@@ -186,6 +206,7 @@ def resolve_settings(task: Task, max_nodes: int, **overrides) -> Settings:
         max_steps=int(given.get("max_steps", DEFAULTS["max_steps"])),
         polish_iters=int(given.get("polish_iters", DEFAULTS["polish_iters"])),
         max_iterations=int(given.get("max_iterations", 4 * math.ceil(max_nodes / batch) + 16)),
+        lanes=str(given.get("lanes", DEFAULTS["lanes"])),
     )
     for name in ("epsilon", "max_length", "lam", "energy_scale", "rtol", "atol"):
         v = getattr(s, name)
@@ -207,6 +228,8 @@ def resolve_settings(task: Task, max_nodes: int, **overrides) -> Settings:
         raise ValueError("batch, max_steps and max_iterations must be positive")
     if s.solver not in ("tsit5", "dopri5", "bosh3", "dopri8"):
         raise ValueError(f"unknown solver {s.solver!r}")
+    if s.lanes not in ("vmap", "map"):
+        raise ValueError(f"lanes must be 'vmap' or 'map', got {s.lanes!r}")
     return s
 
 
@@ -442,12 +465,19 @@ def _init_state(W3, predicate, capacity, z0, u0, params, pp: PlanParams, key, ha
                      extensions=jnp.asarray(0, jnp.int32), W_min=loc.W, z_lo=z0[bz], z_hi=z0[bz])
 
 
+def _lanes(fn, lanes: str):
+    """``fn`` over a leading batch axis: one vectorised call (``vmap``) or one lane after another (``map``)."""
+    if lanes == "vmap":
+        return jax.vmap(fn)
+    return lambda *xs: jax.lax.map(lambda a: fn(*a), xs)
+
+
 def _grow(W3, predicate, batch, cfg: ExtendConfig, has_goal, bz, state: LoopState, target_n, params,
-          pp: PlanParams) -> LoopState:
+          pp: PlanParams, lanes: str = "vmap") -> LoopState:
     capacity = state.tree.capacity
     K = state.tree.u.shape[1]
     idx = jnp.arange(capacity)
-    ext = jax.vmap(lambda z, u, d: extend(W3, params, z, u, d, pp.ext, cfg))
+    ext = _lanes(lambda z, u, d: extend(W3, params, z, u, d, pp.ext, cfg), lanes)
 
     def expandable(tree):
         return (idx < tree.n) & ~tree.dead_end
@@ -617,7 +647,7 @@ def plan(task: Task, *, key, max_nodes: int = 1000, batch: int | None = None,
          goal_bias: float | None = None, energy_scale: float | None = None, z_weight: float | None = None,
          goal_connect: float | None = None, force_limit=None, rtol: float | None = None,
          atol: float | None = None, solver: str | None = None,
-         max_steps: int | None = None, max_iterations: int | None = None,
+         max_steps: int | None = None, max_iterations: int | None = None, lanes: str | None = None,
          stop_at_goal: bool = True, progress: Callable[[int, int], Any] | None = None,
          progress_chunks: int = 20):
     """Grow a HapticRRT tree on ``task``'s equilibrium manifold.
@@ -654,7 +684,7 @@ def plan(task: Task, *, key, max_nodes: int = 1000, batch: int | None = None,
                          sigma=sigma, max_length=max_length, goal_bias=goal_bias,
                          energy_scale=energy_scale, z_weight=z_weight, goal_connect=goal_connect,
                          force_limit=force_limit, rtol=rtol, atol=atol, solver=solver,
-                         max_steps=max_steps, max_iterations=max_iterations)
+                         max_steps=max_steps, max_iterations=max_iterations, lanes=lanes)
     if math.log(s.lam) >= task.logdet_start:
         raise ValueError(f"the start lies on the haptic obstacle for lam={s.lam:g} "
                          "(det Wzz(start) <= lam)")
@@ -672,9 +702,9 @@ def plan(task: Task, *, key, max_nodes: int = 1000, batch: int | None = None,
 
     def grow_fn(state, target_n, params, pp):
         TRACE_COUNT["grow"] += 1
-        return _grow(task.W3, predicate, s.batch, cfg, has_goal, bz, state, target_n, params, pp)
+        return _grow(task.W3, predicate, s.batch, cfg, has_goal, bz, state, target_n, params, pp, s.lanes)
 
-    static = (task.W3, predicate, capacity, s.batch, cfg, has_goal, tuple(bz.tolist()))
+    static = (task.W3, predicate, capacity, s.batch, cfg, has_goal, tuple(bz.tolist()), s.lanes)
     init_c, c1 = _compiled("init", static, init_fn, task.z0, task.u0, task.params, pp, key)
     target = jnp.asarray(max_nodes, jnp.int32)
     grow_c, c2 = _compiled(

@@ -64,7 +64,7 @@ def _cmd_plan(args) -> int:
     from . import load_task, plan
 
     task = load_task(args.task, args.variant)
-    overrides = {k: getattr(args, k) for k in ("batch", "epsilon", "z_weight", "goal_connect", "force_limit")
+    overrides = {k: getattr(args, k) for k in ("batch", "lanes", "epsilon", "z_weight", "goal_connect", "force_limit")
                  if getattr(args, k) is not None}
     progress = None if args.no_progress else _Progress(f"planning {task.name}")
     if progress is not None and sys.stderr.isatty():
@@ -349,6 +349,9 @@ def build_parser() -> argparse.ArgumentParser:
     pp.add_argument("--nodes", type=_positive_int, default=1000, help="node budget (default 1000)")
     pp.add_argument("--batch", type=_positive_int, default=None,
                     help="extensions per iteration (default: the task's setting, else 32)")
+    pp.add_argument("--lanes", choices=("vmap", "map"), default=None,
+                    help="an iteration's extensions as one vectorised solve (vmap) or one after another "
+                         "(map; faster on a CPU for costly potentials); default: the task's setting, else vmap")
     pp.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     pp.add_argument("--epsilon", type=_positive_float, default=None, help="haptic distance per extension")
     pp.add_argument("--z-weight", type=float, default=None,

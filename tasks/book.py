@@ -126,7 +126,12 @@ batches picks each node knowing more of the tree. Measured (x0, seeds 0-9,
 9/10, 21.1 s median; **B = 8 10/10, 11.0 s (5.4-23.1), 1470 nodes**; B = 4
 10/10, 15.6 s, 2520 nodes. B = 32: 9/10, 36.4 s (2026-12-17, two
 benchmarks sharing the cores; alone on 2026-12-18, seeds 0-4: 15.3-39.7 s,
-seed 2 unsolved).
+seed 2 unsolved). ``lanes = "map"``: the 8 extensions of an iteration run
+one after another inside the compiled loop instead of as one ``vmap``
+(:class:`hapticrrt_jax._planner.Settings`). A lane takes 11.7 ODE steps on
+average and the slowest of each 8 takes 37, which under ``vmap`` every lane
+pays for; ``map`` ran the same seeds' plans 2.2x faster (x0, seeds 0-4:
+median 9.6 -> 4.4 s, the same paths on four of them).
 
 Branches: *stuck* — pushing straight, the book's front face meets both
 neighbours' front faces, ``zy`` plateaus in front of the shelf (the
@@ -149,15 +154,15 @@ Status (measured 2026-12-17 on a 2-core CPU, float64; tests/test_book.py):
   wedge-in branch reaches the goal (``W`` = the neighbours' squeeze).
 * HapticRRT with this file's settings, 5000 nodes, seeds 0-9
   (``hapticrrt bench --tasks book:x-0.05,...,book:big --budget 5000``,
-  2026-12-18): **60 of 60 runs reach the goal** (10/10 for every variant;
-  the target, 9 of 10 each: met). Run to the goal, medians (min-max):
-  x-0.05 14.7 s (5.6-27.9), x-0.025 17.4 s (10.5-35.9), x0 12.1 s
-  (5.5-23.5), x+0.025 22.7 s (3.2-38.5), x+0.05 20.3 s (2.5-48.9), big
-  16.3 s (3.6-33.8); nodes medians 1470-2718; haptic distance medians
-  22.8-34.0 (paper: 35.78). Only x-0.05 ran on an idle machine; the other
-  variants shared the two cores with test runs part of the time. With
-  ``batch = 32`` (until 2026-12-18): x0 and x+0.025 9/10, the others
-  10/10, medians 28-44 s. The path of ``x0`` seed 2 (1173 nodes) tilts the
+  2026-12-18, ``lanes = "map"``, the machine idle but for ~20 s of
+  tests): **59 of 60 runs reach the goal** (10/10 for every variant
+  but big, 9/10; the target, 9 of 10 each: met). Run to the goal, medians (min-max): x-0.05 7.9 s
+  (3.1-15.1), x-0.025 10.1 s (5.4-15.8), x0 5.1 s (3.2-15.2), x+0.025
+  10.4 s (1.2-20.0), x+0.05 5.9 s (0.9-10.4), big 8.4 s (2.4-14.8); nodes
+  medians 1453-2813; haptic distance medians 22.8-35.2 (paper: 35.78).
+  Before, under ``vmap`` (the same day, test runs sharing the cores part
+  of the time): 60 of 60, medians 12.1-22.7 s. With ``batch = 32`` (until
+  2026-12-18): x0 and x+0.025 9/10, the others 10/10, medians 28-44 s. The path of ``x0`` seed 2 (1173 nodes) tilts the
   book 0.34 rad, shoves a neighbour aside with up to 9 N, pushes it 40 mm
   deeper with a rising forward force (2.5 N), then slides in and
   straightens: the paper's three force phases (tested). The B = 8 paths
@@ -184,9 +189,10 @@ Status (measured 2026-12-17 on a 2-core CPU, float64; tests/test_book.py):
   0.02 J, 8000 nodes, blocks that move with the neighbours or that stop
   them, the state term ``z_weight = 1`` (x0 1/10, x+0.025 0/7), ``batch = 2``
   (x0 1/10; 300-node trees: 1 of 30), ``goal_connect = 0.1`` (0/5).
-* Cost: planner compile 10.0 s cold (B = 8; 12.8 s at B = 32 with two
-  benchmarks sharing the cores), 3.5-3.7 s from the persistent cache; the
-  target of 2 s per solve is MISSED (medians 12.1-22.7 s).
+* Cost: planner compile 10.9 s cold (B = 8, ``map``; 10.0 s under
+  ``vmap``; 12.8 s at B = 32 with two benchmarks sharing the cores), 3.5-3.7
+  s from the persistent cache; the target of 2 s per solve is MISSED
+  (medians 5.1-10.4 s).
 """
 
 import jax.numpy as jnp
@@ -310,7 +316,8 @@ def make_task(name="book", u_theta_max=0.9, **overrides):
                          u=[0.0, c, 0.0], u_tol=[0.01, 0.01, 0.1]),
         params=jp,
         name=name,
-        options={"epsilon": 2.0, "force_limit": [15.0, 15.0, 1.2], "z_weight": 1.0, "batch": 8},
+        options={"epsilon": 2.0, "force_limit": [15.0, 15.0, 1.2], "z_weight": 1.0, "batch": 8,
+                 "lanes": "map"},
         z_names=["book zx (m)", "book zy (m)", "book ztheta (rad)",
                  "left z1x (m)", "left z1y (m)", "left z1theta (rad)",
                  "right z2x (m)", "right z2y (m)", "right z2theta (rad)"],

@@ -121,6 +121,15 @@ and 604.5 nodes before on that machine); compile 27.8 s; clothespin5 and
 clipboard the same trees as before (660.5 and 3241 nodes: their model is
 unchanged to the last bit).
 
+``lanes = "map"``: the two extensions of an iteration run one after the
+other instead of as one ``vmap`` (an iteration under ``vmap`` lasts as long
+as its slower lane's solve). Measured (2026-12-18, idle machine, 5000
+nodes, seeds 0-9, one process per variant, ``vmap`` then ``map``; run to
+the goal, median (min-max)): clothespin5 0.685 s (0.44-1.29) -> 0.615 s
+(0.31-1.17), clothespin3 0.763 -> 0.673 s, clipboard 2.98 -> 2.70 s,
+clothespin1 0.881 -> 0.729 s; all 10/10 both ways, the same median haptic
+distances; compile 13.1 -> 11.1 s.
+
 Branches: *stuck* — the object pushed before the clip is opened stops at the
 nose (``z_rx ~ 0``, ``z_theta ~ theta0``) while ``W`` grows with the right
 arm's spring; *success* — the lever pressed first, the object slides under
@@ -258,7 +267,8 @@ def make_task(name="clip", **overrides):
         goal=goal,
         params=jp,
         name=name,
-        options={"epsilon": 0.5, "energy_scale": 0.02, "batch": 2, "goal_connect": 0.1},
+        options={"epsilon": 0.5, "energy_scale": 0.02, "batch": 2, "goal_connect": 0.1,
+                 "lanes": "map"},
         z_names=["jaw angle z_theta (rad)", "left finger z_ly (m)", "object front z_rx (m)",
                  "proxy g1, object corner on jaw (rad)", "proxy g2, nose corner on object (rad)",
                  "proxy g3, finger on lever (rad)"],

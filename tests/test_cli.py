@@ -55,7 +55,10 @@ def test_plan_human_summary_and_variant(capsys, tmp_path):
     assert main(["plan", "pendulum", "--variant", "heavy", "--nodes", "400", "--no-progress", "--full",
                  "--z-weight", "0.5", "--goal-connect", "0.25", "--out", str(out)]) == 0
     saved = h.load(out).config["settings"]
-    assert saved["z_weight"] == 0.5 and saved["goal_connect"] == 0.25
+    assert saved["z_weight"] == 0.5 and saved["goal_connect"] == 0.25 and saved["lanes"] == "vmap"
+    assert main(["plan", "pendulum", "--nodes", "50", "--no-progress", "--full", "--lanes", "map",
+                 "--out", str(out)]) == 0
+    assert h.load(out).config["settings"]["lanes"] == "map"
 
 
 def test_task_file(tmp_path, capsys):

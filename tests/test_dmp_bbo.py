@@ -182,6 +182,19 @@ def test_optimize_reaches_the_goal_and_reports_the_pure_haptic_distance(pendulum
     np.testing.assert_array_equal(again.theta, r.theta)  # same key, same answer
 
 
+def test_map_lanes_give_the_vmap_answer(pendulum_runs):
+    """``lanes="map"`` (rollouts one after another) optimises exactly as the one ``vmap`` does, up to round-off."""
+    t, r, _ = pendulum_runs
+    assert r.config["lanes"] == "vmap"  # the pendulum's planner setting (the default)
+    m = dmp_bbo.optimize(t, key=0, max_updates=60, lanes="map")
+    assert m.config["lanes"] == "map" and m.compile_s > 0
+    assert m.updates == r.updates and m.goal_reached == r.goal_reached
+    np.testing.assert_allclose(m.theta, r.theta, rtol=1e-6, atol=1e-9)
+    np.testing.assert_allclose(m.learning_curve, r.learning_curve, rtol=1e-6)
+    with pytest.raises(ValueError, match="lanes"):
+        dmp_bbo.optimize(t, key=0, lanes="pmap")
+
+
 def test_optimize_rejects_bad_input():
     t = h.load_task("pendulum")
     with pytest.raises(ValueError, match="no goal"):

@@ -166,6 +166,34 @@ def test_jitted_batch_equals_single_extension(coupled_task, coupled_tree):
     np.testing.assert_allclose(single.phi, r.phi[i], rtol=1e-9)
 
 
+def test_map_lanes_solve_each_lane_on_its_own(fold_task):
+    """``lanes="map"``: every lane's extension is, to the last bit, the one it would be alone.
+
+    Two ODE steps per lane: lanes that reach epsilon (an event) share the batch with lanes that run
+    out of steps (``SOLVER_LIMIT``, no event) and with lanes that travel ``max_length``.
+    """
+    from hapticrrt_jax._extend import ExtendConfig, extend
+    r = h.plan(fold_task, key=jax.random.key(1), max_nodes=400, stop_at_goal=False, lanes="map")
+    assert r.config["settings"]["lanes"] == "map" and r.n == 400
+    _check_tree_invariants(fold_task, r)
+    assert (r.status == S.HAPTIC_OBSTACLE).sum() >= 5  # the fold is found in this mode too
+    s = r.config["settings"]
+    pp = _planner._plan_params(fold_task, _planner.Settings(**{**s, "sigma": tuple(map(tuple, s["sigma"]))}),
+                               False)
+    one = lambda z, u, d: extend(fold_task.W3, None, z, u, d, pp.ext, ExtendConfig(max_steps=2))  # noqa: E731
+    idx = np.concatenate([np.flatnonzero(r.status == k)[:3]
+                          for k in (S.REACHED_EPSILON, S.HAPTIC_OBSTACLE, S.MAX_LENGTH)])
+    p = r.parent[idx]
+    d = (r.u[idx] - r.u[p]) / np.linalg.norm(r.u[idx] - r.u[p], axis=1, keepdims=True)
+    mapped = jax.jit(_planner._lanes(one, "map"))(r.z[p], r.u[p], d)
+    assert {S.REACHED_EPSILON, S.SOLVER_LIMIT, S.MAX_LENGTH} <= set(np.asarray(mapped.status).tolist())
+    single = jax.jit(one)
+    for i in range(len(idx)):
+        alone = single(r.z[p[i]], r.u[p[i]], d[i])
+        for f in alone._fields:
+            np.testing.assert_array_equal(np.asarray(getattr(mapped, f))[i], np.asarray(getattr(alone, f)))
+
+
 def test_nan_mid_extension_keeps_the_tree_valid():
     t = h.Task(nan_region, z0=[1.0], u0=[0.0, 0.4], u_low=[-1.0, -1.0], u_high=[1.0, 1.0], name="nan")
     r = h.plan(t, key=jax.random.key(0), max_nodes=200, stop_at_goal=False)
@@ -207,6 +235,8 @@ def test_settings_validation(fold_task):
         h.plan(fold_task, key=np.zeros(3, np.uint32), max_nodes=10)
     with pytest.raises(ValueError, match="z_weight"):
         h.plan(fold_task, key=0, max_nodes=10, z_weight=-1.0)
+    with pytest.raises(ValueError, match="lanes"):
+        h.plan(fold_task, key=0, max_nodes=10, lanes="pmap")
     with pytest.raises(TypeError):
         h.plan("fold", key=0)
 

@@ -117,7 +117,11 @@ def optimize(task: Task, *, key, **options) -> DMPBBOResult:
     ["decay"] / ``decay`` [0.95] / ``optimizer`` [sgd(1.0)]:
     :func:`hapticrrt_jax.baselines.bbo.bbo`; ``tol`` [1e-3] / ``window`` [5]:
     the stopping rule; ``w_goal``, ``w_lost``, ``w_box``: cost weights
-    (default 50, 100, 100 x ``epsilon``, the task's planner setting).
+    (default 50, 100, 100 x ``epsilon``, the task's planner setting);
+    ``lanes``: the ``K + 1`` rollouts of an update as one ``vmap`` or one
+    after another (``"map"``), as the planner's setting of that name [the
+    task's planner setting, else ``"vmap"``: both methods run their
+    extensions the same way].
     """
     return _optimize(task, [key], single=True, **options)[0]
 
@@ -144,7 +148,8 @@ def _optimize(task: Task, keys, *, single, samples: int = 16, max_updates: int =
               h: float = 10.0, covariance: str = "decay", decay: float = 0.95,
               optimizer: optax.GradientTransformation | None = None, tol: float = 1e-3, window: int = 5,
               w_goal: float | None = None, w_lost: float | None = None, w_box: float | None = None,
-              epsilon: float | None = None, u_goal=None, demo=None) -> list[DMPBBOResult]:
+              epsilon: float | None = None, u_goal=None, demo=None,
+              lanes: str | None = None) -> list[DMPBBOResult]:
     if not isinstance(task, Task):
         raise TypeError("optimize() needs a hapticrrt_jax.Task")
     if task.goal is None:
@@ -154,7 +159,8 @@ def _optimize(task: Task, keys, *, single, samples: int = 16, max_updates: int =
     if not (sigma > 0 and math.isfinite(sigma)):
         raise ValueError(f"sigma must be positive, got {sigma}")
     keys = [_planner._as_key(k) for k in keys]
-    s = _planner.resolve_settings(task, 2, epsilon=epsilon)
+    s = _planner.resolve_settings(task, 2, epsilon=epsilon, lanes=lanes)
+    lanes = s.lanes
     eps = float(s.epsilon)
     w_goal = 50.0 * eps if w_goal is None else float(w_goal)
     w_lost = 100.0 * eps if w_lost is None else float(w_lost)
@@ -213,11 +219,11 @@ def _optimize(task: Task, keys, *, single, samples: int = 16, max_updates: int =
         viol = jnp.mean(jnp.sum((jnp.maximum(lo - u, 0.0) + jnp.maximum(u - hi, 0.0)) / scale, axis=1))
         return jnp.clip(u, lo, hi), viol
 
-    def evaluate(theta, z0, params, c):
+    def evaluate(theta, z0, params, c, skip_idle=False):
         u, viol = path_of(theta)
         z_all, forces, Ws, phi, status, lost, z_end, u_end = _rollout_fn(
             task.W3, ecfg, z0, u, params, c["eta"], c["log_lambda"], c["rtol"], c["atol"], iters,
-            skip_idle=False)   # vmapped: a cond would run both branches
+            skip_idle=skip_idle)   # False under vmap: a cond would run both branches
         hd = jnp.sum(phi)
         d_goal = goal.distance(z_end, u_end) / min(1.0, d_start)
         cost = hd + c["w_goal"] * d_goal + c["w_lost"] * lost + c["w_box"] * viol
@@ -239,7 +245,11 @@ def _optimize(task: Task, keys, *, single, samples: int = 16, max_updates: int =
             k, sub = jax.random.split(k)
             thetas = opt.sample(st, sub, samples)
             allt = jnp.concatenate([st.mean[None], thetas], axis=0)
-            costs, hds, reached, _, _, _ = jax.vmap(lambda th: evaluate(th, z0, params, c))(allt)
+            if lanes == "vmap":
+                costs, hds, reached, _, _, _ = jax.vmap(lambda th: evaluate(th, z0, params, c))(allt)
+            else:  # one rollout after another, each its own steps; a lost rollout skips the rest
+                costs, hds, reached, _, _, _ = jax.lax.map(
+                    lambda th: evaluate(th, z0, params, c, skip_idle=True), allt)
             curve = curve.at[i].set(costs[0])
             hd_curve = hd_curve.at[i].set(hds[0])
             ok_curve = ok_curve.at[i].set(reached[0])
@@ -259,7 +269,7 @@ def _optimize(task: Task, keys, *, single, samples: int = 16, max_updates: int =
     # goal by its bounds (not its id, which a later object may reuse).
     goal_key = (tuple(goal.z_low), tuple(goal.z_high), tuple(goal.u_low), tuple(goal.u_high), goal.predicate)
     static = (task.W3, cfg, ecfg, iters, samples, max_updates, D, learn_goal, weighting, covariance, h,
-              decay, float(sigma), window, optimizer, tuple(lo), tuple(hi), tuple(np.asarray(g0)),
+              decay, float(sigma), window, optimizer, lanes, tuple(lo), tuple(hi), tuple(np.asarray(g0)),
               tuple(np.asarray(u0)), goal_key, d_start)
     if single:
         args = (keys[0], task.z0, task.params, consts)
@@ -278,7 +288,7 @@ def _optimize(task: Task, keys, *, single, samples: int = 16, max_updates: int =
               "h": h, "covariance": covariance, "decay": decay, "tol": tol, "window": window,
               "w_goal": w_goal, "w_lost": w_lost, "w_box": w_box, "epsilon": eps,
               "u_goal_init": [float(x) for x in np.asarray(g0)], "demo": demo is not None,
-              "optimizer": "sgd(1.0)" if optimizer is None else repr(optimizer)}
+              "optimizer": "sgd(1.0)" if optimizer is None else repr(optimizer), "lanes": lanes}
     if not single:
         config.update(batch=B, batch_run_s=run_s)
     results = []
