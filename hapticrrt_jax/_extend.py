@@ -30,8 +30,11 @@ The solve ends, in this order of precedence, with one :class:`Status`:
 node whose control force exceeds its ``force_limit`` (a dead end).
 
 After the solve ``z`` is polished at the final control by a few guarded Newton
-steps, so every returned node satisfies ``max_i |Wz_i| <= 1e-8 * force_scale``
-whenever the state is finite (the returned ``residual`` says what was reached).
+steps (``polish_iters``), and by up to :data:`POLISH_EXTRA` more while
+``max_i |Wz_i|`` is above ``ExtendParams.res_tol``. The planner sets
+``res_tol = 1e-8 * force_scale``; a node still above it is a dead end, so
+every node the planner may extend is on the manifold (the returned
+``residual`` says what was reached).
 """
 
 from __future__ import annotations
@@ -77,7 +80,11 @@ class ExtendParams(NamedTuple):
     ``eta`` Newton pull-back gain (1 / units of u); ``log_lambda`` log of the
     haptic-obstacle threshold on ``det Wzz``; ``max_length`` longest control
     travel of one extension (units of u); ``u_low`` / ``u_high`` control box;
-    ``rtol`` / ``atol`` step-size control of the ODE solver.
+    ``rtol`` / ``atol`` step-size control of the ODE solver; ``res_tol`` the
+    on-manifold criterion on ``max |Wz|`` (units of W / units of z): the
+    polish goes on past its ``polish_iters`` steps, up to
+    :data:`POLISH_EXTRA` more, while the node's residual is above it, and a
+    node still above it is a dead end (``inf``, the default: neither).
     """
 
     epsilon: jax.Array
@@ -88,6 +95,15 @@ class ExtendParams(NamedTuple):
     u_high: jax.Array
     rtol: jax.Array
     atol: jax.Array
+    res_tol: jax.Array = math.inf
+
+
+#: Most guarded Newton steps the polish takes beyond ``polish_iters`` while a
+#: node's residual is above ``res_tol``. Measured on the book (x0 seed 3,
+#: 4233 nodes): 2 of the tree's live nodes ended 1.7e-7 and 7.5e-7
+#: ``force_scale`` off the manifold after the 2 steps (the ODE had drifted
+#: 1-2e-5 m), 8 Newton steps took both below 1e-16.
+POLISH_EXTRA = 6
 
 
 class ExtendResult(NamedTuple):
@@ -319,9 +335,15 @@ def extend(W3, params, z0, u0, d, ep: ExtendParams, cfg: ExtendConfig = ExtendCo
 
     zero = jnp.zeros_like(z0)
     eye = jnp.eye(n, dtype=y_end.dtype)
-    z_pol, W_pol, g, Wzz, res, t_end, ahead_finite = jax.lax.fori_loop(
-        0, cfg.polish_iters + 2, polish,
-        (y_end[:n], jnp.zeros((), y_end.dtype), zero, eye, jnp.inf, t_end, jnp.asarray(True)))
+    n_polish = cfg.polish_iters + 2
+
+    def polish_more(c):  # the first n_polish passes always; then only while the residual is above res_tol
+        i, carry = c
+        return (i < n_polish) | ((i < n_polish + POLISH_EXTRA) & (carry[4] > ep.res_tol))
+
+    _, (z_pol, W_pol, g, Wzz, res, t_end, ahead_finite) = jax.lax.while_loop(
+        polish_more, lambda c: (c[0] + 1, polish(c[0], c[1])),
+        (jnp.asarray(0), (y_end[:n], jnp.zeros((), y_end.dtype), zero, eye, jnp.inf, t_end, jnp.asarray(True))))
     u_end = u0 + t_end * d
     _, logdet = _d.cholesky_logdet(Wzz)
     finite = jnp.all(jnp.isfinite(y_end)) & jnp.all(jnp.isfinite(z_pol)) & jnp.isfinite(W_pol)
@@ -334,7 +356,7 @@ def extend(W3, params, z0, u0, d, ep: ExtendParams, cfg: ExtendConfig = ExtendCo
                             jnp.where(ev_obs, S.HAPTIC_OBSTACLE,
                                       jnp.where(hit_box, S.LEFT_BOX, S.MAX_LENGTH))))).astype(jnp.int32)
     dead = (status == S.HAPTIC_OBSTACLE) | (status == S.NONFINITE) | (status == S.SOLVER_LIMIT)
-    dead = dead | (logdet <= ep.log_lambda)
+    dead = dead | (logdet <= ep.log_lambda) | ~(res <= ep.res_tol)
     return ExtendResult(
         z=z_pol, u=u_end, phi=phi_end, length=t_end, status=status, dead_end=dead,
         W=W_pol, logdet=logdet, residual=res,

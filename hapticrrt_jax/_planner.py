@@ -262,7 +262,7 @@ def _plan_params(task: Task, s: Settings, stop_at_goal: bool, max_nodes: int | N
     return PlanParams(
         ext=ExtendParams(epsilon=f(s.epsilon), eta=f(s.eta), log_lambda=f(math.log(s.lam)),
                          max_length=f(s.max_length), u_low=task.u_low, u_high=task.u_high,
-                         rtol=f(s.rtol), atol=f(s.atol)),
+                         rtol=f(s.rtol), atol=f(s.atol), res_tol=f(_task.MANIFOLD_TOL * task.force_scale)),
         beta=f(s.beta), sigma_inv=f(np.linalg.inv(np.asarray(s.sigma))),
         energy_scale=f(s.energy_scale), goal_bias=f(s.goal_bias if has_u else 0.0), z_weight=f(s.z_weight),
         goal_connect=f(s.goal_connect), force_limit=f(s.force_limit),

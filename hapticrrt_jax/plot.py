@@ -488,6 +488,15 @@ def plot_learning_curve(result, *, ax=None, title: str | None = None):
     return fig
 
 
+def _log_seconds_axis(ax):
+    """A logarithmic time axis labelled in plain seconds at its decades (no crowded minor labels)."""
+    from matplotlib.ticker import FuncFormatter, NullFormatter
+
+    ax.set_xscale("log")
+    ax.xaxis.set_major_formatter(FuncFormatter(lambda x, _: f"{x:g}"))
+    ax.xaxis.set_minor_formatter(NullFormatter())
+
+
 def _task_panels(records, width, height):
     """One panel per task of ``records``: ``(fig, axes, tasks, methods)``, tasks and methods sorted."""
     tasks = sorted({r["task"] for r in records})
@@ -507,7 +516,7 @@ def plot_benchmark(records):
             if ok:
                 ax.scatter([r["run_s"] for r in ok], [r["haptic_distance"] for r in ok],
                            color=colors[j % len(colors)], label=f"{m} ({len(ok)} solved)", s=18)
-        ax.set_xscale("log")
+        _log_seconds_axis(ax)
         ax.set_xlabel("run time to the answer (s, compile excluded)")
         ax.set_ylabel("haptic distance of the executed path (N)")
         ax.set_title(task)
@@ -534,7 +543,7 @@ def plot_anytime(curves):
                 ax.step(t, hd, where="post", color=colors[j % len(colors)], lw=1.2, alpha=0.8,
                         label=m if first else None)
                 first = False
-        ax.set_xscale("log")
+        _log_seconds_axis(ax)
         ax.set_xlabel("run time (s, compile excluded)")
         ax.set_ylabel("haptic distance of the current answer (N)")
         ax.set_title(task)

@@ -138,3 +138,22 @@ def test_look_ahead_only_near_the_obstacle_changes_nothing(fold_task, monkeypatc
                                        rtol=1e-12, atol=1e-14, err_msg=f"lane {i} {name}: gated vs always")
             np.testing.assert_allclose(np.asarray(getattr(single, name)), np.asarray(getattr(always, name))[i],
                                        rtol=1e-12, atol=1e-14, err_msg=f"lane {i} {name}: single vs batch")
+
+
+def test_polish_goes_on_until_the_node_is_on_the_manifold_or_makes_it_a_dead_end(coupled_task):
+    """``res_tol``: without Newton steps of its own (``polish_iters=0``) the node keeps the ODE's drift;
+    with a finite ``res_tol`` the polish steps on until ``max|Wz| <= res_tol``; one it cannot meet is a dead end."""
+    t = coupled_task
+    cfg = ExtendConfig(polish_iters=0)
+    f = jax.jit(lambda ep: extend(t.W3, t.params, t.z0, t.u0, jnp.array([0.6, 0.8]), ep, cfg))
+    ep = params_for(t, 0.1, 0.5)._replace(rtol=jnp.asarray(1e-3), atol=jnp.asarray(1e-6))
+    drift = f(ep)
+    assert int(drift.status) == S.REACHED_EPSILON and not bool(drift.dead_end)
+    assert float(drift.residual) > 1e-9  # the integrator's own error, nothing polished
+    tol = 1e-12
+    tight = f(ep._replace(res_tol=jnp.asarray(tol)))
+    assert float(tight.residual) <= tol and not bool(tight.dead_end)
+    np.testing.assert_allclose(tight.u, drift.u, rtol=0, atol=0)  # the same control: only z is polished
+    assert 0 < np.max(np.abs(np.asarray(tight.z - drift.z))) < 1e-3  # a drift of rtol 1e-3, corrected
+    unmeetable = f(ep._replace(res_tol=jnp.asarray(-1.0)))
+    assert bool(unmeetable.dead_end) and int(unmeetable.status) == S.REACHED_EPSILON

@@ -137,3 +137,18 @@ def test_force_profile_and_object_path(pendulum_task):
     assert ax.get_xlabel() == "z[0]"
     with pytest.raises(ValueError, match="empty"):
         P.plot_forces(h.plan(pendulum_task, key=jax.random.key(0), max_nodes=2))
+
+
+def test_benchmark_plot_labels_its_log_time_axis_in_plain_seconds():
+    """The run-time axis spans decades: labels at the decades in plain seconds, none at the minor ticks."""
+    from hapticrrt_jax.plot import plot_benchmark
+
+    recs = [dict(task="t", method=m, goal_reached=True, run_s=x, haptic_distance=y)
+            for m, x, y in [("a", 3.97, 15.2), ("a", 21.7, 41.5), ("b", 14.0, 11.2), ("b", 68.7, 10.8)]]
+    fig = plot_benchmark(recs)
+    ax = fig.axes[0]
+    fig.canvas.draw()
+    assert ax.get_xscale() == "log"
+    assert [t.get_text() for t in ax.get_xticklabels(minor=True) if t.get_text()] == []
+    assert "10" in [t.get_text() for t in ax.get_xticklabels()]
+    matplotlib.pyplot.close(fig)
