@@ -161,7 +161,7 @@ def _force_limit(value, K: int) -> tuple:
 
 def resolve_settings(task: Task, max_nodes: int, **overrides) -> Settings:
     """Fill in every setting: explicit overrides, then ``task.options``, then defaults."""
-    given = {k: v for k, v in task.options.items()}
+    given = {k: v for k, v in task.options.items() if k != "max_nodes"}  # the budget is plan()'s
     given.update({k: v for k, v in overrides.items() if v is not None})
     unknown = set(given) - {f.name for f in dataclasses.fields(Settings)}
     if unknown:
@@ -641,7 +641,11 @@ def _as_key(key):
     raise ValueError("key must be jax.random.key(seed), a legacy PRNGKey, or an int seed")
 
 
-def plan(task: Task, *, key, max_nodes: int = 1000, batch: int | None = None,
+#: Node budget of :func:`plan` for a task whose ``options`` give no ``max_nodes``.
+DEFAULT_MAX_NODES = 1000
+
+
+def plan(task: Task, *, key, max_nodes: int | None = None, batch: int | None = None,
          epsilon: float | None = None, eta: float | None = None, lam: float | None = None,
          beta: float | None = None, sigma=None, max_length: float | None = None,
          goal_bias: float | None = None, energy_scale: float | None = None, z_weight: float | None = None,
@@ -657,9 +661,11 @@ def plan(task: Task, *, key, max_nodes: int = 1000, batch: int | None = None,
     task : Task
     key : jax PRNG key or int
         All randomness comes from it: the same key gives the same tree.
-    max_nodes : int
+    max_nodes : int or None
         Capacity of the tree (root included). Growth stops there, or at the
         first goal node when ``stop_at_goal`` and the task has a goal.
+        ``None``: the task's ``options["max_nodes"]``, else
+        :data:`DEFAULT_MAX_NODES` (1000).
     batch, epsilon, eta, lam, beta, sigma, max_length, goal_bias, energy_scale, z_weight, goal_connect,
     force_limit, rtol, atol, solver, max_steps, max_iterations :
         Planner settings; see :class:`Settings` for meanings, units and the
@@ -677,6 +683,8 @@ def plan(task: Task, *, key, max_nodes: int = 1000, batch: int | None = None,
 
     if not isinstance(task, Task):
         raise TypeError("plan() needs a hapticrrt_jax.Task")
+    if max_nodes is None:
+        max_nodes = task.options.get("max_nodes", DEFAULT_MAX_NODES)
     max_nodes = int(max_nodes)
     if max_nodes < 1:
         raise ValueError(f"max_nodes must be at least 1, got {max_nodes}")

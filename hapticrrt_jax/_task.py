@@ -243,7 +243,9 @@ class Task:
         Label used in summaries and saved files.
     options : mapping
         Recommended planner settings for this task (e.g. ``epsilon``); explicit
-        keyword arguments of :func:`plan` take precedence.
+        keyword arguments of :func:`plan` take precedence. ``max_nodes`` here is
+        the task's node budget, the default of :func:`plan`'s ``max_nodes``
+        (and of ``hapticrrt plan --nodes``) instead of 1000.
     newton_iters : int
         Newton iterations allowed to project ``z0`` (default 50).
     z_names, u_names : sequence of str or None

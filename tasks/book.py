@@ -131,7 +131,10 @@ one after another inside the compiled loop instead of as one ``vmap``
 (:class:`hapticrrt_jax._planner.Settings`). A lane takes 11.7 ODE steps on
 average and the slowest of each 8 takes 37, which under ``vmap`` every lane
 pays for; ``map`` ran the same seeds' plans 2.2x faster (x0, seeds 0-4:
-median 9.6 -> 4.4 s, the same paths on four of them).
+median 9.6 -> 4.4 s, the same paths on four of them). ``max_nodes = 5000``:
+the node budget of the measurements below, and so of ``hapticrrt plan
+book`` (x0 needs 833-4233 nodes over seeds 0-9; 1000, the planner's
+default, would leave 6 of 10 unsolved).
 
 Branches: *stuck* — pushing straight, the book's front face meets both
 neighbours' front faces, ``zy`` plateaus in front of the shelf (the
@@ -317,7 +320,7 @@ def make_task(name="book", u_theta_max=0.9, **overrides):
         params=jp,
         name=name,
         options={"epsilon": 2.0, "force_limit": [15.0, 15.0, 1.2], "z_weight": 1.0, "batch": 8,
-                 "lanes": "map"},
+                 "lanes": "map", "max_nodes": 5000},
         z_names=["book zx (m)", "book zy (m)", "book ztheta (rad)",
                  "left z1x (m)", "left z1y (m)", "left z1theta (rad)",
                  "right z2x (m)", "right z2y (m)", "right z2theta (rad)"],

@@ -128,7 +128,10 @@ nodes, seeds 0-9, one process per variant, ``vmap`` then ``map``; run to
 the goal, median (min-max)): clothespin5 0.685 s (0.44-1.29) -> 0.615 s
 (0.31-1.17), clothespin3 0.763 -> 0.673 s, clipboard 2.98 -> 2.70 s,
 clothespin1 0.881 -> 0.729 s; all 10/10 both ways, the same median haptic
-distances; compile 13.1 -> 11.1 s.
+distances; compile 13.1 -> 11.1 s. ``max_nodes = 5000``: the node budget
+of those measurements and so of ``hapticrrt plan clip`` (with ``map``,
+seeds 0-9: clothespin5 349-1059 nodes, clipboard 2607-4368; within 1000,
+the planner's default, 7 and 0 of 10 would be solved).
 
 Branches: *stuck* — the object pushed before the clip is opened stops at the
 nose (``z_rx ~ 0``, ``z_theta ~ theta0``) while ``W`` grows with the right
@@ -268,7 +271,7 @@ def make_task(name="clip", **overrides):
         params=jp,
         name=name,
         options={"epsilon": 0.5, "energy_scale": 0.02, "batch": 2, "goal_connect": 0.1,
-                 "lanes": "map"},
+                 "lanes": "map", "max_nodes": 5000},
         z_names=["jaw angle z_theta (rad)", "left finger z_ly (m)", "object front z_rx (m)",
                  "proxy g1, object corner on jaw (rad)", "proxy g2, nose corner on object (rad)",
                  "proxy g3, finger on lever (rad)"],

@@ -72,11 +72,14 @@ def test_task_file(tmp_path, capsys):
 
         task = Task(potential=W, z0=jnp.array([0.0]), u0=jnp.array([0.0, -0.1]),
                     u_low=jnp.array([-3.0, -1.0]), u_high=jnp.array([3.0, 1.0]),
-                    goal=Goal.around(z=[1.0], z_tol=[0.05]), name="bead")
+                    goal=Goal.around(z=[1.0], z_tol=[0.05]), name="bead", options={"max_nodes": 120})
     """))
     assert main(["plan", str(f), "--nodes", "300", "--json", "--no-progress"]) == 0
     s = json.loads(capsys.readouterr().out)
     assert s["task"] == "bead" and s["nodes"] >= 2
+    # without --nodes the budget is the task's max_nodes option
+    assert main(["plan", str(f), "--full", "--json", "--no-progress"]) == 0
+    assert json.loads(capsys.readouterr().out)["nodes"] == 120
 
 
 def test_errors_are_one_line(tmp_path, capsys):

@@ -471,3 +471,16 @@ def test_nearest_goal_scans_the_filled_blocks_lexicographically():
     assert int(_planner._nearest_goal(pp, zj, uj, jnp.asarray(ok), jnp.asarray(n, jnp.int32), True)) == 650
     ok[[650, 680]] = False
     assert int(_planner._nearest_goal(pp, zj, uj, jnp.asarray(ok), jnp.asarray(n, jnp.int32), True)) == 300
+
+
+def test_the_node_budget_defaults_to_the_tasks_max_nodes_option(fold_task):
+    """``plan(max_nodes=None)``: the task's ``options["max_nodes"]``, else 1000; an explicit budget wins."""
+    assert _planner.DEFAULT_MAX_NODES == 1000
+    full = dict(stop_at_goal=False)
+    assert h.plan(fold_task, key=0, **full).n == 1000
+    t = fold_task.replace(options={"max_nodes": 300})
+    assert h.plan(t, key=0, **full).n == 300
+    assert h.plan(t, key=0, max_nodes=200, **full).n == 200
+    assert "max_nodes" not in _planner.resolve_settings(t, 300).to_dict()  # a budget, not a setting
+    with pytest.raises(ValueError, match="max_nodes"):
+        h.plan(fold_task.replace(options={"max_nodes": 0}), key=0)
