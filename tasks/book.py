@@ -134,7 +134,7 @@ pays for; ``map`` ran the same seeds' plans 2.2x faster (x0, seeds 0-4:
 median 9.6 -> 4.4 s, the same paths on four of them). ``max_nodes = 5000``:
 the node budget of the measurements below, and so of ``hapticrrt plan
 book`` (x0 needs 833-4233 nodes over seeds 0-9; 1000, the planner's
-default, would leave 6 of 10 unsolved).
+default, would leave 7 of 10 unsolved).
 
 Branches: *stuck* — pushing straight, the book's front face meets both
 neighbours' front faces, ``zy`` plateaus in front of the shelf (the
