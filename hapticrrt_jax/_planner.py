@@ -667,7 +667,7 @@ def plan(task: Task, *, key, max_nodes: int | None = None, batch: int | None = N
         ``None``: the task's ``options["max_nodes"]``, else
         :data:`DEFAULT_MAX_NODES` (1000).
     batch, epsilon, eta, lam, beta, sigma, max_length, goal_bias, energy_scale, z_weight, goal_connect,
-    force_limit, rtol, atol, solver, max_steps, max_iterations :
+    force_limit, rtol, atol, solver, max_steps, max_iterations, lanes :
         Planner settings; see :class:`Settings` for meanings, units and the
         defaults (``hapticrrt_jax._planner.DEFAULTS``). ``None`` means: the
         task's ``options`` if it has the setting, else the default.

@@ -181,16 +181,12 @@ def _cmd_bench(args) -> int:
 def _cmd_optimize(args) -> int:
     from . import load_task
     from .baselines import dmp_bbo
+    from .bench import _dmp_options, load_demo
 
     task = load_task(args.task, args.variant)
-    demo = None
-    if args.demo:
-        from .bench import load_demo
-
-        demo = load_demo(args.demo)
-    extra = {} if args.sigma is None else {"sigma": args.sigma}
+    demo = load_demo(args.demo) if args.demo else None
     r = dmp_bbo.optimize(task, key=args.seed, samples=args.samples, max_updates=args.updates, demo=demo,
-                         **extra)
+                         **_dmp_options(args.sigma))
     summary = r.summary()
     summary["seed"] = args.seed
     if args.demo:

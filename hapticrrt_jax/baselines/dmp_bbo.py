@@ -245,11 +245,9 @@ def _optimize(task: Task, keys, *, single, samples: int = 16, max_updates: int =
             k, sub = jax.random.split(k)
             thetas = opt.sample(st, sub, samples)
             allt = jnp.concatenate([st.mean[None], thetas], axis=0)
-            if lanes == "vmap":
-                costs, hds, reached, _, _, _ = jax.vmap(lambda th: evaluate(th, z0, params, c))(allt)
-            else:  # one rollout after another, each its own steps; a lost rollout skips the rest
-                costs, hds, reached, _, _, _ = jax.lax.map(
-                    lambda th: evaluate(th, z0, params, c, skip_idle=True), allt)
+            # under "map" one rollout after another, each its own steps; a lost rollout skips the rest
+            costs, hds, reached, _, _, _ = _planner._lanes(
+                lambda th: evaluate(th, z0, params, c, skip_idle=lanes == "map"), lanes)(allt)
             curve = curve.at[i].set(costs[0])
             hd_curve = hd_curve.at[i].set(hds[0])
             ok_curve = ok_curve.at[i].set(reached[0])
