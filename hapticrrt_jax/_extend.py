@@ -292,10 +292,19 @@ def extend(W3, params, z0, u0, d, ep: ExtendParams, cfg: ExtendConfig = ExtendCo
         diffrax.ODETerm(vf), _SOLVERS[cfg.solver](), 0.0, t1s, None, y0, args=args,
         stepsize_controller=_EighthFirstStep(rtol=ep.rtol, atol=ep.atol),
         event=event, max_steps=cfg.max_steps, throw=False,
-        saveat=diffrax.SaveAt(t1=True),
+        saveat=diffrax.SaveAt(subs=[diffrax.SubSaveAt(t1=True), diffrax.SubSaveAt(steps=True)]),
     )
-    t_end = jnp.where(nonzero, sol.ts[-1], 0.0)
-    y_end = jnp.where(nonzero, sol.ys[-1], y0)
+    (ts_1, ts_steps), (ys_1, ys_steps) = sol.ts, sol.ys
+    # A lane without an event ends at its last accepted step. Alone, diffrax returns exactly
+    # that; under vmap, once any lane has an event, it root-finds for every lane, and a lane
+    # without one gets the interpolant of its last *attempted* step, which is non-finite when
+    # that step was rejected (a lane out of steps near a fold): its node was then lost
+    # instead of kept as a SOLVER_LIMIT dead end. The saved steps give it back.
+    k = sol.stats["num_accepted_steps"]
+    t_acc = jnp.where(k > 0, ts_steps[jnp.maximum(k - 1, 0)], 0.0)
+    y_acc = jnp.where(k > 0, ys_steps[jnp.maximum(k - 1, 0)], y0)
+    t_end = jnp.where(nonzero, jnp.where(sol.event_mask, ts_1[-1], t_acc), 0.0)
+    y_end = jnp.where(nonzero, jnp.where(sol.event_mask, ys_1[-1], y_acc), y0)
     event_hit = sol.event_mask & nonzero
     # Which margin stopped the solve: phi lands within 1e-7 (relative) below epsilon.
     ev_phi = event_hit & (phi_margin(y_end) <= 1e-6)

@@ -194,6 +194,37 @@ def test_map_lanes_solve_each_lane_on_its_own(fold_task):
             np.testing.assert_array_equal(np.asarray(getattr(mapped, f))[i], np.asarray(getattr(alone, f)))
 
 
+@pytest.mark.parametrize("max_steps", [2, 3, 5])
+def test_vmap_lanes_out_of_steps_keep_their_last_accepted_state(fold_task, max_steps):
+    """Under ``vmap`` a lane that runs out of steps beside lanes that stop on an event is what it is alone.
+
+    diffrax root-finds for every lane once any lane has an event, and a lane without one used to get
+    the interpolant of its last, rejected, step: non-finite, so the extension became ``NONFINITE``
+    with a NaN node (dropped by the planner) instead of a ``SOLVER_LIMIT`` dead end at its last
+    accepted state. ``max_steps = 2`` leaves those lanes no accepted step at all.
+    """
+    from hapticrrt_jax._extend import ExtendConfig, extend
+    r = h.plan(fold_task, key=jax.random.key(1), max_nodes=400, stop_at_goal=False, lanes="map")
+    s = r.config["settings"]
+    pp = _planner._plan_params(fold_task, _planner.Settings(**{**s, "sigma": tuple(map(tuple, s["sigma"]))}),
+                               False)
+    one = lambda z, u, d: extend(fold_task.W3, None, z, u, d, pp.ext, ExtendConfig(max_steps=max_steps))  # noqa: E731
+    idx = np.concatenate([np.flatnonzero(r.status == k)[:3]
+                          for k in (S.REACHED_EPSILON, S.HAPTIC_OBSTACLE, S.MAX_LENGTH)])
+    p = r.parent[idx]
+    d = (r.u[idx] - r.u[p]) / np.linalg.norm(r.u[idx] - r.u[p], axis=1, keepdims=True)
+    batched = jax.jit(_planner._lanes(one, "vmap"))(r.z[p], r.u[p], d)
+    single = jax.jit(one)
+    alone = [single(r.z[p[i]], r.u[p[i]], d[i]) for i in range(len(idx))]
+    statuses = [int(a.status) for a in alone]
+    assert S.SOLVER_LIMIT in statuses and S.REACHED_EPSILON in statuses
+    np.testing.assert_array_equal(np.asarray(batched.status), statuses)
+    for i, a in enumerate(alone):
+        for f in ("z", "u", "phi", "length", "W", "residual"):
+            np.testing.assert_allclose(np.asarray(getattr(batched, f))[i], np.asarray(getattr(a, f)),
+                                       rtol=1e-9, atol=1e-12)
+
+
 def test_nan_mid_extension_keeps_the_tree_valid():
     t = h.Task(nan_region, z0=[1.0], u0=[0.0, 0.4], u_low=[-1.0, -1.0], u_high=[1.0, 1.0], name="nan")
     r = h.plan(t, key=jax.random.key(0), max_nodes=200, stop_at_goal=False)
