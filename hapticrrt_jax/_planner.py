@@ -116,14 +116,13 @@ class Settings:
     took 11.7 ODE steps on average and the slowest of each 8 took 37: ``map``
     ran its plans 2.2x faster (seeds 0-4, 5000 nodes: median 9.6 -> 4.4 s),
     the clip's (``B = 2``) 1.15-1.25x; the cheap pendulums (``B = 32``) ran
-    4-27 % slower. Under ``vmap`` a lane's end state can also depend on the
-    other lanes: when any lane's solve stops on an event, diffrax runs its root
-    finder for every lane, and a lane that ran out of steps (no event) then
-    gets its state from the last step's interpolant (non-finite where that
-    step was rejected), so its node is dropped instead of kept as a
-    ``SOLVER_LIMIT`` dead end (book seed 0: 17 of 832 extensions). Under
-    ``map`` every lane is solved on its own. The two modes round differently
-    in the last bits, so their trees are alike but not identical.
+    4-27 % slower. Under ``map`` every lane is solved on its own, to the last
+    bit as alone; under ``vmap`` a lane rounds differently in the last bits,
+    so the two modes' trees are alike but not identical (book seed 0: the
+    same 833 nodes and path). (Until 2026-12-18 a ``vmap`` lane that ran out
+    of solver steps beside a lane stopped by an event got a NaN state from
+    diffrax's batched root find and its node was dropped; the extension now
+    takes its last accepted step, see :func:`hapticrrt_jax._extend.extend`.)
     """
 
     epsilon: float
