@@ -20,7 +20,7 @@ import numpy as np
 
 from ._equilibrium import newton_project
 from ._extend import ExtendConfig, ExtendParams, Status, extend
-from ._planner import DEFAULTS, _compiled
+from ._planner import DEFAULTS, _compiled, _force_limit
 from ._task import MANIFOLD_TOL, Task
 
 
@@ -169,7 +169,10 @@ class Execution:
     coordinates the goal bounds on both sides (for the pendulums: the angle
     error, rad; NaN if the goal bounds none); ``z_end``, ``u_end``: the final
     tracked state; ``lost``, ``haptic_distance``; ``rollout``: the full
-    :class:`RolloutResult`.
+    :class:`RolloutResult`; ``peak_force (K,)``: the largest ``|-Wu_k|`` over
+    the executed vertices (those before a loss); ``force_limit (K,)``: the
+    limit it was judged by (``inf``: none); ``within_force_limit``: no
+    executed vertex beyond it.
     """
 
     goal_reached: bool
@@ -179,22 +182,43 @@ class Execution:
     lost: bool
     haptic_distance: float
     rollout: RolloutResult
+    peak_force: np.ndarray | None = None
+    force_limit: np.ndarray | None = None
+    within_force_limit: bool = True
 
 
-def execute(task: Task, u_path, z0=None, **rollout_kw) -> Execution:
+#: Relative slack of :func:`execute`'s force-limit test: a planner's node exactly at the limit,
+#: re-executed, comes out a few ODE tolerances (rtol 1e-5 of the state) either side of it.
+FORCE_LIMIT_RTOL = 1e-6
+
+
+def execute(task: Task, u_path, z0=None, *, force_limit=None, **rollout_kw) -> Execution:
     """Judge any control path the same way: execute it quasi-statically and test the goal.
 
     The one success criterion of the benchmarks, for HapticRRT's own paths
     (re-executed, not read from the tree) as for the baselines': the path is
     rolled out from ``z0`` (default the task's start) with :func:`rollout`
     under the task's potential, and it succeeds when the tracked equilibrium
-    is never lost and its final ``(z, u)`` lies in ``task.goal``.
+    is never lost, the control force ``|-Wu|`` at every vertex stays within
+    the force limit, and its final ``(z, u)`` lies in ``task.goal``.
+    ``force_limit``: a scalar or ``(K,)`` (``inf``: none); default the task's
+    planner setting ``options["force_limit"]`` (the planner makes a node
+    beyond it a dead end), else none. The test allows
+    :data:`FORCE_LIMIT_RTOL` (relative) above the limit.
     """
     if task.goal is None:
         raise ValueError(f"task {task.name!r} has no goal: nothing to execute against")
+    limit = np.asarray(_force_limit(task.options.get("force_limit", math.inf) if force_limit is None
+                                    else force_limit, task.K), dtype=np.float64)
+    if not np.all(limit > 0):
+        raise ValueError(f"force_limit must be positive (inf: no limit), got {limit}")
     r = rollout(task, u_path, z0, **rollout_kw)
     g = task.goal
-    reached = (not r.lost) and bool(g.contains(jnp.asarray(r.z_end), jnp.asarray(r.u_end)))
+    F = np.abs(np.asarray(r.forces))
+    F = F[np.all(np.isfinite(F), axis=1)]            # the vertices executed (NaN after a loss)
+    peak = F.max(axis=0) if F.shape[0] else np.zeros(task.K)
+    within = bool(np.all(peak <= limit * (1.0 + FORCE_LIMIT_RTOL)))
+    reached = (not r.lost) and within and bool(g.contains(jnp.asarray(r.z_end), jnp.asarray(r.u_end)))
     both = np.isfinite(g.z_low) & np.isfinite(g.z_high)
     if np.any(both):
         centre = 0.5 * (g.z_low[both] + g.z_high[both])
@@ -203,4 +227,4 @@ def execute(task: Task, u_path, z0=None, **rollout_kw) -> Execution:
         final_error = math.nan
     return Execution(goal_reached=reached, final_error=final_error, z_end=np.asarray(r.z_end),
                      u_end=np.asarray(r.u_end), lost=r.lost, haptic_distance=r.haptic_distance,
-                     rollout=r)
+                     rollout=r, peak_force=peak, force_limit=limit, within_force_limit=within)

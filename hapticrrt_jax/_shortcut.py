@@ -30,7 +30,8 @@ import time
 
 import numpy as np
 
-from ._rollout import Execution, execute, rollout
+from ._planner import _force_limit
+from ._rollout import FORCE_LIMIT_RTOL, Execution, execute, rollout
 from ._task import Task
 
 
@@ -119,7 +120,11 @@ def shortcut(task: Task, control_path, *, tries: int = 64, subdivide: int = 2, m
     step of ``move_scale`` times its shorter adjacent segment (clipped to
     the control box), the two segments ``u_{k-1} -> u_k' -> u_{k+1}``
     executed from the state at ``u_{k-1}``, and the move kept on the same
-    three conditions. A moved path is executed whole like a shortened one;
+    three conditions and when the control force at the moved vertex is within
+    the task's ``options["force_limit"]`` (if it has one; a shortcut ends in
+    the path's own state, so its force there is the path's). Every path
+    returned passed :func:`~hapticrrt_jax.execute`'s goal test, which checks
+    that limit at every vertex. A moved path is executed whole like a shortened one;
     if it fails, the moves are dropped (the shortcuts alone are checked as
     above). ``rollout_kw`` go to :func:`~hapticrrt_jax.rollout` (``eta``,
     ``lam``, ``rtol``, ...).
@@ -145,8 +150,11 @@ def shortcut(task: Task, control_path, *, tries: int = 64, subdivide: int = 2, m
     first = execute(task, u, z0, **rollout_kw)
     compile_s = first.rollout.compile_s
     if not first.goal_reached:
-        raise ValueError("control_path does not reach the task's goal when executed: nothing to shorten"
-                         + (f" (branch lost on segment {first.rollout.lost_segment})" if first.lost else ""))
+        why = (f" (branch lost on segment {first.rollout.lost_segment})" if first.lost else
+               f" (control force {first.peak_force} beyond the task's force limit {first.force_limit})"
+               if not first.within_force_limit else "")
+        raise ValueError("control_path does not reach the task's goal when executed: nothing to shorten" + why)
+    limit = np.asarray(_force_limit(task.options.get("force_limit", math.inf), task.K)) * (1.0 + FORCE_LIMIT_RTOL)
     zs = np.array(first.rollout.z)                         # (m, N): the state at each kept vertex
     cost = np.concatenate([[0.0], np.cumsum(first.rollout.phi)])   # haptic distance from the start
     scale = np.maximum(np.abs(zs).max(axis=0), np.ptp(zs, axis=0))
@@ -184,7 +192,8 @@ def shortcut(task: Task, control_path, *, tries: int = 64, subdivide: int = 2, m
         compile_s += seg.compile_s
         n_moves += 1
         phi = float(seg.phi[0] + seg.phi[1])
-        if not seg.lost and same_state(seg.z_end, b) and phi < cost[b] - cost[a]:
+        if (not seg.lost and same_state(seg.z_end, b) and phi < cost[b] - cost[a]
+                and np.all(np.abs(seg.forces[1]) <= limit)):
             um[c], zs[c] = cand, seg.z[1]
             cost[b:] -= cost[b] - cost[a] - phi
             cost[c] = cost[a] + float(seg.phi[0])

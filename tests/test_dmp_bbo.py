@@ -1,5 +1,7 @@
 """DMP-BBO: the DMP (closed form, shapes, vmap), the optax-shaped BBO updater, the optimiser on a task."""
 
+import math
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -180,6 +182,28 @@ def test_optimize_reaches_the_goal_and_reports_the_pure_haptic_distance(pendulum
     assert r.cost == pytest.approx(r.haptic_distance, rel=1e-9)  # at the goal, no penalty remains
     assert again.compile_s == 0.0 and r.compile_s > 0
     np.testing.assert_array_equal(again.theta, r.theta)  # same key, same answer
+
+
+def test_force_limit_is_part_of_the_cost_and_of_the_goal_test(pendulum_runs):
+    """The task's force limit (a planner setting that makes nodes beyond it dead ends) binds DMP-BBO too."""
+    t, r, _ = pendulum_runs
+    peak = np.abs(r.forces).max(axis=0)
+    assert r.config["force_limit"] == [math.inf] * t.K  # the pendulum has none: the same run as before
+    unlimited = dmp_bbo.optimize(t, key=0, max_updates=60, force_limit=math.inf)
+    assert unlimited.compile_s == 0.0  # the limit is traced: the same program
+    np.testing.assert_array_equal(unlimited.learning_curve, r.learning_curve)
+    f = 0.5 * peak
+    m = dmp_bbo.optimize(t, key=0, max_updates=60, force_limit=f)
+    assert m.compile_s == 0.0 and m.config["force_limit"] == pytest.approx(list(f))
+    assert m.learning_curve[0] == r.learning_curve[0]  # the same start (its rollout lost before the limit binds)
+    assert not np.array_equal(m.learning_curve[1:], r.learning_curve[1:m.updates])  # then penalised samples
+    ex = h.execute(t, m.control_path, force_limit=f)
+    assert ex.goal_reached == m.goal_reached
+    if m.goal_reached:
+        assert np.all(ex.peak_force <= f * (1 + 1e-6))
+    else:
+        assert m.cost > m.haptic_distance
+    assert not h.execute(t, r.control_path, force_limit=f).goal_reached  # the unlimited answer fails it
 
 
 def test_map_lanes_give_the_vmap_answer(pendulum_runs):

@@ -6,7 +6,7 @@ DMP per control dimension (:mod:`.dmp`) maps a parameter vector ``theta``
 task's start control; the core's quasi-static rollout (the same model and
 ODE as the planner, :func:`hapticrrt_jax.rollout`) executes it; the cost is::
 
-    c = phi + w_goal * d_goal + w_lost * lost + w_box * v_box
+    c = phi + w_goal * d_goal + w_lost * lost + w_box * v_box + w_force * v_force
 
 ``phi`` the pure haptic distance ``integral |G u'|`` (up to where the branch
 was lost), ``d_goal`` :meth:`hapticrrt_jax.Goal.distance` of the final state
@@ -18,11 +18,16 @@ radians, which would make the term negligible; so the start counts at least
 1 if the tracked equilibrium was lost (a haptic obstacle: the real system
 would jump), ``v_box`` the mean distance of the path's vertices outside the
 control box in box widths (the path is clipped to the box before it is
-executed). The weights are in units of the haptic distance, relative to the
+executed), ``v_force`` the mean over the executed vertices of
+``sum_k max(|-Wu_k| - f_k, 0) / f_k`` for the task's force limit ``f``
+(its planner setting ``options["force_limit"]``, which makes the planner's
+nodes beyond it dead ends; 0 without one). The weights are in units of the haptic distance, relative to the
 task's extension length ``epsilon`` (its haptic distance per planner
 extension): ``w_goal = 50 epsilon``, ``w_lost = 100 epsilon``, ``w_box = 100
-epsilon`` by default, so missing the goal by one half-width costs as much as
-50 planner extensions. Reported haptic distances are always the pure ``phi``.
+epsilon``, ``w_force = 100 epsilon`` by default, so missing the goal by one
+half-width costs as much as 50 planner extensions. A rollout reaches the
+goal when it is not lost, ends in the goal and no vertex is beyond the
+force limit (:func:`hapticrrt_jax.execute`'s test). Reported haptic distances are always the pure ``phi``.
 
 The initial mean is zero weights (a critically damped move to the initial
 goal) or, given ``demo``, the DMP fitted to a demonstrated control path
@@ -116,8 +121,10 @@ def optimize(task: Task, *, key, **options) -> DMPBBOResult:
     and BBO explores about that DMP [None: zero weights]; ``weighting`` ["cma-es"] / ``h`` [10] / ``covariance``
     ["decay"] / ``decay`` [0.95] / ``optimizer`` [sgd(1.0)]:
     :func:`hapticrrt_jax.baselines.bbo.bbo`; ``tol`` [1e-3] / ``window`` [5]:
-    the stopping rule; ``w_goal``, ``w_lost``, ``w_box``: cost weights
-    (default 50, 100, 100 x ``epsilon``, the task's planner setting);
+    the stopping rule; ``w_goal``, ``w_lost``, ``w_box``, ``w_force``: cost
+    weights (default 50, 100, 100, 100 x ``epsilon``, the task's planner
+    setting); ``force_limit``: scalar or ``(K,)`` [the task's planner
+    setting, else inf];
     ``lanes``: the ``K + 1`` rollouts of an update as one ``vmap`` or one
     after another (``"map"``), as the planner's setting of that name [the
     task's planner setting, else ``"vmap"``: both methods run their
@@ -148,6 +155,7 @@ def _optimize(task: Task, keys, *, single, samples: int = 16, max_updates: int =
               h: float = 10.0, covariance: str = "decay", decay: float = 0.95,
               optimizer: optax.GradientTransformation | None = None, tol: float = 1e-3, window: int = 5,
               w_goal: float | None = None, w_lost: float | None = None, w_box: float | None = None,
+              w_force: float | None = None, force_limit=None,
               epsilon: float | None = None, u_goal=None, demo=None,
               lanes: str | None = None) -> list[DMPBBOResult]:
     if not isinstance(task, Task):
@@ -159,12 +167,14 @@ def _optimize(task: Task, keys, *, single, samples: int = 16, max_updates: int =
     if not (sigma > 0 and math.isfinite(sigma)):
         raise ValueError(f"sigma must be positive, got {sigma}")
     keys = [_planner._as_key(k) for k in keys]
-    s = _planner.resolve_settings(task, 2, epsilon=epsilon, lanes=lanes)
+    s = _planner.resolve_settings(task, 2, epsilon=epsilon, lanes=lanes, force_limit=force_limit)
     lanes = s.lanes
     eps = float(s.epsilon)
     w_goal = 50.0 * eps if w_goal is None else float(w_goal)
     w_lost = 100.0 * eps if w_lost is None else float(w_lost)
     w_box = 100.0 * eps if w_box is None else float(w_box)
+    w_force = 100.0 * eps if w_force is None else float(w_force)
+    f_lim = np.asarray(s.force_limit, dtype=np.float64)
 
     K_u = task.K
     cfg = _dmp.DMPConfig(n_dims=K_u, n_basis=n_basis, n_points=n_points)
@@ -210,7 +220,8 @@ def _optimize(task: Task, keys, *, single, samples: int = 16, max_updates: int =
     theta0 = np.concatenate([w0.reshape(-1), np.zeros(D - n_w)])
     consts = dict(theta0=f64(theta0), eta=f64(s.eta), log_lambda=f64(math.log(s.lam)), rtol=f64(s.rtol),
                   atol=f64(s.atol),
-                  w_goal=f64(w_goal), w_lost=f64(w_lost), w_box=f64(w_box), tol=f64(tol))
+                  w_goal=f64(w_goal), w_lost=f64(w_lost), w_box=f64(w_box), w_force=f64(w_force),
+                  f_lim=f64(f_lim), tol=f64(tol))
 
     def path_of(theta):
         W = theta[:n_w].reshape(K_u, n_basis)
@@ -226,8 +237,12 @@ def _optimize(task: Task, keys, *, single, samples: int = 16, max_updates: int =
             skip_idle=skip_idle)   # False under vmap: a cond would run both branches
         hd = jnp.sum(phi)
         d_goal = goal.distance(z_end, u_end) / min(1.0, d_start)
-        cost = hd + c["w_goal"] * d_goal + c["w_lost"] * lost + c["w_box"] * viol
-        reached = ~lost & goal.contains(z_end, u_end)
+        over = jnp.sum(jnp.maximum(jnp.abs(forces) - c["f_lim"], 0.0) / c["f_lim"], axis=1)  # 0 at inf
+        done_v = jnp.all(jnp.isfinite(forces), axis=1)           # the vertices executed (NaN after a loss)
+        v_force = jnp.sum(jnp.where(done_v, over, 0.0)) / jnp.maximum(jnp.sum(done_v), 1)
+        within = jnp.all(jnp.where(done_v, over, 0.0) <= 0.0)
+        cost = hd + c["w_goal"] * d_goal + c["w_lost"] * lost + c["w_box"] * viol + c["w_force"] * v_force
+        reached = ~lost & within & goal.contains(z_end, u_end)
         return cost, hd, reached, u, z_all, forces
 
     def run(key, z0, params, c):
@@ -284,7 +299,8 @@ def _optimize(task: Task, keys, *, single, samples: int = 16, max_updates: int =
     config = {"task": task.name, "samples": samples, "max_updates": max_updates, "n_basis": n_basis,
               "n_points": n_points, "sigma": sigma, "learn_goal": learn_goal, "weighting": weighting,
               "h": h, "covariance": covariance, "decay": decay, "tol": tol, "window": window,
-              "w_goal": w_goal, "w_lost": w_lost, "w_box": w_box, "epsilon": eps,
+              "w_goal": w_goal, "w_lost": w_lost, "w_box": w_box, "w_force": w_force,
+              "force_limit": [float(x) for x in f_lim], "epsilon": eps,
               "u_goal_init": [float(x) for x in np.asarray(g0)], "demo": demo is not None,
               "optimizer": "sgd(1.0)" if optimizer is None else repr(optimizer), "lanes": lanes}
     if not single:
