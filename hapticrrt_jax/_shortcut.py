@@ -30,7 +30,6 @@ import time
 
 import numpy as np
 
-from ._planner import _force_limit
 from ._rollout import FORCE_LIMIT_RTOL, Execution, execute, rollout
 from ._task import Task
 
@@ -154,7 +153,7 @@ def shortcut(task: Task, control_path, *, tries: int = 64, subdivide: int = 2, m
                f" (control force {first.peak_force} beyond the task's force limit {first.force_limit})"
                if not first.within_force_limit else "")
         raise ValueError("control_path does not reach the task's goal when executed: nothing to shorten" + why)
-    limit = np.asarray(_force_limit(task.options.get("force_limit", math.inf), task.K)) * (1.0 + FORCE_LIMIT_RTOL)
+    limit = first.force_limit * (1.0 + FORCE_LIMIT_RTOL)  # the task's, as execute judges it
     zs = np.array(first.rollout.z)                         # (m, N): the state at each kept vertex
     cost = np.concatenate([[0.0], np.cumsum(first.rollout.phi)])   # haptic distance from the start
     scale = np.maximum(np.abs(zs).max(axis=0), np.ptp(zs, axis=0))

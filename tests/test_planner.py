@@ -166,36 +166,48 @@ def test_jitted_batch_equals_single_extension(coupled_task, coupled_tree):
     np.testing.assert_allclose(single.phi, r.phi[i], rtol=1e-9)
 
 
-def test_map_lanes_solve_each_lane_on_its_own(fold_task):
+@pytest.fixture(scope="module")
+def fold_map_tree(fold_task):
+    return h.plan(fold_task, key=jax.random.key(1), max_nodes=400, stop_at_goal=False, lanes="map")
+
+
+def _mixed_lanes(task, r, max_steps):
+    """One extension ``(z, u, d) -> ExtendResult`` with ``max_steps`` solver steps, and a batch of
+    three edges of ``r`` of each of REACHED_EPSILON, HAPTIC_OBSTACLE, MAX_LENGTH: their parents and
+    directions."""
+    from hapticrrt_jax._extend import ExtendConfig, extend
+    s = r.config["settings"]
+    pp = _planner._plan_params(task, _planner.Settings(**{**s, "sigma": tuple(map(tuple, s["sigma"]))}), False)
+    one = lambda z, u, d: extend(task.W3, None, z, u, d, pp.ext, ExtendConfig(max_steps=max_steps))  # noqa: E731
+    idx = np.concatenate([np.flatnonzero(r.status == k)[:3]
+                          for k in (S.REACHED_EPSILON, S.HAPTIC_OBSTACLE, S.MAX_LENGTH)])
+    p = r.parent[idx]
+    d = (r.u[idx] - r.u[p]) / np.linalg.norm(r.u[idx] - r.u[p], axis=1, keepdims=True)
+    return one, r.z[p], r.u[p], d
+
+
+def test_map_lanes_solve_each_lane_on_its_own(fold_task, fold_map_tree):
     """``lanes="map"``: every lane's extension is, to the last bit, the one it would be alone.
 
     Two ODE steps per lane: lanes that reach epsilon (an event) share the batch with lanes that run
     out of steps (``SOLVER_LIMIT``, no event) and with lanes that travel ``max_length``.
     """
-    from hapticrrt_jax._extend import ExtendConfig, extend
-    r = h.plan(fold_task, key=jax.random.key(1), max_nodes=400, stop_at_goal=False, lanes="map")
+    r = fold_map_tree
     assert r.config["settings"]["lanes"] == "map" and r.n == 400
     _check_tree_invariants(fold_task, r)
     assert (r.status == S.HAPTIC_OBSTACLE).sum() >= 5  # the fold is found in this mode too
-    s = r.config["settings"]
-    pp = _planner._plan_params(fold_task, _planner.Settings(**{**s, "sigma": tuple(map(tuple, s["sigma"]))}),
-                               False)
-    one = lambda z, u, d: extend(fold_task.W3, None, z, u, d, pp.ext, ExtendConfig(max_steps=2))  # noqa: E731
-    idx = np.concatenate([np.flatnonzero(r.status == k)[:3]
-                          for k in (S.REACHED_EPSILON, S.HAPTIC_OBSTACLE, S.MAX_LENGTH)])
-    p = r.parent[idx]
-    d = (r.u[idx] - r.u[p]) / np.linalg.norm(r.u[idx] - r.u[p], axis=1, keepdims=True)
-    mapped = jax.jit(_planner._lanes(one, "map"))(r.z[p], r.u[p], d)
+    one, z, u, d = _mixed_lanes(fold_task, r, 2)
+    mapped = jax.jit(_planner._lanes(one, "map"))(z, u, d)
     assert {S.REACHED_EPSILON, S.SOLVER_LIMIT, S.MAX_LENGTH} <= set(np.asarray(mapped.status).tolist())
     single = jax.jit(one)
-    for i in range(len(idx)):
-        alone = single(r.z[p[i]], r.u[p[i]], d[i])
+    for i in range(len(d)):
+        alone = single(z[i], u[i], d[i])
         for f in alone._fields:
             np.testing.assert_array_equal(np.asarray(getattr(mapped, f))[i], np.asarray(getattr(alone, f)))
 
 
 @pytest.mark.parametrize("max_steps", [2, 3, 5])
-def test_vmap_lanes_out_of_steps_keep_their_last_accepted_state(fold_task, max_steps):
+def test_vmap_lanes_out_of_steps_keep_their_last_accepted_state(fold_task, fold_map_tree, max_steps):
     """Under ``vmap`` a lane that runs out of steps beside lanes that stop on an event is what it is alone.
 
     diffrax root-finds for every lane once any lane has an event, and a lane without one used to get
@@ -203,19 +215,10 @@ def test_vmap_lanes_out_of_steps_keep_their_last_accepted_state(fold_task, max_s
     with a NaN node (dropped by the planner) instead of a ``SOLVER_LIMIT`` dead end at its last
     accepted state. ``max_steps = 2`` leaves those lanes no accepted step at all.
     """
-    from hapticrrt_jax._extend import ExtendConfig, extend
-    r = h.plan(fold_task, key=jax.random.key(1), max_nodes=400, stop_at_goal=False, lanes="map")
-    s = r.config["settings"]
-    pp = _planner._plan_params(fold_task, _planner.Settings(**{**s, "sigma": tuple(map(tuple, s["sigma"]))}),
-                               False)
-    one = lambda z, u, d: extend(fold_task.W3, None, z, u, d, pp.ext, ExtendConfig(max_steps=max_steps))  # noqa: E731
-    idx = np.concatenate([np.flatnonzero(r.status == k)[:3]
-                          for k in (S.REACHED_EPSILON, S.HAPTIC_OBSTACLE, S.MAX_LENGTH)])
-    p = r.parent[idx]
-    d = (r.u[idx] - r.u[p]) / np.linalg.norm(r.u[idx] - r.u[p], axis=1, keepdims=True)
-    batched = jax.jit(_planner._lanes(one, "vmap"))(r.z[p], r.u[p], d)
+    one, z, u, d = _mixed_lanes(fold_task, fold_map_tree, max_steps)
+    batched = jax.jit(_planner._lanes(one, "vmap"))(z, u, d)
     single = jax.jit(one)
-    alone = [single(r.z[p[i]], r.u[p[i]], d[i]) for i in range(len(idx))]
+    alone = [single(z[i], u[i], d[i]) for i in range(len(d))]
     statuses = [int(a.status) for a in alone]
     assert S.SOLVER_LIMIT in statuses and S.REACHED_EPSILON in statuses
     np.testing.assert_array_equal(np.asarray(batched.status), statuses)
