@@ -6,7 +6,7 @@ a per-call overhead that dominated the whole extension (measured: 17 us for one
 batched vector-field evaluation of 32 one-dimensional lanes). Unrolled in
 ``jax.numpy`` the same factorisation is a few fused elementwise ops that
 vectorise across lanes. Larger matrices use the same algorithms as
-``lax.fori_loop`` over columns (see ``UNROLL_MAX``), not LAPACK: batched LAPACK
+``lax.fori_loop`` over columns (see ``UNROLL_MAX`` and ``OUTER_MAX``), not LAPACK: batched LAPACK
 Cholesky / triangular solves inside the planner's compiled while-loop gave
 results that differed from the same extension compiled alone (measured on the
 N = 4 impedance pendulum: 291 of 599 tree edges did not reproduce when
@@ -23,6 +23,15 @@ import jax.numpy as jnp
 #: on the N = 9 synthetic task: unrolled, the extension compiled in 40 s instead
 #: of 14 s and ran no faster; for N = 1 unrolling is 2-3x faster at run time.
 UNROLL_MAX = 3
+
+#: Largest size whose Cholesky factor is the unrolled outer-product (right-looking)
+#: form, :func:`_cholesky_outer`: ``n`` steps of whole-matrix vector operations
+#: instead of a ``fori_loop`` over columns. Measured on a 2-core CPU (XLA:CPU,
+#: float64): a 9 x 9 factor 6.6 -> 2.3 us, 6 x 6 1.2 -> 0.7 us; the book's
+#: extension (N = 9, 832 edges of one tree re-run) 3.20 -> 2.82 ms, its XLA
+#: compile +0.4 s. Above it the column loop (compile time grows with ``n`` when
+#: unrolled).
+OUTER_MAX = 16
 
 
 def _cholesky_loop(A):
@@ -41,6 +50,26 @@ def _cholesky_loop(A):
         return L.at[:, j].set(column), pd & ok
 
     return jax.lax.fori_loop(0, n, col, (jnp.zeros_like(A), jnp.asarray(True)))
+
+
+def _cholesky_outer(A):
+    """Outer-product Cholesky, unrolled over columns: column ``j`` from the Schur complement ``S``,
+    then ``S -= l_j l_j^T`` (masked whole-matrix operations; NaN where not PD)."""
+    n = A.shape[-1]
+    idx = jnp.arange(n)
+    L = jnp.zeros_like(A)
+    S = A
+    pd = jnp.asarray(True)
+    for j in range(n):
+        s = S[j, j]
+        ok = jnp.isfinite(s) & (s > 0)
+        pd = pd & ok
+        ljj = jnp.sqrt(jnp.where(ok, s, jnp.nan))
+        column = jnp.where(idx > j, S[:, j] / ljj, jnp.where(idx == j, ljj, 0.0))
+        L = L.at[:, j].set(column)
+        below = jnp.where(idx > j, column, 0.0)
+        S = S - below[:, None] * below[None, :]
+    return L, pd
 
 
 def _cho_solve_loop(L, Bm):
@@ -70,7 +99,7 @@ def cholesky(A):
     """
     n = A.shape[-1]
     if n > UNROLL_MAX:
-        L, pd = _cholesky_loop(A)
+        L, pd = _cholesky_outer(A) if n <= OUTER_MAX else _cholesky_loop(A)
         return jnp.where(pd, L, jnp.nan), pd
     cols = []
     pd = jnp.asarray(True)

@@ -581,10 +581,15 @@ def _abstract(tree):
 #: (last bits): the planner's XLA compile pendulum_push 22.6 -> 19.2 s, book 25.2 -> 21.9 s,
 #: clip 31.6 -> 24.1 s (pendulum 13.2 -> 8.9 s); run times as fast or faster (book 300 nodes
 #: 16.1/17.2/14.0 -> 13.0/13.5/10.1 s, clip 600 nodes 3.0/3.0/4.9 -> 2.6/2.1/4.0 s).
+#: ``xla_cpu_experimental_ynn_fusion_type = ""``: no YNNPACK fusions (XLA puts its dots into
+#: them by default); tiny dots (the rotations of a contact potential, the tangents of its
+#: Hessian) then run as plain XLA dots. Measured on a 2-core CPU, re-running one tree's edges
+#: (book x0 seed 0, 832 edges; clip seed 0, 616): 4.05 -> 3.20 ms and 0.909 -> 0.825 ms per
+#: extension, the same statuses (the clip bit for bit, the book's nodes within 1.2e-7).
 #: An option the installed XLA does not know is dropped for the rest of the process (JAX
 #: rejects it with "No such compile option"), so a newer jaxlib still compiles; set this to
 #: ``{}`` for XLA's defaults.
-CPU_COMPILER_OPTIONS: dict = {"xla_cpu_use_fusion_emitters": False}
+CPU_COMPILER_OPTIONS: dict = {"xla_cpu_use_fusion_emitters": False, "xla_cpu_experimental_ynn_fusion_type": ""}
 _REJECTED_OPTIONS: set = set()
 
 
