@@ -9,7 +9,11 @@ solved by diffrax is the remaining ``(z, phi)`` system::
     phi' = |G d|,   G = Wuu - Wuz Wzz^-1 Wzu
 
 with ``(z, phi)(0) = (z_near, 0)``. ``Wzz`` is factored once per evaluation
-(Cholesky) and every ``Wzz^-1 b`` is a triangular solve with that factor.
+(Cholesky) and every ``Wzz^-1 b`` is a triangular solve with that factor. The
+solver's state carries one more component, ``m = log det Wzz`` at the last
+step's end, taken from the factor of the step's last stage (see
+:func:`_stored_margin`), so that the obstacle event costs no Hessian of its
+own at the step ends.
 
 The solve ends, in this order of precedence, with one :class:`Status`:
 
@@ -46,6 +50,7 @@ from typing import NamedTuple
 import diffrax
 import jax
 import jax.numpy as jnp
+import optimistix as optx
 
 from . import _derivatives as _d
 from . import _linalg as _la
@@ -127,7 +132,7 @@ def _vector_field(W3, n):
         z = y[:n]
         u = u0 + t * d
         loc = _d.split_hessian(W3, z, u, params)
-        L, _ = _la.cholesky(loc.Wzz)
+        L, pd = _la.cholesky(loc.Wzz)
         a = loc.Wzu @ d
         sol = _la.cho_solve(L, jnp.stack([a, loc.Wz], axis=1))
         zdot = -(sol[:, 0] + eta * sol[:, 1])
@@ -139,7 +144,12 @@ def _vector_field(W3, n):
         # locates the edge of that region. A merely indefinite Wzz (past a fold)
         # still gives NaN, so such steps are rejected and the fold is located
         # on an uncontaminated interpolant.
-        return jnp.where(_finite_local(loc), out, 0.0)
+        out = jnp.where(_finite_local(loc), out, 0.0)
+        # Last component: not a derivative but log det Wzz here (the sentinel where Wzz is
+        # not positive definite or not finite), from the factor just computed. The solver
+        # (_StoredMargin) keeps it from the step's last stage, which is at the step's end.
+        logdet = _la.logdet_from_cholesky(L, pd, _d._LOGDET_NOT_PD)
+        return jnp.concatenate([out, logdet[None]])
 
     return vf
 
@@ -204,12 +214,47 @@ except ImportError:  # pragma: no cover - then every margin looks ahead, as befo
         return jnp.asarray(True)
 
 
+def _stored_margin(base):
+    """``base`` (an explicit Runge-Kutta solver) that keeps ``log det Wzz`` at the step's end.
+
+    The state is ``(z, phi, m)``; the vector field's last component is ``log det Wzz`` at the
+    stage's point, not a derivative. A first-same-as-last method (Dopri5, Tsit5, Bosh3)
+    evaluates its last stage at ``(t1, y1)``, so after each step ``m`` is set to that value:
+    the obstacle event then reads ``log det Wzz`` at the step's end from the state instead of
+    computing a Hessian of its own (one z-Hessian and factor per step, also after a rejected
+    step, whose state is the previous one). ``m`` has no error (the controller's norm leaves it
+    out) and its dense output is NaN, so the root finder, which evaluates the event on the
+    interpolant, computes the margin itself. A solver without that property stores ``-inf``:
+    nothing stored.
+    """
+
+    class StoredMargin(base):
+        def step(self, terms, t0, t1, y0, args, solver_state, made_jump):
+            y1, y_error, dense_info, new_state, result = super().step(
+                terms, t0, t1, y0, args, solver_state, made_jump)
+            fsal = isinstance(new_state, tuple) and len(new_state) == 2
+            m1 = new_state[1][-1] if fsal else -jnp.inf
+            y1 = y1.at[-1].set(m1)
+            y_error = y_error.at[-1].set(0.0)
+            nan = jnp.asarray(jnp.nan, y1.dtype)
+            dense_info = {k: v.at[..., -1].set(nan) for k, v in dense_info.items()}
+            return y1, y_error, dense_info, new_state, result
+
+    StoredMargin.__name__ = StoredMargin.__qualname__ = f"StoredMargin{base.__name__}"
+    return StoredMargin
+
+
 _SOLVERS = {
-    "tsit5": diffrax.Tsit5,
-    "dopri5": diffrax.Dopri5,
-    "bosh3": diffrax.Bosh3,
-    "dopri8": diffrax.Dopri8,
+    "tsit5": _stored_margin(diffrax.Tsit5),
+    "dopri5": _stored_margin(diffrax.Dopri5),
+    "bosh3": _stored_margin(diffrax.Bosh3),
+    "dopri8": _stored_margin(diffrax.Dopri8),
 }
+
+
+def _norm_without_margin(x):
+    """The controller's RMS norm (diffrax's default) over ``(z, phi)``: ``m`` is not solved for."""
+    return optx.rms_norm(x[:-1])
 
 
 def extend(W3, params, z0, u0, d, ep: ExtendParams, cfg: ExtendConfig = ExtendConfig(),
@@ -246,9 +291,14 @@ def extend(W3, params, z0, u0, d, ep: ExtendParams, cfg: ExtendConfig = ExtendCo
         # Newton step; pass 1 at the stepped state, only where the state is
         # near the obstacle (det Wzz < LOOKAHEAD_FACTOR lambda): far from it the
         # look-ahead cannot change the margin's sign, and skipping it saves one
-        # z-Hessian per evaluation. Under vmap pass 1 runs for every lane when
-        # any lane needs it, and the lanes that do not keep their own log det,
-        # so a lane's result does not depend on the other lanes.
+        # z-Hessian per evaluation. At a step's end the state holds log det Wzz
+        # (``m``, from the solver's last stage): far from the obstacle neither
+        # pass runs. Under vmap a pass runs for every lane when any lane needs
+        # it, and the lanes that do not keep their own log det, so a lane's
+        # result does not depend on the other lanes.
+        stored = y[-1]
+        have = jnp.isfinite(stored)
+
         def look(c):
             i, z, lds = c
             _, Wz, Wzz = _d.z_grad_hessian(W3, z, u, params)
@@ -257,11 +307,13 @@ def extend(W3, params, z0, u0, d, ep: ExtendParams, cfg: ExtendConfig = ExtendCo
 
         def again(c):
             i, _, lds = c
-            return (i == 0) | ((i == 1) & _unvmap_any(_near(lds[0])))
+            return (((i == 0) & _unvmap_any(~have | _near(stored)))
+                    | ((i == 1) & _unvmap_any(_near(jnp.where(have, stored, lds[0])))))
 
         _near = lambda logdet: logdet - ep.log_lambda < _LOG_LOOKAHEAD  # noqa: E731
         _, _, (logdet0, logdet1) = jax.lax.while_loop(
             again, look, (jnp.asarray(0), y[:n], jnp.zeros(2, y.dtype)))
+        logdet0 = jnp.where(have, stored, logdet0)
         logdet1 = jnp.where(_near(logdet0), logdet1, logdet0)
         # Where the Newton step itself overshoots into a region where Wzz is not
         # positive definite (a sharp contact transition ahead, while the state is
@@ -287,10 +339,10 @@ def extend(W3, params, z0, u0, d, ep: ExtendParams, cfg: ExtendConfig = ExtendCo
     # safe end of its bracket, so the node is never past the event.
     event = diffrax.Event(cond, root_finder=Illinois(rtol=1e-12, atol=1e-12, ftol=1e-7),
                           direction=False)
-    y0 = jnp.concatenate([z0, jnp.zeros((1,), z0.dtype)])
+    y0 = jnp.concatenate([z0, jnp.zeros((1,), z0.dtype), jnp.full((1,), -jnp.inf, z0.dtype)])
     sol = diffrax.diffeqsolve(
         diffrax.ODETerm(vf), _SOLVERS[cfg.solver](), 0.0, t1s, None, y0, args=args,
-        stepsize_controller=_EighthFirstStep(rtol=ep.rtol, atol=ep.atol),
+        stepsize_controller=_EighthFirstStep(rtol=ep.rtol, atol=ep.atol, norm=_norm_without_margin),
         event=event, max_steps=cfg.max_steps, throw=False,
         saveat=diffrax.SaveAt(subs=[diffrax.SubSaveAt(t1=True), diffrax.SubSaveAt(steps=True)]),
     )
@@ -355,7 +407,7 @@ def extend(W3, params, z0, u0, d, ep: ExtendParams, cfg: ExtendConfig = ExtendCo
         (jnp.asarray(0), (y_end[:n], jnp.zeros((), y_end.dtype), zero, eye, jnp.inf, t_end, jnp.asarray(True))))
     u_end = u0 + t_end * d
     _, logdet = _d.cholesky_logdet(Wzz)
-    finite = jnp.all(jnp.isfinite(y_end)) & jnp.all(jnp.isfinite(z_pol)) & jnp.isfinite(W_pol)
+    finite = jnp.all(jnp.isfinite(y_end[:n + 1])) & jnp.all(jnp.isfinite(z_pol)) & jnp.isfinite(W_pol)
 
     S = Status
     status = jnp.where(
