@@ -195,7 +195,11 @@ Status (measured 2026-12-17 on a 2-core CPU, float64; tests/test_book.py):
 * Cost: planner compile 10.9 s cold (B = 8, ``map``; 10.0 s under
   ``vmap``; 12.8 s at B = 32 with two benchmarks sharing the cores), 3.5-3.7
   s from the persistent cache; the target of 2 s per solve is MISSED
-  (medians 5.1-10.4 s).
+  (medians 5.1-10.4 s). After the extension got faster (no YNNPACK dots,
+  an unrolled Cholesky, the stored obstacle margin; 2026-12-18, night,
+  ``hapticrrt bench --tasks book:x-0.05,...,book:big --budget 5000``):
+  59 of 60, medians x-0.05 4.6 s, x-0.025 6.4 s, x0 3.4 s, x+0.025 7.0 s,
+  x+0.05 3.8 s, big 5.5 s (big 9/10); compile 12.7 s cold: still MISSED.
 """
 
 import jax.numpy as jnp
