@@ -586,10 +586,17 @@ def _abstract(tree):
 #: Hessian) then run as plain XLA dots. Measured on a 2-core CPU, re-running one tree's edges
 #: (book x0 seed 0, 832 edges; clip seed 0, 616): 4.05 -> 3.20 ms and 0.909 -> 0.825 ms per
 #: extension, the same statuses (the clip bit for bit, the book's nodes within 1.2e-7).
+#: ``xla_cpu_multi_thread_eigen = False``: XLA's Eigen dots on one thread; the dots here are
+#: 2 x 2 to 16 x 16, where handing work to a second thread costs more than it saves. The same
+#: book edges: 2.42 -> 2.24 ms per extension (nodes within 2.1e-7, the same statuses); whole
+#: plans, book x0 seeds 0-9, two alternating rounds: 3.44 / 3.53 -> 3.27 / 3.39 s median (the
+#: same node and haptic-distance medians); clip and pendulum_push: no change (0.681 / 0.686 ms,
+#: 0.761 / 0.774 ms per extension; pendulum_push plans 0.363 / 0.365 -> 0.367 / 0.364 s).
 #: An option the installed XLA does not know is dropped for the rest of the process (JAX
 #: rejects it with "No such compile option"), so a newer jaxlib still compiles; set this to
 #: ``{}`` for XLA's defaults.
-CPU_COMPILER_OPTIONS: dict = {"xla_cpu_use_fusion_emitters": False, "xla_cpu_experimental_ynn_fusion_type": ""}
+CPU_COMPILER_OPTIONS: dict = {"xla_cpu_use_fusion_emitters": False, "xla_cpu_experimental_ynn_fusion_type": "",
+                              "xla_cpu_multi_thread_eigen": False}
 _REJECTED_OPTIONS: set = set()
 
 
