@@ -3,6 +3,7 @@
 import functools
 import math
 
+import diffrax
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -138,6 +139,59 @@ def test_look_ahead_only_near_the_obstacle_changes_nothing(fold_task, monkeypatc
                                        rtol=1e-12, atol=1e-14, err_msg=f"lane {i} {name}: gated vs always")
             np.testing.assert_allclose(np.asarray(getattr(single, name)), np.asarray(getattr(always, name))[i],
                                        rtol=1e-12, atol=1e-14, err_msg=f"lane {i} {name}: single vs batch")
+
+
+def test_stored_margin_is_log_det_at_the_step_end_and_changes_nothing(fold_task, coupled_task, monkeypatch):
+    """The solver keeps ``log det Wzz`` from its last stage for the obstacle event at the step ends.
+
+    The vector field's last component is ``log det Wzz`` at its point (the sentinel where
+    ``Wzz`` is not positive definite); after a step the state holds it at the step's end.
+    Extensions whose solver stores nothing (the event computes every margin itself, as
+    before) give the same nodes, statuses and step counts, towards the fold and away.
+    """
+    from hapticrrt_jax import _derivatives as _d
+    from hapticrrt_jax import _extend
+
+    task = coupled_task
+    vf = _extend._vector_field(task.W3, task.N)
+    d = jnp.asarray([1.0] + [0.0] * (task.K - 1))
+    args = (task.params, task.u0, d, jnp.asarray(3.0))
+    y = jnp.concatenate([task.z0, jnp.zeros(1), jnp.full(1, -jnp.inf)])
+    for t in (0.0, 0.05, 0.2):
+        out = vf(jnp.asarray(t), y, args)
+        _, logdet = _d.cholesky_logdet(_d.split_hessian(task.W3, task.z0, task.u0 + t * d, task.params).Wzz)
+        assert float(out[-1]) == pytest.approx(float(logdet), rel=1e-12, abs=1e-12)
+    # one Dopri5 step from y: the new state holds log det Wzz at (t1, y1), y1's error excludes it
+    solver = _extend._SOLVERS["dopri5"]()
+    term = diffrax.ODETerm(vf)
+    state = solver.init(term, 0.0, 0.1, y, args)
+    y1, y_err, dense, _, _ = solver.step(term, 0.0, 0.1, y, args, state, False)
+    _, logdet1 = _d.cholesky_logdet(_d.split_hessian(task.W3, y1[:task.N], task.u0 + 0.1 * d, task.params).Wzz)
+    assert float(y1[-1]) == pytest.approx(float(logdet1), rel=1e-10)
+    assert float(y_err[-1]) == 0.0 and bool(jnp.all(jnp.isnan(dense["y1"][..., -1])))
+
+    ep = params_for(fold_task, 1e6, 2.0)
+    D = [[-1.0, 0.0], [1.0, 0.0], [-np.sqrt(0.5), np.sqrt(0.5)]]
+
+    def extensions():
+        f = jax.jit(lambda d: extend(fold_task.W3, fold_task.params, fold_task.z0, fold_task.u0, d, ep))
+        return [f(jnp.asarray(di)) for di in D]
+
+    stored = extensions()
+    base = _extend._SOLVERS["dopri5"]
+
+    class NothingStored(base):
+        def step(self, *a):
+            y1, y_error, dense_info, new_state, result = super().step(*a)
+            return y1.at[-1].set(-jnp.inf), y_error, dense_info, new_state, result
+
+    monkeypatch.setitem(_extend._SOLVERS, "dopri5", NothingStored)
+    computed = extensions()
+    assert [int(r.status) for r in stored] == [S.HAPTIC_OBSTACLE, S.LEFT_BOX, S.HAPTIC_OBSTACLE]
+    for a, b in zip(stored, computed):
+        for name in ("z", "u", "phi", "status", "num_steps", "logdet"):
+            np.testing.assert_allclose(np.asarray(getattr(a, name)), np.asarray(getattr(b, name)),
+                                       rtol=1e-12, atol=1e-14, err_msg=name)
 
 
 def test_polish_goes_on_until_the_node_is_on_the_manifold_or_makes_it_a_dead_end(coupled_task):
