@@ -5,8 +5,10 @@ LAPACK custom call, and a batch of tiny (N <= 16) matrices under ``vmap`` pays
 a per-call overhead that dominated the whole extension (measured: 17 us for one
 batched vector-field evaluation of 32 one-dimensional lanes). Unrolled in
 ``jax.numpy`` the same factorisation is a few fused elementwise ops that
-vectorise across lanes. Larger matrices use the same algorithms as
-``lax.fori_loop`` over columns (see ``UNROLL_MAX`` and ``OUTER_MAX``), not LAPACK: batched LAPACK
+vectorise across lanes. Up to ``UNROLL_MAX`` every scalar operation is
+unrolled; up to ``OUTER_MAX`` the Cholesky factor is an unrolled sequence of
+whole-matrix updates (the solves loop); larger matrices use
+``lax.fori_loop`` over columns. Never LAPACK: batched LAPACK
 Cholesky / triangular solves inside the planner's compiled while-loop gave
 results that differed from the same extension compiled alone (measured on the
 N = 4 impedance pendulum: 291 of 599 tree edges did not reproduce when
