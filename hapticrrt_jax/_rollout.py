@@ -192,6 +192,20 @@ class Execution:
 FORCE_LIMIT_RTOL = 1e-6
 
 
+def vertex_forces_within(forces, limit):
+    """``(peak (K,), within, executed (p,))`` of a rollout's vertex forces ``(p, K)`` against ``limit (K,)``.
+
+    ``executed``: the vertices with finite forces (those before a loss); ``peak``: the largest
+    ``|-Wu_k|`` over them (0 if none); ``within``: none beyond ``limit`` by more than
+    :data:`FORCE_LIMIT_RTOL`. The one test of the limit, for :func:`execute` and DMP-BBO's
+    traced cost alike.
+    """
+    F = jnp.abs(jnp.asarray(forces))
+    executed = jnp.all(jnp.isfinite(F), axis=1)
+    peak = jnp.max(jnp.where(executed[:, None], F, 0.0), axis=0, initial=0.0)
+    return peak, jnp.all(peak <= limit * (1.0 + FORCE_LIMIT_RTOL)), executed
+
+
 def execute(task: Task, u_path, z0=None, *, force_limit=None, **rollout_kw) -> Execution:
     """Judge any control path the same way: execute it quasi-statically and test the goal.
 
@@ -214,10 +228,8 @@ def execute(task: Task, u_path, z0=None, *, force_limit=None, **rollout_kw) -> E
         raise ValueError(f"force_limit must be positive (inf: no limit), got {limit}")
     r = rollout(task, u_path, z0, **rollout_kw)
     g = task.goal
-    F = np.abs(np.asarray(r.forces))
-    F = F[np.all(np.isfinite(F), axis=1)]            # the vertices executed (NaN after a loss)
-    peak = F.max(axis=0) if F.shape[0] else np.zeros(task.K)
-    within = bool(np.all(peak <= limit * (1.0 + FORCE_LIMIT_RTOL)))
+    peak, within, _ = vertex_forces_within(r.forces, limit)
+    peak, within = np.asarray(peak), bool(within)
     reached = (not r.lost) and within and bool(g.contains(jnp.asarray(r.z_end), jnp.asarray(r.u_end)))
     both = np.isfinite(g.z_low) & np.isfinite(g.z_high)
     if np.any(both):

@@ -55,7 +55,7 @@ import optax
 
 from .. import _planner
 from .._extend import ExtendConfig
-from .._rollout import FORCE_LIMIT_RTOL, _rollout_fn
+from .._rollout import _rollout_fn, vertex_forces_within
 from .._task import Task
 from . import bbo as _bbo
 from . import dmp as _dmp
@@ -237,10 +237,9 @@ def _optimize(task: Task, keys, *, single, samples: int = 16, max_updates: int =
             skip_idle=skip_idle)   # False under vmap: a cond would run both branches
         hd = jnp.sum(phi)
         d_goal = goal.distance(z_end, u_end) / min(1.0, d_start)
+        _, within, done_v = vertex_forces_within(forces, c["f_lim"])      # execute's test of the limit
         over = jnp.sum(jnp.maximum(jnp.abs(forces) - c["f_lim"], 0.0) / c["f_lim"], axis=1)  # 0 at inf
-        done_v = jnp.all(jnp.isfinite(forces), axis=1)           # the vertices executed (NaN after a loss)
         v_force = jnp.sum(jnp.where(done_v, over, 0.0)) / jnp.maximum(jnp.sum(done_v), 1)
-        within = jnp.all(~done_v | jnp.all(jnp.abs(forces) <= c["f_lim"] * (1.0 + FORCE_LIMIT_RTOL), axis=1))
         cost = hd + c["w_goal"] * d_goal + c["w_lost"] * lost + c["w_box"] * viol + c["w_force"] * v_force
         reached = ~lost & within & goal.contains(z_end, u_end)
         return cost, hd, reached, u, z_all, forces
