@@ -13,7 +13,8 @@ with ``(z, phi)(0) = (z_near, 0)``. ``Wzz`` is factored once per evaluation
 solver's state carries one more component, ``m = log det Wzz`` at the last
 step's end, taken from the factor of the step's last stage (see
 :func:`_stored_margin`), so that the obstacle event costs no Hessian of its
-own at the step ends.
+own at the step ends, nor in the root finder on a step whose ends are both
+clear of the obstacle.
 
 The solve ends, in this order of precedence, with one :class:`Status`:
 
@@ -223,12 +224,23 @@ def _stored_margin(base):
     the obstacle event then reads ``log det Wzz`` at the step's end from the state instead of
     computing a Hessian of its own (one z-Hessian and factor per step, also after a rejected
     step, whose state is the previous one). ``m`` has no error (the controller's norm leaves it
-    out) and its dense output is NaN, so the root finder, which evaluates the event on the
-    interpolant, computes the margin itself. A solver without that property stores ``-inf``:
-    nothing stored.
+    out). A solver without that property stores ``-inf``: nothing stored.
+
+    The dense output of ``m``, which the root finder evaluates the event on, is not an
+    interpolant of ``log det Wzz``. It is the constant ``m_clear + 1`` on a step whose start
+    and end both hold ``m >= m_clear`` (the extension passes ``log lambda`` plus the
+    look-ahead band, where the obstacle margin exceeds 1 and so every value of the
+    normalised phi margin), and NaN on any other step, where the event computes the margin
+    itself. On a clear step the event found by the root finder is the ``phi`` one, whose
+    margin is the smaller wherever the obstacle's is above 1, so the root finder need not
+    compute a Hessian per evaluation: the same roots wherever ``log det Wzz`` does not dip
+    into the band inside a step whose ends are both clear of it (a dip the event, which
+    looks at step ends, would miss anyway).
     """
 
     class StoredMargin(base):
+        m_clear: float | jax.Array = math.inf
+
         def step(self, terms, t0, t1, y0, args, solver_state, made_jump):
             y1, y_error, dense_info, new_state, result = super().step(
                 terms, t0, t1, y0, args, solver_state, made_jump)
@@ -236,8 +248,13 @@ def _stored_margin(base):
             m1 = new_state[1][-1] if fsal else -jnp.inf
             y1 = y1.at[-1].set(m1)
             y_error = y_error.at[-1].set(0.0)
+            clear = (y0[-1] >= self.m_clear) & (m1 >= self.m_clear)
             nan = jnp.asarray(jnp.nan, y1.dtype)
-            dense_info = {k: v.at[..., -1].set(nan) for k, v in dense_info.items()}
+            # a constant on a clear step: both ends m_clear + 1 and zero stage increments, which
+            # every interpolant diffrax's explicit Runge-Kutta solvers use reproduces exactly
+            marker = {"y0": jnp.where(clear, self.m_clear + 1.0, nan), "k": jnp.where(clear, 0.0, nan)}
+            marker["y1"] = marker["y0"]
+            dense_info = {k: v.at[..., -1].set(marker.get(k, nan)) for k, v in dense_info.items()}
             return y1, y_error, dense_info, new_state, result
 
     StoredMargin.__name__ = StoredMargin.__qualname__ = f"StoredMargin{base.__name__}"
@@ -293,9 +310,11 @@ def extend(W3, params, z0, u0, d, ep: ExtendParams, cfg: ExtendConfig = ExtendCo
         # look-ahead cannot change the margin's sign, and skipping it saves one
         # z-Hessian per evaluation. At a step's end the state holds log det Wzz
         # (``m``, from the solver's last stage): far from the obstacle neither
-        # pass runs. Under vmap a pass runs for every lane when any lane needs
-        # it, and the lanes that do not keep their own log det, so a lane's
-        # result does not depend on the other lanes.
+        # pass runs; on the interpolant of a step whose ends are both far from
+        # it, ``m`` is a constant beyond the band, and again neither runs.
+        # Under vmap a pass runs for every lane when any lane needs it, and
+        # the lanes that do not keep their own log det, so a lane's result
+        # does not depend on the other lanes.
         stored = y[-1]
         have = jnp.isfinite(stored)
 
@@ -340,8 +359,9 @@ def extend(W3, params, z0, u0, d, ep: ExtendParams, cfg: ExtendConfig = ExtendCo
     event = diffrax.Event(cond, root_finder=Illinois(rtol=1e-12, atol=1e-12, ftol=1e-7),
                           direction=False)
     y0 = jnp.concatenate([z0, jnp.zeros((1,), z0.dtype), jnp.full((1,), -jnp.inf, z0.dtype)])
+    solver = _SOLVERS[cfg.solver](m_clear=ep.log_lambda + _LOG_LOOKAHEAD)
     sol = diffrax.diffeqsolve(
-        diffrax.ODETerm(vf), _SOLVERS[cfg.solver](), 0.0, t1s, None, y0, args=args,
+        diffrax.ODETerm(vf), solver, 0.0, t1s, None, y0, args=args,
         stepsize_controller=_EighthFirstStep(rtol=ep.rtol, atol=ep.atol, norm=_norm_without_margin),
         event=event, max_steps=cfg.max_steps, throw=False,
         saveat=diffrax.SaveAt(subs=[diffrax.SubSaveAt(t1=True), diffrax.SubSaveAt(steps=True)]),
@@ -367,9 +387,11 @@ def extend(W3, params, z0, u0, d, ep: ExtendParams, cfg: ExtendConfig = ExtendCo
 
     # One loop, so the Hessian of W is compiled once for all of the following.
     # Pass 0 looks just ahead of the end point: non-finite derivatives there
-    # mean the event stopped at (or a failed solve stalled before) a region
-    # where W is not finite, and the end steps back past the root finder's
-    # bracket so the node returned is the last finite state. Pass 1 evaluates
+    # mean the obstacle event stopped at (or a failed solve stalled before) a
+    # region where W is not finite, and the end steps back past the root
+    # finder's bracket so the node returned is the last finite state. Any other
+    # end (phi reached epsilon, or the whole interval travelled) has a finite
+    # margin at its step's end, and pass 0 is skipped there. Pass 1 evaluates
     # y_end at that end control (a zero gradient and unit Hessian in the carry
     # make its step zero; always kept). Later passes polish z there: guarded
     # Newton steps, kept only if they lower max|Wz| and stay finite, each
@@ -402,9 +424,10 @@ def extend(W3, params, z0, u0, d, ep: ExtendParams, cfg: ExtendConfig = ExtendCo
         i, carry = c
         return (i < n_polish) | ((i < n_polish + POLISH_EXTRA) & (carry[4] > ep.res_tol))
 
+    first_pass = jnp.where(ev_obs | ~ok, 0, 1)  # pass 0 only after an obstacle event or a failed solve
     _, (z_pol, W_pol, g, Wzz, res, t_end, ahead_finite) = jax.lax.while_loop(
         polish_more, lambda c: (c[0] + 1, polish(c[0], c[1])),
-        (jnp.asarray(0), (y_end[:n], jnp.zeros((), y_end.dtype), zero, eye, jnp.inf, t_end, jnp.asarray(True))))
+        (first_pass, (y_end[:n], jnp.zeros((), y_end.dtype), zero, eye, jnp.inf, t_end, jnp.asarray(True))))
     u_end = u0 + t_end * d
     _, logdet = _d.cholesky_logdet(Wzz)
     finite = jnp.all(jnp.isfinite(y_end[:n + 1])) & jnp.all(jnp.isfinite(z_pol)) & jnp.isfinite(W_pol)

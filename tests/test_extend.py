@@ -145,9 +145,11 @@ def test_stored_margin_is_log_det_at_the_step_end_and_changes_nothing(fold_task,
     """The solver keeps ``log det Wzz`` from its last stage for the obstacle event at the step ends.
 
     The vector field's last component is ``log det Wzz`` at its point (the sentinel where
-    ``Wzz`` is not positive definite); after a step the state holds it at the step's end.
+    ``Wzz`` is not positive definite); after a step the state holds it at the step's end,
+    and its dense output marks a step clear of the obstacle for the root finder.
     Extensions whose solver stores nothing (the event computes every margin itself, as
-    before) give the same nodes, statuses and step counts, towards the fold and away.
+    before) give the same nodes, statuses and step counts, towards the fold and away, and
+    where ``phi`` reaches epsilon.
     """
     from hapticrrt_jax import _derivatives as _d
     from hapticrrt_jax import _extend
@@ -168,14 +170,25 @@ def test_stored_margin_is_log_det_at_the_step_end_and_changes_nothing(fold_task,
     y1, y_err, dense, _, _ = solver.step(term, 0.0, 0.1, y, args, state, False)
     _, logdet1 = _d.cholesky_logdet(_d.split_hessian(task.W3, y1[:task.N], task.u0 + 0.1 * d, task.params).Wzz)
     assert float(y1[-1]) == pytest.approx(float(logdet1), rel=1e-10)
-    assert float(y_err[-1]) == 0.0 and bool(jnp.all(jnp.isnan(dense["y1"][..., -1])))
+    assert float(y_err[-1]) == 0.0
+    # the dense output of m: NaN after a step from a state with nothing stored; on a step whose
+    # two ends are both at least m_clear the constant m_clear + 1, NaN where either end is below
+    interp = lambda dense: [float(solver.interpolation_cls(t0=0.1, t1=0.2, **dense).evaluate(t)[-1])  # noqa: E731
+                            for t in (0.1, 0.13, 0.2)]
+    assert all(np.isnan(interp(dense)))
+    y1_state = solver.init(term, 0.1, 0.2, y1, args)
+    for m_clear, expect in ((float(logdet1) - 1.0, float(logdet1)), (float(logdet1) + 1e-9, np.nan)):
+        clear_solver = _extend._SOLVERS["dopri5"](m_clear=jnp.asarray(m_clear))
+        dense2 = clear_solver.step(term, 0.1, 0.2, y1, args, y1_state, False)[2]
+        np.testing.assert_allclose(interp(dense2), [expect] * 3, rtol=1e-15)
 
-    ep = params_for(fold_task, 1e6, 2.0)
-    D = [[-1.0, 0.0], [1.0, 0.0], [-np.sqrt(0.5), np.sqrt(0.5)]]
+    D = [[-1.0, 0.0], [1.0, 0.0], [-np.sqrt(0.5), np.sqrt(0.5)], [1.0, 0.0], [-1.0, 0.0], [0.0, 1.0]]
+    E = [1e6, 1e6, 1e6, 0.2, 0.05, 0.3]  # the last three reach epsilon: root-found on clear steps
 
     def extensions():
-        f = jax.jit(lambda d: extend(fold_task.W3, fold_task.params, fold_task.z0, fold_task.u0, d, ep))
-        return [f(jnp.asarray(di)) for di in D]
+        f = jax.jit(lambda d, eps: extend(fold_task.W3, fold_task.params, fold_task.z0, fold_task.u0, d,
+                                          params_for(fold_task, eps, 2.0)))
+        return [f(jnp.asarray(di), jnp.asarray(ei)) for di, ei in zip(D, E)]
 
     stored = extensions()
     base = _extend._SOLVERS["dopri5"]
@@ -187,7 +200,8 @@ def test_stored_margin_is_log_det_at_the_step_end_and_changes_nothing(fold_task,
 
     monkeypatch.setitem(_extend._SOLVERS, "dopri5", NothingStored)
     computed = extensions()
-    assert [int(r.status) for r in stored] == [S.HAPTIC_OBSTACLE, S.LEFT_BOX, S.HAPTIC_OBSTACLE]
+    assert [int(r.status) for r in stored] == [S.HAPTIC_OBSTACLE, S.LEFT_BOX, S.HAPTIC_OBSTACLE] + [
+        S.REACHED_EPSILON] * 3
     for a, b in zip(stored, computed):
         for name in ("z", "u", "phi", "status", "num_steps", "logdet"):
             np.testing.assert_allclose(np.asarray(getattr(a, name)), np.asarray(getattr(b, name)),
