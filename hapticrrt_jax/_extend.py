@@ -275,13 +275,15 @@ def _norm_without_margin(x):
 
 
 def extend(W3, params, z0, u0, d, ep: ExtendParams, cfg: ExtendConfig = ExtendConfig(),
-           *, use_epsilon: bool = True, use_box: bool = True) -> ExtendResult:
+           *, use_epsilon: bool = True, use_box: bool = True, logdet0=None) -> ExtendResult:
     """Extend one node ``(z0, u0)`` along unit control direction ``d``.
 
     Pure and traceable: call it under ``jit``; batch it with ``vmap``.
     ``use_epsilon=False`` disables the ``phi = epsilon`` stop and
     ``use_box=False`` the control-box stop (used by the rollout, which follows a
-    given control segment of length ``ep.max_length``).
+    given control segment of length ``ep.max_length``). ``logdet0``, if given,
+    is ``log det Wzz`` at ``(z0, u0)`` (the node's :attr:`ExtendResult.logdet`):
+    the obstacle event then starts from it instead of computing it.
     """
     n = z0.shape[0]
     vf = _vector_field(W3, n)
@@ -358,7 +360,8 @@ def extend(W3, params, z0, u0, d, ep: ExtendParams, cfg: ExtendConfig = ExtendCo
     # safe end of its bracket, so the node is never past the event.
     event = diffrax.Event(cond, root_finder=Illinois(rtol=1e-12, atol=1e-12, ftol=1e-7),
                           direction=False)
-    y0 = jnp.concatenate([z0, jnp.zeros((1,), z0.dtype), jnp.full((1,), -jnp.inf, z0.dtype)])
+    m0 = -jnp.inf if logdet0 is None else logdet0  # -inf: nothing stored
+    y0 = jnp.concatenate([z0, jnp.zeros((1,), z0.dtype), jnp.full((1,), m0, z0.dtype)])
     solver = _SOLVERS[cfg.solver](m_clear=ep.log_lambda + _LOG_LOOKAHEAD)
     sol = diffrax.diffeqsolve(
         diffrax.ODETerm(vf), solver, 0.0, t1s, None, y0, args=args,

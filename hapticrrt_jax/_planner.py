@@ -476,7 +476,7 @@ def _grow(W3, predicate, batch, cfg: ExtendConfig, has_goal, bz, state: LoopStat
     capacity = state.tree.capacity
     K = state.tree.u.shape[1]
     idx = jnp.arange(capacity)
-    ext = _lanes(lambda z, u, d: extend(W3, params, z, u, d, pp.ext, cfg), lanes)
+    ext = _lanes(lambda z, u, d, logdet: extend(W3, params, z, u, d, pp.ext, cfg, logdet0=logdet), lanes)
 
     def expandable(tree):
         return (idx < tree.n) & ~tree.dead_end
@@ -538,7 +538,7 @@ def _grow(W3, predicate, batch, cfg: ExtendConfig, has_goal, bz, state: LoopStat
         rnd = rnd / jnp.linalg.norm(rnd, axis=1, keepdims=True)
         d = jnp.where(norm > 0, step / jnp.where(norm > 0, norm, 1.0), rnd)
 
-        r = ext(z_near, u_near, d)
+        r = ext(z_near, u_near, d, t.logdet[near])
         # Force limit: a node where the robot would push harder than allowed is a dead end.
         force = _d._forces_padded(W3, r.z, r.u, params)                      # (B, K): -Wu
         over = jnp.any(jnp.abs(force) > pp.force_limit, axis=1) & ~r.dead_end

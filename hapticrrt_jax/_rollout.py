@@ -64,7 +64,7 @@ def _rollout_fn(W3, cfg, z0, u_path, params, eta, log_lambda, rtol, atol, iters,
     inf = jnp.full(u_path.shape[1], jnp.inf)
 
     def step(carry, xs):
-        z, u, lost = carry
+        z, u, logdet, lost = carry  # logdet: log det Wzz at (z, u), from the segment before (-inf: unknown)
         d_raw, L = xs
         d = d_raw / jnp.where(L > 0, L, 1.0)
         ep = ExtendParams(epsilon=jnp.inf, eta=eta, log_lambda=log_lambda, max_length=L,
@@ -72,26 +72,27 @@ def _rollout_fn(W3, cfg, z0, u_path, params, eta, log_lambda, rtol, atol, iters,
         run = ~lost & (L > 0)
 
         def go(_):
-            r = extend(W3, params, z, u, d, ep, cfg, use_epsilon=False, use_box=False)
-            return r.z, r.u, r.status.astype(jnp.int32), r.phi.astype(z.dtype)
+            r = extend(W3, params, z, u, d, ep, cfg, use_epsilon=False, use_box=False, logdet0=logdet)
+            return r.z, r.u, r.logdet.astype(z.dtype), r.status.astype(jnp.int32), r.phi.astype(z.dtype)
 
         def skip(_):
-            return z, u, jnp.asarray(Status.MAX_LENGTH, jnp.int32), jnp.zeros((), z.dtype)
+            return z, u, logdet, jnp.asarray(Status.MAX_LENGTH, jnp.int32), jnp.zeros((), z.dtype)
 
         # skip_idle: a padding (zero-length) segment or one after the loss is not integrated at
         # all (an extension of length 0 still costs ~10 ms on the clip). Under vmap a cond
         # becomes a select that runs both branches, so vmapped callers (DMP-BBO's cost) pass
         # skip_idle=False and keep the plain program.
-        r_z, r_u, r_status, r_phi = jax.lax.cond(run, go, skip, None) if skip_idle else go(None)
+        r_z, r_u, r_logdet, r_status, r_phi = jax.lax.cond(run, go, skip, None) if skip_idle else go(None)
         failed = run & (r_status != Status.MAX_LENGTH)
         z_new = jnp.where(run, r_z, z)
         u_new = jnp.where(run, r_u, u)
         status = jnp.where(lost, -1, jnp.where(L > 0, r_status, Status.MAX_LENGTH))
         phi = jnp.where(run, r_phi, 0.0)
-        return (z_new, u_new, lost | failed), (z_new, status, phi, lost | failed)
+        logdet_new = jnp.where(run, r_logdet, logdet)
+        return (z_new, u_new, logdet_new, lost | failed), (z_new, status, phi, lost | failed)
 
-    (z_end, u_end, lost), (zs, status, phi, lost_after) = jax.lax.scan(
-        step, (z0, u_path[0], jnp.asarray(False)), (seg, lengths))
+    (z_end, u_end, _, lost), (zs, status, phi, lost_after) = jax.lax.scan(
+        step, (z0, u_path[0], jnp.asarray(-jnp.inf, z0.dtype), jnp.asarray(False)), (seg, lengths))
     z_all = jnp.concatenate([z0[None], zs], axis=0)
     lost_v = jnp.concatenate([jnp.zeros((1,), bool), lost_after])
     # the vertex that ends the failing segment is not reached

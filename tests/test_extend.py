@@ -185,12 +185,18 @@ def test_stored_margin_is_log_det_at_the_step_end_and_changes_nothing(fold_task,
     D = [[-1.0, 0.0], [1.0, 0.0], [-np.sqrt(0.5), np.sqrt(0.5)], [1.0, 0.0], [-1.0, 0.0], [0.0, 1.0]]
     E = [1e6, 1e6, 1e6, 0.2, 0.05, 0.3]  # the last three reach epsilon: root-found on clear steps
 
-    def extensions():
+    def extensions(logdet0=None):
         f = jax.jit(lambda d, eps: extend(fold_task.W3, fold_task.params, fold_task.z0, fold_task.u0, d,
-                                          params_for(fold_task, eps, 2.0)))
+                                          params_for(fold_task, eps, 2.0), logdet0=logdet0))
         return [f(jnp.asarray(di), jnp.asarray(ei)) for di, ei in zip(D, E)]
 
     stored = extensions()
+    # the start's log det handed in (as the planner does with its node's): the same extensions
+    _, logdet_start = _d.cholesky_logdet(_d.z_grad_hessian(fold_task.W3, fold_task.z0, fold_task.u0,
+                                                           fold_task.params)[2])
+    for a, b in zip(stored, extensions(logdet_start)):
+        for name in ("z", "u", "phi", "status", "num_steps", "logdet"):
+            np.testing.assert_array_equal(np.asarray(getattr(a, name)), np.asarray(getattr(b, name)), err_msg=name)
     base = _extend._SOLVERS["dopri5"]
 
     class NothingStored(base):
