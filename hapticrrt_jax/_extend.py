@@ -29,7 +29,9 @@ The solve ends, in this order of precedence, with one :class:`Status`:
   node returned is the last finite state (the edge of that region is located
   by the same root finder), a dead end;
 * ``SOLVER_LIMIT`` - the solver used all its steps without any of the above
-  (extremely stiff region); the node returned is the last accepted state, a dead end.
+  (extremely stiff region), or stalled against a fold
+  (``ExtendParams.stall_rejections``); the node returned is the last accepted
+  state, a dead end.
 
 ``FORCE_LIMIT`` is never returned by :func:`extend`: the planner gives it to a
 node whose control force exceeds its ``force_limit`` (a dead end).
@@ -90,7 +92,14 @@ class ExtendParams(NamedTuple):
     on-manifold criterion on ``max |Wz|`` (units of W / units of z): the
     polish goes on past its ``polish_iters`` steps, up to
     :data:`POLISH_EXTRA` more, while the node's residual is above it, and a
-    node still above it is a dead end (``inf``, the default: neither).
+    node still above it is a dead end (``inf``, the default: neither);
+    ``stall_rejections`` the solve stops (``SOLVER_LIMIT``) once this many of
+    its steps were rejected because a stage's field was NaN, i.e. ``Wzz`` was
+    not positive definite at a stage point (``inf``, the default: no limit).
+    Such a solve is creeping towards a fold too sharp for the ``det Wzz =
+    lambda`` event to see in time: each step that reaches past it is rejected,
+    the next accepted one ends a little closer, and the node stays at the same
+    place to 4 digits whether the solver gives up after 64 or 2048 steps.
     """
 
     epsilon: jax.Array
@@ -102,6 +111,7 @@ class ExtendParams(NamedTuple):
     rtol: jax.Array
     atol: jax.Array
     res_tol: jax.Array = math.inf
+    stall_rejections: jax.Array = math.inf
 
 
 #: Most guarded Newton steps the polish takes beyond ``polish_iters`` while a
@@ -190,12 +200,30 @@ class _EighthFirstStep(diffrax.PIDController):
     run-time sign check of ``(t1 - t0) * dt0`` that is a host callback
     (equinox's ``error_if``), and JAX's persistent compilation cache refuses
     every program that holds a host callback. Here ``t1 - t0 > 0`` always.
+
+    It also counts the steps it rejects because the step's solution or error
+    estimate is not finite (a stage where ``Wzz`` was not positive definite),
+    and stops the solve (diffrax's ``dt_min_reached``, the extension's
+    ``SOLVER_LIMIT``) at ``stall_rejections`` of them
+    (:class:`ExtendParams`). Otherwise the steps are diffrax's, bit for bit.
     """
+
+    stall_rejections: float | jax.Array = math.inf
 
     def init(self, terms, t0, t1, y0, dt0, args, func, error_order):
         if dt0 is None:
             dt0 = (t1 - t0) / 8.0
-        return super().init(terms, t0, t1, y0, dt0, args, func, error_order)
+        t, state = super().init(terms, t0, t1, y0, dt0, args, func, error_order)
+        return t, (state, jnp.zeros((), jnp.result_type(y0)))
+
+    def adapt_step_size(self, t0, t1, y0, y1_candidate, args, y_error, error_order, controller_state):
+        state, stalls = controller_state
+        keep, t_next0, t_next1, jump, state, result = super().adapt_step_size(
+            t0, t1, y0, y1_candidate, args, y_error, error_order, state)
+        nan = ~keep & ~(jnp.all(jnp.isfinite(y1_candidate[:-1])) & jnp.all(jnp.isfinite(y_error[:-1])))
+        stalls = stalls + nan.astype(stalls.dtype)
+        result = diffrax.RESULTS.where(stalls >= self.stall_rejections, diffrax.RESULTS.dt_min_reached, result)
+        return keep, t_next0, t_next1, jump, (state, stalls), result
 
 
 #: The obstacle margin's Newton look-ahead is evaluated only where ``det Wzz``
@@ -365,7 +393,8 @@ def extend(W3, params, z0, u0, d, ep: ExtendParams, cfg: ExtendConfig = ExtendCo
     solver = _SOLVERS[cfg.solver](m_clear=ep.log_lambda + _LOG_LOOKAHEAD)
     sol = diffrax.diffeqsolve(
         diffrax.ODETerm(vf), solver, 0.0, t1s, None, y0, args=args,
-        stepsize_controller=_EighthFirstStep(rtol=ep.rtol, atol=ep.atol, norm=_norm_without_margin),
+        stepsize_controller=_EighthFirstStep(rtol=ep.rtol, atol=ep.atol, norm=_norm_without_margin,
+                                             stall_rejections=ep.stall_rejections),
         event=event, max_steps=cfg.max_steps, throw=False,
         saveat=diffrax.SaveAt(subs=[diffrax.SubSaveAt(t1=True), diffrax.SubSaveAt(steps=True)]),
     )

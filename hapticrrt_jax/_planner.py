@@ -54,6 +54,7 @@ DEFAULTS = dict(
     max_steps=64,
     polish_iters=2,
     lanes="vmap",
+    stall_rejections=math.inf,  # inf: an extension stalled against a fold runs until max_steps
 )
 
 
@@ -106,6 +107,18 @@ class Settings:
     ``batch``: ``B``. ``rtol`` / ``atol``: ODE step-size control.
     ``solver``, ``max_steps``, ``polish_iters``: static solver choices.
     ``max_iterations``: safety cap on loop iterations.
+    ``stall_rejections``: an extension stops as ``SOLVER_LIMIT`` (a dead end)
+    once this many of its ODE steps were rejected because ``Wzz`` was not
+    positive definite at a stage (``inf``, the default: only ``max_steps``
+    stops it). An extension creeping towards a fold sharper than the
+    ``det Wzz = lambda`` event resolves rejects every step that reaches past
+    the fold and ends at the same node after 64 or 2048 steps; the book's and
+    the clip's trees spent ~20 % of their ODE steps on such extensions (each
+    taking all 64 steps). Those tasks set 8, which stops them after ~16
+    steps (see ``benchmarks/README.md``); it also relabels extensions that
+    would have met the threshold after 8 such rejections, which is why the
+    default keeps the paper's behaviour (pendulum_push: 61 of its 144
+    ``HAPTIC_OBSTACLE`` nodes of seed 0 need 12 or more).
     ``lanes``: how the ``B`` extensions of an iteration run (static; the
     samples, nearest nodes and insertion are the same either way).
     ``"vmap"`` (the default): one vectorised solve of all ``B`` lanes, the
@@ -144,6 +157,7 @@ class Settings:
     polish_iters: int
     max_iterations: int
     lanes: str = "vmap"
+    stall_rejections: float = math.inf
 
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)
@@ -206,6 +220,7 @@ def resolve_settings(task: Task, max_nodes: int, **overrides) -> Settings:
         polish_iters=int(given.get("polish_iters", DEFAULTS["polish_iters"])),
         max_iterations=int(given.get("max_iterations", 4 * math.ceil(max_nodes / batch) + 16)),
         lanes=str(given.get("lanes", DEFAULTS["lanes"])),
+        stall_rejections=float(given.get("stall_rejections", DEFAULTS["stall_rejections"])),
     )
     for name in ("epsilon", "max_length", "lam", "energy_scale", "rtol", "atol"):
         v = getattr(s, name)
@@ -227,6 +242,8 @@ def resolve_settings(task: Task, max_nodes: int, **overrides) -> Settings:
         raise ValueError("batch, max_steps and max_iterations must be positive")
     if s.solver not in ("tsit5", "dopri5", "bosh3", "dopri8"):
         raise ValueError(f"unknown solver {s.solver!r}")
+    if not s.stall_rejections >= 1:
+        raise ValueError(f"stall_rejections must be at least 1 (inf: no limit), got {s.stall_rejections}")
     if s.lanes not in ("vmap", "map"):
         raise ValueError(f"lanes must be 'vmap' or 'map', got {s.lanes!r}")
     return s
@@ -261,7 +278,8 @@ def _plan_params(task: Task, s: Settings, stop_at_goal: bool, max_nodes: int | N
     return PlanParams(
         ext=ExtendParams(epsilon=f(s.epsilon), eta=f(s.eta), log_lambda=f(math.log(s.lam)),
                          max_length=f(s.max_length), u_low=task.u_low, u_high=task.u_high,
-                         rtol=f(s.rtol), atol=f(s.atol), res_tol=f(_task.MANIFOLD_TOL * task.force_scale)),
+                         rtol=f(s.rtol), atol=f(s.atol), res_tol=f(_task.MANIFOLD_TOL * task.force_scale),
+                         stall_rejections=f(s.stall_rejections)),
         beta=f(s.beta), sigma_inv=f(np.linalg.inv(np.asarray(s.sigma))),
         energy_scale=f(s.energy_scale), goal_bias=f(s.goal_bias if has_u else 0.0), z_weight=f(s.z_weight),
         goal_connect=f(s.goal_connect), force_limit=f(s.force_limit),
@@ -663,8 +681,8 @@ def plan(task: Task, *, key, max_nodes: int | None = None, batch: int | None = N
          goal_connect: float | None = None, force_limit=None, rtol: float | None = None,
          atol: float | None = None, solver: str | None = None,
          max_steps: int | None = None, max_iterations: int | None = None, lanes: str | None = None,
-         stop_at_goal: bool = True, progress: Callable[[int, int], Any] | None = None,
-         progress_chunks: int = 20):
+         stall_rejections: float | None = None, stop_at_goal: bool = True,
+         progress: Callable[[int, int], Any] | None = None, progress_chunks: int = 20):
     """Grow a HapticRRT tree on ``task``'s equilibrium manifold.
 
     Parameters
@@ -678,7 +696,7 @@ def plan(task: Task, *, key, max_nodes: int | None = None, batch: int | None = N
         ``None``: the task's ``options["max_nodes"]``, else
         :data:`DEFAULT_MAX_NODES` (1000).
     batch, epsilon, eta, lam, beta, sigma, max_length, goal_bias, energy_scale, z_weight, goal_connect,
-    force_limit, rtol, atol, solver, max_steps, max_iterations, lanes :
+    force_limit, rtol, atol, solver, max_steps, max_iterations, lanes, stall_rejections :
         Planner settings; see :class:`Settings` for meanings, units and the
         defaults (``hapticrrt_jax._planner.DEFAULTS``). ``None`` means: the
         task's ``options`` if it has the setting, else the default.
@@ -703,7 +721,8 @@ def plan(task: Task, *, key, max_nodes: int | None = None, batch: int | None = N
                          sigma=sigma, max_length=max_length, goal_bias=goal_bias,
                          energy_scale=energy_scale, z_weight=z_weight, goal_connect=goal_connect,
                          force_limit=force_limit, rtol=rtol, atol=atol, solver=solver,
-                         max_steps=max_steps, max_iterations=max_iterations, lanes=lanes)
+                         max_steps=max_steps, max_iterations=max_iterations, lanes=lanes,
+                         stall_rejections=stall_rejections)
     if math.log(s.lam) >= task.logdet_start:
         raise ValueError(f"the start lies on the haptic obstacle for lam={s.lam:g} "
                          "(det Wzz(start) <= lam)")

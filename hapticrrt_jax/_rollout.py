@@ -56,7 +56,8 @@ class RolloutResult:
     compile_s: float = 0.0
 
 
-def _rollout_fn(W3, cfg, z0, u_path, params, eta, log_lambda, rtol, atol, iters, skip_idle=True):
+def _rollout_fn(W3, cfg, z0, u_path, params, eta, log_lambda, rtol, atol, iters, skip_idle=True,
+                stall_rejections=math.inf):
     u_path = jnp.asarray(u_path)
     z0, _ = newton_project(W3, z0, u_path[0], params, iters=iters)
     seg = u_path[1:] - u_path[:-1]
@@ -68,7 +69,7 @@ def _rollout_fn(W3, cfg, z0, u_path, params, eta, log_lambda, rtol, atol, iters,
         d_raw, L = xs
         d = d_raw / jnp.where(L > 0, L, 1.0)
         ep = ExtendParams(epsilon=jnp.inf, eta=eta, log_lambda=log_lambda, max_length=L,
-                          u_low=-inf, u_high=inf, rtol=rtol, atol=atol)
+                          u_low=-inf, u_high=inf, rtol=rtol, atol=atol, stall_rejections=stall_rejections)
         run = ~lost & (L > 0)
 
         def go(_):

@@ -324,7 +324,7 @@ def make_task(name="book", u_theta_max=0.9, **overrides):
         params=jp,
         name=name,
         options={"epsilon": 2.0, "force_limit": [15.0, 15.0, 1.2], "z_weight": 1.0, "batch": 8,
-                 "lanes": "map", "max_nodes": 5000},
+                 "lanes": "map", "max_nodes": 5000, "stall_rejections": 8},
         z_names=["book zx (m)", "book zy (m)", "book ztheta (rad)",
                  "left z1x (m)", "left z1y (m)", "left z1theta (rad)",
                  "right z2x (m)", "right z2y (m)", "right z2theta (rad)"],

@@ -231,3 +231,33 @@ def test_polish_goes_on_until_the_node_is_on_the_manifold_or_makes_it_a_dead_end
     assert 0 < np.max(np.abs(np.asarray(tight.z - drift.z))) < 1e-3  # a drift of rtol 1e-3, corrected
     unmeetable = f(ep._replace(res_tol=jnp.asarray(-1.0)))
     assert bool(unmeetable.dead_end) and int(unmeetable.status) == S.REACHED_EPSILON
+
+
+def test_stall_rejections_stop_a_solve_creeping_into_a_fold(fold_task):
+    """``stall_rejections``: a solve whose steps keep reaching past a fold stops early, at the same place.
+
+    With a threshold far below any ``det Wzz`` the event cannot see the fold, every step that reaches
+    past it has an indefinite ``Wzz`` at a stage and is rejected, and the solve creeps up to the fold
+    until ``max_steps``. With the budget it stops after that many such rejections, as ``SOLVER_LIMIT``
+    short of the fold; a solve that meets no fold is the same, bit for bit.
+    """
+    t = fold_task
+    u_fold = -2 / (3 * np.sqrt(3))
+    f = jax.jit(lambda d, stall: extend(t.W3, t.params, t.z0, t.u0, d,
+                                        params_for(t, 1e6, 2.0, lam=1e-300)._replace(stall_rejections=stall)))
+    towards, away = jnp.asarray([-1.0, 0.0]), jnp.asarray([1.0, 0.0])
+    creep = f(towards, jnp.inf)
+    stop = f(towards, jnp.asarray(8.0))
+    assert int(creep.status) == int(stop.status) == S.SOLVER_LIMIT
+    assert int(creep.num_steps) == ExtendConfig().max_steps and int(stop.num_steps) < 32
+    assert abs(float(creep.u[0]) - u_fold) < 1e-6  # crept up to the fold
+    # stopped short of it (this fold is smooth: 5.5e-3 of the 0.185 travelled; the book's sharp folds
+    # moved the nodes by 7e-4 at most)
+    assert float(creep.u[0]) < float(stop.u[0]) < u_fold + 0.01
+    assert bool(stop.dead_end) and 3 * float(stop.z[0]) ** 2 - 1 > 0  # on the branch, a dead end
+    for stall in (8.0, 1.0):
+        same = f(away, jnp.asarray(stall))
+        for name in ("z", "u", "phi", "status", "num_steps"):
+            np.testing.assert_array_equal(np.asarray(getattr(same, name)), np.asarray(getattr(f(away, jnp.inf), name)))
+    with pytest.raises(ValueError, match="stall_rejections"):
+        h.plan(t, key=0, max_nodes=10, stall_rejections=0)

@@ -219,7 +219,7 @@ def _optimize(task: Task, keys, *, single, samples: int = 16, max_updates: int =
     f64 = lambda x: jnp.asarray(x, jnp.float64)  # noqa: E731
     theta0 = np.concatenate([w0.reshape(-1), np.zeros(D - n_w)])
     consts = dict(theta0=f64(theta0), eta=f64(s.eta), log_lambda=f64(math.log(s.lam)), rtol=f64(s.rtol),
-                  atol=f64(s.atol),
+                  atol=f64(s.atol), stall_rejections=f64(s.stall_rejections),
                   w_goal=f64(w_goal), w_lost=f64(w_lost), w_box=f64(w_box), w_force=f64(w_force),
                   f_lim=f64(f_lim), tol=f64(tol))
 
@@ -234,7 +234,8 @@ def _optimize(task: Task, keys, *, single, samples: int = 16, max_updates: int =
         u, viol = path_of(theta)
         z_all, forces, Ws, phi, status, lost, z_end, u_end = _rollout_fn(
             task.W3, ecfg, z0, u, params, c["eta"], c["log_lambda"], c["rtol"], c["atol"], iters,
-            skip_idle=skip_idle)   # False under vmap: a cond would run both branches
+            skip_idle=skip_idle,   # False under vmap: a cond would run both branches
+            stall_rejections=c["stall_rejections"])
         hd = jnp.sum(phi)
         d_goal = goal.distance(z_end, u_end) / min(1.0, d_start)
         _, within, done_v = vertex_forces_within(forces, c["f_lim"])      # execute's test of the limit
