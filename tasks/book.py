@@ -200,6 +200,12 @@ Status (measured 2026-12-17 on a 2-core CPU, float64; tests/test_book.py):
   ``hapticrrt bench --tasks book:x-0.05,...,book:big --budget 5000``):
   59 of 60, medians x-0.05 4.6 s, x-0.025 6.4 s, x0 3.4 s, x+0.025 7.0 s,
   x+0.05 3.8 s, big 5.5 s (big 9/10); compile 12.7 s cold: still MISSED.
+  With ``stall_rejections = 8`` (an extension creeping into a fold stops
+  after 8 steps rejected for an indefinite ``Wzz`` instead of taking all 64;
+  they were ~20 % of the ODE steps) and two cheaper obstacle events
+  (2026-12-18, evening, the same command): 59 of 60, medians x-0.05 3.5 s,
+  x-0.025 4.3 s, x0 2.8 s, x+0.025 5.1 s, x+0.05 3.0 s, big 4.2 s, the
+  same node medians; compile 13.2 s cold: still MISSED (x0 1.4x over).
 """
 
 import jax.numpy as jnp

@@ -132,6 +132,14 @@ distances; compile 13.1 -> 11.1 s. ``max_nodes = 5000``: the node budget
 of those measurements and so of ``hapticrrt plan clip`` (with ``map``,
 seeds 0-9: clothespin5 349-1059 nodes, clipboard 2607-4368; within 1000,
 the planner's default, 7 and 0 of 10 would be solved).
+``stall_rejections = 8``: an extension creeping into a fold stops (a
+``SOLVER_LIMIT`` dead end) after 8 steps rejected for an indefinite ``Wzz``
+instead of taking all 64 (clothespin5 seed 0: 8 of its 616 extensions, 19 %
+of the ODE steps). Measured with the two cheaper obstacle events of the same
+day (``hapticrrt bench --tasks clip,clip:clothespin3,clip:clipboard,clip:clothespin1
+--seeds 10``, 2026-12-18, evening; the same trees as before): clothespin5
+0.354 s (0.21-0.58), clothespin3 0.311 s, clipboard 1.67 s, clothespin1
+0.424 s, all 10/10; the target of 0.3 s is still MISSED (1.2x over).
 
 Branches: *stuck* — the object pushed before the clip is opened stops at the
 nose (``z_rx ~ 0``, ``z_theta ~ theta0``) while ``W`` grows with the right
