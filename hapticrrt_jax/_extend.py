@@ -37,7 +37,8 @@ The solve ends, in this order of precedence, with one :class:`Status`:
 node whose control force exceeds its ``force_limit`` (a dead end).
 
 After the solve ``z`` is polished at the final control by a few guarded Newton
-steps (``polish_iters``), and by up to :data:`POLISH_EXTRA` more while
+steps (``polish_iters``; a step that does not lower ``max_i |Wz_i|`` is
+refused and halved for the next), and by up to :data:`POLISH_EXTRA` more while
 ``max_i |Wz_i|`` is above ``ExtendParams.res_tol``. The planner sets
 ``res_tol = 1e-8 * force_scale``; a node still above it is a dead end, so
 every node the planner may extend is on the manifold (the returned
@@ -427,16 +428,18 @@ def extend(W3, params, z0, u0, d, ep: ExtendParams, cfg: ExtendConfig = ExtendCo
     # y_end at that end control (a zero gradient and unit Hessian in the carry
     # make its step zero; always kept). Later passes polish z there: guarded
     # Newton steps, kept only if they lower max|Wz| and stay finite, each
-    # reusing the previous evaluation.
+    # reusing the previous evaluation; a step not kept is halved for the next
+    # pass (backtracking from the same point: the full step would only be
+    # refused again), and a kept one restores the full step.
     bracket = 1e-12 + 1e-12 * t_end
     t_ahead = t_end + 2.0 * bracket + 1e-9 * t1s
     t_back = jnp.maximum(t_end - 4.0 * bracket - 1e-9 * t1s, 0.0)
     phi_end = y_end[n]
 
     def polish(i, c):
-        z_pol, W_pol, g, Wzz, res, t_at, ahead = c
+        z_pol, W_pol, g, Wzz, res, t_at, ahead, alpha = c
         L, _ = _la.cholesky(Wzz)
-        z_try = z_pol - _la.cho_solve(L, g)  # passes 0 and 1: y_end (zero step)
+        z_try = z_pol - alpha * _la.cho_solve(L, g)  # passes 0 and 1: y_end (zero step)
         u_at = u0 + jnp.where(i == 0, t_ahead, t_at) * d
         W_t, g_t, Wzz_t = _d.z_grad_hessian(W3, z_try, u_at, params)
         finite_t = jnp.all(jnp.isfinite(g_t)) & jnp.all(jnp.isfinite(Wzz_t))
@@ -445,8 +448,9 @@ def extend(W3, params, z0, u0, d, ep: ExtendParams, cfg: ExtendConfig = ExtendCo
         r_t = _residual(g_t)
         take = (i == 1) | ((i > 1) & (r_t < res) & jnp.all(jnp.isfinite(z_try)) & finite_t)
         pick = lambda new, old: jnp.where(take, new, old)  # noqa: E731
+        alpha = jnp.where(take | (i < 1), 1.0, 0.5 * alpha)
         return (pick(z_try, z_pol), pick(W_t, W_pol), pick(g_t, g), pick(Wzz_t, Wzz), pick(r_t, res),
-                t_at, ahead)
+                t_at, ahead, alpha)
 
     zero = jnp.zeros_like(z0)
     eye = jnp.eye(n, dtype=y_end.dtype)
@@ -457,9 +461,10 @@ def extend(W3, params, z0, u0, d, ep: ExtendParams, cfg: ExtendConfig = ExtendCo
         return (i < n_polish) | ((i < n_polish + POLISH_EXTRA) & (carry[4] > ep.res_tol))
 
     first_pass = jnp.where(ev_obs | ~ok, 0, 1)  # pass 0 only after an obstacle event or a failed solve
-    _, (z_pol, W_pol, g, Wzz, res, t_end, ahead_finite) = jax.lax.while_loop(
+    _, (z_pol, W_pol, g, Wzz, res, t_end, ahead_finite, _) = jax.lax.while_loop(
         polish_more, lambda c: (c[0] + 1, polish(c[0], c[1])),
-        (first_pass, (y_end[:n], jnp.zeros((), y_end.dtype), zero, eye, jnp.inf, t_end, jnp.asarray(True))))
+        (first_pass, (y_end[:n], jnp.zeros((), y_end.dtype), zero, eye, jnp.inf, t_end, jnp.asarray(True),
+                      jnp.ones((), y_end.dtype))))
     u_end = u0 + t_end * d
     _, logdet = _d.cholesky_logdet(Wzz)
     finite = jnp.all(jnp.isfinite(y_end[:n + 1])) & jnp.all(jnp.isfinite(z_pol)) & jnp.isfinite(W_pol)

@@ -233,6 +233,28 @@ def test_polish_goes_on_until_the_node_is_on_the_manifold_or_makes_it_a_dead_end
     assert bool(unmeetable.dead_end) and int(unmeetable.status) == S.REACHED_EPSILON
 
 
+def test_polish_backtracks_where_the_full_newton_step_overshoots():
+    """A refused Newton step is halved for the next pass instead of being tried again.
+
+    ``W = sqrt(1 + z^2) - u z`` (convex, minimum at ``z = u / sqrt(1 - u^2)``): from ``z = 2`` the
+    full Newton step lands at ``-z^3 = -8`` and its half at ``-3``, both with a larger ``|Wz|``;
+    the quarter step lands at ``-0.5``, and Newton converges from there. Without backtracking
+    the polish kept ``z = 2`` (``|Wz| = 0.89``) and the node was a dead end.
+    """
+    def W3(z, u, p):
+        return jnp.sqrt(1.0 + z[0] ** 2) - u[0] * z[0]
+
+    ep = ExtendParams(epsilon=jnp.asarray(1e3), eta=jnp.asarray(3.0), log_lambda=jnp.asarray(math.log(1e-12)),
+                      max_length=jnp.asarray(1e-9), u_low=jnp.array([-1.0]), u_high=jnp.array([1.0]),
+                      rtol=jnp.asarray(1e-5), atol=jnp.asarray(1e-8), res_tol=jnp.asarray(1e-12))
+    r = jax.jit(lambda z: extend(W3, None, z, jnp.array([0.0]), jnp.array([1.0]), ep, ExtendConfig()))(
+        jnp.array([2.0]))
+    assert int(r.status) == S.MAX_LENGTH and not bool(r.dead_end)
+    assert float(r.residual) <= 1e-12
+    u = float(r.u[0])
+    np.testing.assert_allclose(float(r.z[0]), u / math.sqrt(1.0 - u * u), rtol=0, atol=1e-12)
+
+
 def test_stall_rejections_stop_a_solve_creeping_into_a_fold(fold_task):
     """``stall_rejections``: a solve whose steps keep reaching past a fold stops early, at the same place.
 
