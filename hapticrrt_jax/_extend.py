@@ -96,7 +96,12 @@ class ExtendParams(NamedTuple):
     node still above it is a dead end (``inf``, the default: neither);
     ``stall_rejections`` the solve stops (``SOLVER_LIMIT``) once this many of
     its steps were rejected because a stage's field was NaN, i.e. ``Wzz`` was
-    not positive definite at a stage point (``inf``, the default: no limit).
+    not positive definite at a stage point (``inf``, the default: no limit);
+    ``phi_atol`` the absolute tolerance of ``phi``'s error (units of ``epsilon``),
+    in place of ``atol`` where it is larger: ``phi`` runs from 0 to ``epsilon``,
+    so ``atol``, which is in the units of ``z``, can be far tighter on it than
+    ``rtol`` is on ``z`` (0, the default: ``atol``). The planner passes
+    ``phi_tol * epsilon`` (its setting ``phi_tol``).
     Such a solve is creeping towards a fold too sharp for the ``det Wzz =
     lambda`` event to see in time: each step that reaches past it is rejected,
     the next accepted one ends a little closer, and the node stays at the same
@@ -113,6 +118,7 @@ class ExtendParams(NamedTuple):
     atol: jax.Array
     res_tol: jax.Array = math.inf
     stall_rejections: jax.Array = math.inf
+    phi_atol: jax.Array = 0.0
 
 
 #: Most guarded Newton steps the polish takes beyond ``polish_iters`` while a
@@ -392,9 +398,11 @@ def extend(W3, params, z0, u0, d, ep: ExtendParams, cfg: ExtendConfig = ExtendCo
     m0 = -jnp.inf if logdet0 is None else logdet0  # -inf: nothing stored
     y0 = jnp.concatenate([z0, jnp.zeros((1,), z0.dtype), jnp.full((1,), m0, z0.dtype)])
     solver = _SOLVERS[cfg.solver](m_clear=ep.log_lambda + _LOG_LOOKAHEAD)
+    atol = jnp.asarray(ep.atol, z0.dtype)
+    atol = jnp.concatenate([jnp.full((n,), atol), jnp.maximum(atol, ep.phi_atol)[None], atol[None]])
     sol = diffrax.diffeqsolve(
         diffrax.ODETerm(vf), solver, 0.0, t1s, None, y0, args=args,
-        stepsize_controller=_EighthFirstStep(rtol=ep.rtol, atol=ep.atol, norm=_norm_without_margin,
+        stepsize_controller=_EighthFirstStep(rtol=ep.rtol, atol=atol, norm=_norm_without_margin,
                                              stall_rejections=ep.stall_rejections),
         event=event, max_steps=cfg.max_steps, throw=False,
         saveat=diffrax.SaveAt(subs=[diffrax.SubSaveAt(t1=True), diffrax.SubSaveAt(steps=True)]),

@@ -55,6 +55,7 @@ DEFAULTS = dict(
     polish_iters=2,
     lanes="vmap",
     stall_rejections=math.inf,  # inf: an extension stalled against a fold runs until max_steps
+    phi_tol=0.0,           # 0: an extension's phi is held to atol, like z
 )
 
 
@@ -105,6 +106,17 @@ class Settings:
     only a hard push reaches (the book: a tilted book jammed against a
     neighbour's front face, 45-80 N, against <= 12 N on the wedge-in paths).
     ``batch``: ``B``. ``rtol`` / ``atol``: ODE step-size control.
+    ``phi_tol``: absolute tolerance of an extension's haptic distance ``phi``
+    in the step-size control, as a fraction of ``epsilon`` (``phi`` runs from 0
+    to ``epsilon``); ``phi`` gets ``max(atol, phi_tol * epsilon)``. 0, the
+    default, holds it to ``atol`` like ``z``: with ``atol = 1e-8`` that is a
+    relative accuracy of ~1e-8 of epsilon, against ``rtol = 1e-5`` on ``z``,
+    and on the book's and the clip's contact edges ``phi`` then sets the step
+    size. Those tasks set ``phi_tol = rtol`` (the same relative accuracy as
+    ``z``): 28 % / 16 % fewer ODE steps on their edges. Not the default: on
+    pendulum_push the larger steps left dead ends at its folds up to 4e-6
+    ``force_scale`` off the manifold, and only 85 % of its dead ends marked
+    a lost contact or a lost equilibrium (90 % asked; ``benchmarks/README.md``).
     ``solver``, ``max_steps``, ``polish_iters``: static solver choices.
     ``max_iterations``: safety cap on loop iterations.
     ``stall_rejections``: an extension stops as ``SOLVER_LIMIT`` (a dead end)
@@ -158,6 +170,7 @@ class Settings:
     max_iterations: int
     lanes: str = "vmap"
     stall_rejections: float = math.inf
+    phi_tol: float = 0.0
 
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)
@@ -221,6 +234,7 @@ def resolve_settings(task: Task, max_nodes: int, **overrides) -> Settings:
         max_iterations=int(given.get("max_iterations", 4 * math.ceil(max_nodes / batch) + 16)),
         lanes=str(given.get("lanes", DEFAULTS["lanes"])),
         stall_rejections=float(given.get("stall_rejections", DEFAULTS["stall_rejections"])),
+        phi_tol=float(given.get("phi_tol", DEFAULTS["phi_tol"])),
     )
     for name in ("epsilon", "max_length", "lam", "energy_scale", "rtol", "atol"):
         v = getattr(s, name)
@@ -244,6 +258,8 @@ def resolve_settings(task: Task, max_nodes: int, **overrides) -> Settings:
         raise ValueError(f"unknown solver {s.solver!r}")
     if not s.stall_rejections >= 1:
         raise ValueError(f"stall_rejections must be at least 1 (inf: no limit), got {s.stall_rejections}")
+    if not (s.phi_tol >= 0 and math.isfinite(s.phi_tol)):
+        raise ValueError(f"phi_tol must be non-negative and finite, got {s.phi_tol}")
     if s.lanes not in ("vmap", "map"):
         raise ValueError(f"lanes must be 'vmap' or 'map', got {s.lanes!r}")
     return s
@@ -279,7 +295,7 @@ def _plan_params(task: Task, s: Settings, stop_at_goal: bool, max_nodes: int | N
         ext=ExtendParams(epsilon=f(s.epsilon), eta=f(s.eta), log_lambda=f(math.log(s.lam)),
                          max_length=f(s.max_length), u_low=task.u_low, u_high=task.u_high,
                          rtol=f(s.rtol), atol=f(s.atol), res_tol=f(_task.MANIFOLD_TOL * task.force_scale),
-                         stall_rejections=f(s.stall_rejections)),
+                         stall_rejections=f(s.stall_rejections), phi_atol=f(s.phi_tol * s.epsilon)),
         beta=f(s.beta), sigma_inv=f(np.linalg.inv(np.asarray(s.sigma))),
         energy_scale=f(s.energy_scale), goal_bias=f(s.goal_bias if has_u else 0.0), z_weight=f(s.z_weight),
         goal_connect=f(s.goal_connect), force_limit=f(s.force_limit),
@@ -681,7 +697,7 @@ def plan(task: Task, *, key, max_nodes: int | None = None, batch: int | None = N
          goal_connect: float | None = None, force_limit=None, rtol: float | None = None,
          atol: float | None = None, solver: str | None = None,
          max_steps: int | None = None, max_iterations: int | None = None, lanes: str | None = None,
-         stall_rejections: float | None = None, stop_at_goal: bool = True,
+         stall_rejections: float | None = None, phi_tol: float | None = None, stop_at_goal: bool = True,
          progress: Callable[[int, int], Any] | None = None, progress_chunks: int = 20):
     """Grow a HapticRRT tree on ``task``'s equilibrium manifold.
 
@@ -696,7 +712,7 @@ def plan(task: Task, *, key, max_nodes: int | None = None, batch: int | None = N
         ``None``: the task's ``options["max_nodes"]``, else
         :data:`DEFAULT_MAX_NODES` (1000).
     batch, epsilon, eta, lam, beta, sigma, max_length, goal_bias, energy_scale, z_weight, goal_connect,
-    force_limit, rtol, atol, solver, max_steps, max_iterations, lanes, stall_rejections :
+    force_limit, rtol, atol, solver, max_steps, max_iterations, lanes, stall_rejections, phi_tol :
         Planner settings; see :class:`Settings` for meanings, units and the
         defaults (``hapticrrt_jax._planner.DEFAULTS``). ``None`` means: the
         task's ``options`` if it has the setting, else the default.
@@ -722,7 +738,7 @@ def plan(task: Task, *, key, max_nodes: int | None = None, batch: int | None = N
                          energy_scale=energy_scale, z_weight=z_weight, goal_connect=goal_connect,
                          force_limit=force_limit, rtol=rtol, atol=atol, solver=solver,
                          max_steps=max_steps, max_iterations=max_iterations, lanes=lanes,
-                         stall_rejections=stall_rejections)
+                         stall_rejections=stall_rejections, phi_tol=phi_tol)
     if math.log(s.lam) >= task.logdet_start:
         raise ValueError(f"the start lies on the haptic obstacle for lam={s.lam:g} "
                          "(det Wzz(start) <= lam)")

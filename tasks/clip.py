@@ -279,7 +279,7 @@ def make_task(name="clip", **overrides):
         params=jp,
         name=name,
         options={"epsilon": 0.5, "energy_scale": 0.02, "batch": 2, "goal_connect": 0.1,
-                 "lanes": "map", "max_nodes": 5000, "stall_rejections": 8},
+                 "lanes": "map", "max_nodes": 5000, "stall_rejections": 8, "phi_tol": 1e-5},
         z_names=["jaw angle z_theta (rad)", "left finger z_ly (m)", "object front z_rx (m)",
                  "proxy g1, object corner on jaw (rad)", "proxy g2, nose corner on object (rad)",
                  "proxy g3, finger on lever (rad)"],

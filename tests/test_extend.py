@@ -43,6 +43,34 @@ def test_lands_on_epsilon(pendulum_task):
         np.testing.assert_allclose(np.linalg.norm(r.u - pendulum_task.u0), float(r.length), rtol=1e-12)
 
 
+def test_phi_is_controlled_relative_to_epsilon(pendulum_task):
+    """``phi_atol``: phi's error is measured against ``max(atol, phi_atol)``, not ``atol`` alone.
+
+    On this edge the step size was set by ``phi`` at ``atol = 1e-8``, a relative
+    accuracy of 2e-8 of epsilon against ``rtol = 1e-5`` on ``z``: with ``phi_atol
+    = rtol * epsilon`` it takes fewer steps and ends
+    where ``phi = epsilon`` to the same relative accuracy. Below ``atol`` it
+    changes nothing. The planner's setting ``phi_tol`` (default 0) sets it to ``phi_tol * epsilon``.
+    """
+    t, eps = pendulum_task, 0.5
+    f = jax.jit(lambda ep: extend(t.W3, t.params, t.z0, t.u0, jnp.array([1.0, 0.0]), ep, ExtendConfig()))
+    ep = params_for(t, eps, 0.3)
+    tight, rel = f(ep), f(ep._replace(phi_atol=ep.rtol * eps))
+    assert int(tight.status) == int(rel.status) == S.REACHED_EPSILON
+    assert int(rel.num_steps) < int(tight.num_steps)
+    assert abs(float(rel.length) - float(tight.length)) <= 1e-5 * float(tight.length)
+    assert abs(float(rel.phi) - eps) <= 1e-6 * eps
+    below = f(ep._replace(phi_atol=0.5 * ep.atol))
+    for a, b in zip(below, tight):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    P = h._planner
+    assert float(P._plan_params(t, P.resolve_settings(t, 100), True).ext.phi_atol) == 0.0  # the default
+    s = P.resolve_settings(t, 100, phi_tol=1e-5)
+    assert float(P._plan_params(t, s, True).ext.phi_atol) == 1e-5 * s.epsilon
+    with pytest.raises(ValueError, match="phi_tol"):
+        P.resolve_settings(t, 100, phi_tol=-1.0)
+
+
 def test_max_length_and_left_box(pendulum_task):
     # a huge epsilon: the control travels max_length
     r = run(pendulum_task, pendulum_task.z0, pendulum_task.u0, [1.0, 0.0], params_for(pendulum_task, 1e6, 0.05))
