@@ -206,6 +206,20 @@ Status (measured 2026-12-17 on a 2-core CPU, float64; tests/test_book.py):
   (2026-12-18, evening, the same command): 59 of 60, medians x-0.05 3.5 s,
   x-0.025 4.3 s, x0 2.8 s, x+0.025 5.1 s, x+0.05 3.0 s, big 4.2 s, the
   same node medians; compile 13.2 s cold: still MISSED (x0 1.4x over).
+  ``phi_tol = 1e-5`` (an extension's haptic distance held to ``1e-5
+  epsilon`` in the step-size control, the accuracy ``rtol`` gives ``z``,
+  instead of ``atol = 1e-8`` N, which set the step size on contact edges)
+  with ``stall_rejections = 16`` (at 8 the larger steps made 14 of 832
+  edges false dead ends): x0 seed 0's edges 9200 -> 6654 ODE steps,
+  statuses as before against a reference solved at ``rtol = 1e-8``. Both
+  in one process, alternating, x0 seeds 0-29: 29/30 -> 28/30, nodes mean
+  2207 -> 2370, time per node -23 %, summed run time -17 %; seeds 0-9 drew
+  larger trees (1453 -> 2109 nodes median) and got slower (3.54 -> 3.86 s).
+  The same ``hapticrrt bench`` afterwards: **60 of 60** (big 10/10), medians
+  x-0.05 2.8 s, x-0.025 4.2 s, x0 3.0 s, x+0.025 4.2 s, x+0.05 2.0 s, big
+  3.3 s; compile 13.0 s cold; 2 s still MISSED (x0 1.5x over).
+  Tried and not kept: ``rtol = 1e-4`` (x0 seed 9's planned path jumped a
+  fold and did not execute).
 """
 
 import jax.numpy as jnp

@@ -140,6 +140,16 @@ day (``hapticrrt bench --tasks clip,clip:clothespin3,clip:clipboard,clip:clothes
 --seeds 10``, 2026-12-18, evening; the same trees as before): clothespin5
 0.354 s (0.21-0.58), clothespin3 0.311 s, clipboard 1.67 s, clothespin1
 0.424 s, all 10/10; the target of 0.3 s is still MISSED (1.2x over).
+``phi_tol = 1e-5`` (the planner's default is 0): an extension's haptic
+distance is held to ``1e-5 epsilon`` in the step-size control, the same
+relative accuracy as ``rtol`` gives ``z``, instead of ``atol = 1e-8`` N,
+which set the step size on contact edges (clothespin5 seed 0's 616 edges:
+2436 -> 2045 ODE steps, statuses as before against a reference solved at
+``rtol = 1e-8``). Both settings in one process, alternating, seeds 0-49:
+50/50 both, 742 -> 736 nodes mean, summed run time -8 %. The same
+``hapticrrt bench`` afterwards: clothespin5 0.330 s (0.18-0.53), clothespin3
+0.286 s, clipboard 1.58 s, clothespin1 0.387 s, all 10/10; 0.3 s still
+MISSED on clothespin5 (1.1x over).
 
 Branches: *stuck* — the object pushed before the clip is opened stops at the
 nose (``z_rx ~ 0``, ``z_theta ~ theta0``) while ``W`` grows with the right
