@@ -96,16 +96,16 @@ class ExtendParams(NamedTuple):
     node still above it is a dead end (``inf``, the default: neither);
     ``stall_rejections`` the solve stops (``SOLVER_LIMIT``) once this many of
     its steps were rejected because a stage's field was NaN, i.e. ``Wzz`` was
-    not positive definite at a stage point (``inf``, the default: no limit);
-    ``phi_atol`` the absolute tolerance of ``phi``'s error (units of ``epsilon``),
-    in place of ``atol`` where it is larger: ``phi`` runs from 0 to ``epsilon``,
-    so ``atol``, which is in the units of ``z``, can be far tighter on it than
-    ``rtol`` is on ``z`` (0, the default: ``atol``). The planner passes
-    ``phi_tol * epsilon`` (its setting ``phi_tol``).
+    not positive definite at a stage point (``inf``, the default: no limit).
     Such a solve is creeping towards a fold too sharp for the ``det Wzz =
     lambda`` event to see in time: each step that reaches past it is rejected,
     the next accepted one ends a little closer, and the node stays at the same
     place to 4 digits whether the solver gives up after 64 or 2048 steps.
+    ``phi_atol`` the absolute tolerance of ``phi``'s error in the step-size
+    control (units of ``epsilon``), in place of ``atol`` where it is larger:
+    ``phi`` runs from 0 to ``epsilon``, so ``atol``, in the units of ``z``, can
+    be far tighter on it than ``rtol`` is on ``z`` (0, the default: ``atol``).
+    The planner passes ``phi_tol * epsilon`` (its setting ``phi_tol``).
     """
 
     epsilon: jax.Array
