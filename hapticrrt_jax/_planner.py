@@ -126,9 +126,11 @@ class Settings:
     ``det Wzz = lambda`` event resolves rejects every step that reaches past
     the fold and ends at the same node after 64 or 2048 steps; the book's and
     the clip's trees spent ~20 % of their ODE steps on such extensions (each
-    taking all 64 steps). Those tasks set 8, which stops them after ~16
-    steps (see ``benchmarks/README.md``); it also relabels extensions that
-    would have met the threshold after 8 such rejections, which is why the
+    taking all 64 steps). The clip sets 8, which stops them after ~16
+    steps, and the book 16 (with its ``phi_tol``, whose larger steps reach
+    past a fold more often; see ``benchmarks/README.md``); it also relabels
+    extensions that would have met the threshold after that many such
+    rejections, which is why the
     default keeps the paper's behaviour (pendulum_push: 61 of its 144
     ``HAPTIC_OBSTACLE`` nodes of seed 0 need 12 or more).
     ``lanes``: how the ``B`` extensions of an iteration run (static; the
