@@ -56,6 +56,7 @@ DEFAULTS = dict(
     lanes="vmap",
     stall_rejections=math.inf,  # inf: an extension stalled against a fold runs until max_steps
     phi_tol=0.0,           # 0: an extension's phi is held to atol, like z
+    domain_radius=math.inf,  # inf: every node's sampling domain is unbounded (the paper's RRT)
 )
 
 
@@ -117,6 +118,26 @@ class Settings:
     pendulum_push the larger steps left dead ends at its folds up to 4e-6
     ``force_scale`` off the manifold, and only 85 % of its dead ends marked
     a lost contact or a lost equilibrium (90 % asked; ``benchmarks/README.md``).
+    ``domain_radius``: dynamic-domain sampling (Yershova, Jaillet, Simeon and
+    LaValle, ICRA 2005). An extension that ends in a dead end (any of them:
+    haptic obstacle, force limit, solver limit, leaving the box) or does not
+    move bounds its start node's sampling domain to this radius, in the
+    nearest-node search's distance without the energy weight (units of the
+    box widths, as ``sigma`` and ``z_weight`` scale it). A sample farther from
+    its nearest node than that node's radius is rejected: its lane idles for
+    the iteration (under ``lanes = "map"`` it costs nothing; under ``"vmap"``
+    the lane is still computed and masked). ``inf``, the default, is the
+    paper's planner, every domain unbounded. Without it, the node nearest to a
+    region past a haptic obstacle owns that whole Voronoi region and is drawn
+    again and again: on the book (x0, seeds 0, 1, 3), after a node's first
+    dead-end child 88-93 % of its later children were dead ends too, and such
+    repeats were 24-39 % of each tree. The book and the clip set 0.1 (0.03 to
+    0.2 grew nearly the same trees; 0.3 and 0.5 fewer savings): on the book
+    (x0 seeds 0-29, one process) 30/30 goals against 28/30, nodes mean
+    2370 -> 1468, summed run time -31 %; on the clip nodes -6 %, run time -5 %.
+    A third of the book's samples are then rejected (up to half on some
+    seeds), so its plans take more iterations per node (at most 2.04 batches
+    of lanes per batch of nodes; the default ``max_iterations`` allows four).
     ``solver``, ``max_steps``, ``polish_iters``: static solver choices.
     ``max_iterations``: safety cap on loop iterations.
     ``stall_rejections``: an extension stops as ``SOLVER_LIMIT`` (a dead end)
@@ -173,6 +194,7 @@ class Settings:
     lanes: str = "vmap"
     stall_rejections: float = math.inf
     phi_tol: float = 0.0
+    domain_radius: float = math.inf
 
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)
@@ -237,6 +259,7 @@ def resolve_settings(task: Task, max_nodes: int, **overrides) -> Settings:
         lanes=str(given.get("lanes", DEFAULTS["lanes"])),
         stall_rejections=float(given.get("stall_rejections", DEFAULTS["stall_rejections"])),
         phi_tol=float(given.get("phi_tol", DEFAULTS["phi_tol"])),
+        domain_radius=float(given.get("domain_radius", DEFAULTS["domain_radius"])),
     )
     for name in ("epsilon", "max_length", "lam", "energy_scale", "rtol", "atol"):
         v = getattr(s, name)
@@ -262,6 +285,8 @@ def resolve_settings(task: Task, max_nodes: int, **overrides) -> Settings:
         raise ValueError(f"stall_rejections must be at least 1 (inf: no limit), got {s.stall_rejections}")
     if not (s.phi_tol >= 0 and math.isfinite(s.phi_tol)):
         raise ValueError(f"phi_tol must be non-negative and finite, got {s.phi_tol}")
+    if not s.domain_radius > 0:
+        raise ValueError(f"domain_radius must be positive (inf: no dynamic domain), got {s.domain_radius}")
     if s.lanes not in ("vmap", "map"):
         raise ValueError(f"lanes must be 'vmap' or 'map', got {s.lanes!r}")
     return s
@@ -286,6 +311,7 @@ class PlanParams(NamedTuple):
     stop_at_goal: jax.Array
     max_iterations: jax.Array
     max_nodes: jax.Array
+    domain_radius2: jax.Array
 
 
 def _plan_params(task: Task, s: Settings, stop_at_goal: bool, max_nodes: int | None = None) -> PlanParams:
@@ -307,6 +333,7 @@ def _plan_params(task: Task, s: Settings, stop_at_goal: bool, max_nodes: int | N
         stop_at_goal=jnp.asarray(bool(stop_at_goal and g is not None)),
         max_iterations=jnp.asarray(s.max_iterations, jnp.int32),
         max_nodes=jnp.asarray(np.iinfo(np.int32).max if max_nodes is None else max_nodes, jnp.int32),
+        domain_radius2=f(s.domain_radius ** 2),
     )
 
 
@@ -346,6 +373,7 @@ class LoopState(NamedTuple):
     W_min: jax.Array
     z_lo: jax.Array   # bounding box of the nodes' branch coordinates (for z_weight)
     z_hi: jax.Array
+    radius2: jax.Array  # (C,) squared dynamic-domain radius of each node (inf: unbounded)
 
 
 _NEAREST_BLOCK = 256
@@ -497,7 +525,8 @@ def _init_state(W3, predicate, capacity, z0, u0, params, pp: PlanParams, key, ha
         phi=jnp.zeros((1,)), cost=jnp.zeros((1,)), length=jnp.zeros((1,)),
         status=jnp.full((1,), -1, jnp.int32), goal=goal0[None])
     return LoopState(tree=tree, key=key, iterations=jnp.asarray(0, jnp.int32),
-                     extensions=jnp.asarray(0, jnp.int32), W_min=loc.W, z_lo=z0[bz], z_hi=z0[bz])
+                     extensions=jnp.asarray(0, jnp.int32), W_min=loc.W, z_lo=z0[bz], z_hi=z0[bz],
+                     radius2=jnp.full((capacity,), jnp.inf, jnp.float64))
 
 
 def _lanes(fn, lanes: str):
@@ -507,12 +536,43 @@ def _lanes(fn, lanes: str):
     return lambda *xs: jax.lax.map(lambda a: fn(*a), xs)
 
 
+def _lanes_active(fn, lanes: str):
+    """``fn`` over a leading batch axis where only some lanes are wanted: ``(active (B,), *xs)``.
+
+    ``"map"``: the active lanes one after another (a loop with a traced trip
+    count: an idle lane costs nothing), each exactly as alone; an idle lane's
+    result is zeros. ``"vmap"``: every lane is computed (the caller masks the
+    idle ones).
+    """
+    if lanes == "vmap":
+        return lambda active, *xs: jax.vmap(fn)(*xs)
+
+    def run(active, *xs):
+        order = jnp.argsort(~active, stable=True)  # the active lanes first
+        shapes = jax.eval_shape(fn, *(x[0] for x in xs))
+        out0 = jax.tree.map(lambda x: jnp.zeros(active.shape + x.shape, x.dtype), shapes)
+
+        def one(i, out):
+            lane = order[i]
+            return jax.tree.map(lambda o, v: o.at[lane].set(v), out, fn(*(x[lane] for x in xs)))
+        return jax.lax.fori_loop(0, jnp.sum(active), one, out0)
+    return run
+
+
 def _grow(W3, predicate, batch, cfg: ExtendConfig, has_goal, bz, state: LoopState, target_n, params,
-          pp: PlanParams, lanes: str = "vmap") -> LoopState:
+          pp: PlanParams, lanes: str = "vmap", dynamic_domain: bool = False) -> LoopState:
     capacity = state.tree.capacity
     K = state.tree.u.shape[1]
     idx = jnp.arange(capacity)
-    ext = _lanes(lambda z, u, d, logdet: extend(W3, params, z, u, d, pp.ext, cfg, logdet0=logdet), lanes)
+
+    def ext_one(z, u, d, logdet):
+        return extend(W3, params, z, u, d, pp.ext, cfg, logdet0=logdet)
+
+    if dynamic_domain:
+        ext = _lanes_active(ext_one, lanes)
+    else:  # every lane active: the plain program
+        ext_all = _lanes(ext_one, lanes)
+        ext = lambda active, *xs: ext_all(*xs)  # noqa: E731
 
     def expandable(tree):
         return (idx < tree.n) & ~tree.dead_end
@@ -549,10 +609,19 @@ def _grow(W3, predicate, batch, cfg: ExtendConfig, has_goal, bz, state: LoopStat
                                     dtype=jnp.float64)
         g_lo, g_hi = pp.goal_z_low[bz], pp.goal_z_high[bz]
         z_rand = jnp.where(biased[:, None], jnp.clip(z_rand, g_lo, g_hi), z_rand)  # unbounded: +-inf
-        extra = (lambda start, size: (_rows(t.z)(start, size)[:, bz] - st.z_lo) * scale,
-                 (z_rand - st.z_lo) * scale)
+        x_rand = (z_rand - st.z_lo) * scale
+        extra = (lambda start, size: (_rows(t.z)(start, size)[:, bz] - st.z_lo) * scale, x_rand)
         near = _nearest(t, u_rand, pp.sigma_inv, weight, expandable_rows, extra)
         near = jnp.minimum(near, capacity - 1)  # cond guarantees a candidate exists
+        active = jnp.ones((batch,), bool)
+        if dynamic_domain:
+            # Dynamic domain (Yershova et al. 2005): a sample farther from its nearest node than
+            # that node's domain radius is rejected, and its lane idles this iteration. The
+            # distance is the search's, without the energy weight.
+            Lw = jnp.linalg.cholesky(pp.sigma_inv)
+            du = (t.u[near] - u_rand) @ Lw
+            dx = (t.z[near][:, bz] - st.z_lo) * scale - x_rand
+            active = jnp.sum(du * du, axis=1) + jnp.sum(dx * dx, axis=1) <= st.radius2[near]
         if has_goal:
             # Greedy lanes: from the expandable node nearest the goal, towards the goal's controls.
             greedy = jax.random.uniform(jax.random.fold_in(k_d, 2), (batch,)) < pp.goal_connect
@@ -566,6 +635,7 @@ def _grow(W3, predicate, batch, cfg: ExtendConfig, has_goal, bz, state: LoopStat
             u_goal = jnp.clip(u_goal[None] + jitter, lo, hi)
             near = jnp.where(greedy, g_near, near)
             u_rand = jnp.where(greedy[:, None], u_goal, u_rand)
+            active = active | greedy
 
         z_near, u_near = t.z[near], t.u[near]
         step = u_rand - u_near
@@ -574,7 +644,7 @@ def _grow(W3, predicate, batch, cfg: ExtendConfig, has_goal, bz, state: LoopStat
         rnd = rnd / jnp.linalg.norm(rnd, axis=1, keepdims=True)
         d = jnp.where(norm > 0, step / jnp.where(norm > 0, norm, 1.0), rnd)
 
-        r = ext(z_near, u_near, d, t.logdet[near])
+        r = ext(active, z_near, u_near, d, t.logdet[near])
         # Force limit: a node where the robot would push harder than allowed is a dead end.
         force = _d._forces_padded(W3, r.z, r.u, params)                      # (B, K): -Wu
         over = jnp.any(jnp.abs(force) > pp.force_limit, axis=1) & ~r.dead_end
@@ -582,6 +652,7 @@ def _grow(W3, predicate, batch, cfg: ExtendConfig, has_goal, bz, state: LoopStat
                        status=jnp.where(over, jnp.int32(Status.FORCE_LIMIT), r.status))
         # per lane: one lane ending non-finite must not discard the whole batch
         moved = (r.length > 0) & jnp.all(jnp.isfinite(r.z), axis=1) & jnp.isfinite(r.W) & jnp.isfinite(r.phi)
+        moved = moved & active
         if has_goal:
             in_goal = jax.vmap(lambda z, u: _in_goal(pp, predicate, z, u))(r.z, r.u) & ~r.dead_end
         else:
@@ -589,12 +660,18 @@ def _grow(W3, predicate, batch, cfg: ExtendConfig, has_goal, bz, state: LoopStat
         tree = t.insert(moved, z=r.z, u=r.u, W=r.W, logdet=r.logdet, parent=near.astype(jnp.int32),
                         dead_end=r.dead_end, phi=r.phi, cost=t.cost[near] + r.phi,
                         length=r.length, status=r.status, goal=in_goal, limit=pp.max_nodes)
+        radius2 = st.radius2
+        if dynamic_domain:
+            # an extension that ended in a dead end or did not move bounds its start node's domain
+            failed = active & (r.dead_end | ~moved)
+            radius2 = radius2.at[near].min(jnp.where(failed, pp.domain_radius2, jnp.inf))
         W_min = jnp.minimum(st.W_min, jnp.min(jnp.where(moved, r.W, jnp.inf)))
         zb = r.z[:, bz]
         z_lo = jnp.minimum(st.z_lo, jnp.min(jnp.where(moved[:, None], zb, jnp.inf), axis=0))
         z_hi = jnp.maximum(st.z_hi, jnp.max(jnp.where(moved[:, None], zb, -jnp.inf), axis=0))
         return LoopState(tree=tree, key=key, iterations=st.iterations + 1,
-                         extensions=st.extensions + batch, W_min=W_min, z_lo=z_lo, z_hi=z_hi)
+                         extensions=st.extensions + jnp.sum(active).astype(jnp.int32), W_min=W_min,
+                         z_lo=z_lo, z_hi=z_hi, radius2=radius2)
 
     return jax.lax.while_loop(cond, body, state)
 
@@ -699,7 +776,8 @@ def plan(task: Task, *, key, max_nodes: int | None = None, batch: int | None = N
          goal_connect: float | None = None, force_limit=None, rtol: float | None = None,
          atol: float | None = None, solver: str | None = None,
          max_steps: int | None = None, max_iterations: int | None = None, lanes: str | None = None,
-         stall_rejections: float | None = None, phi_tol: float | None = None, stop_at_goal: bool = True,
+         stall_rejections: float | None = None, phi_tol: float | None = None,
+         domain_radius: float | None = None, stop_at_goal: bool = True,
          progress: Callable[[int, int], Any] | None = None, progress_chunks: int = 20):
     """Grow a HapticRRT tree on ``task``'s equilibrium manifold.
 
@@ -714,7 +792,7 @@ def plan(task: Task, *, key, max_nodes: int | None = None, batch: int | None = N
         ``None``: the task's ``options["max_nodes"]``, else
         :data:`DEFAULT_MAX_NODES` (1000).
     batch, epsilon, eta, lam, beta, sigma, max_length, goal_bias, energy_scale, z_weight, goal_connect,
-    force_limit, rtol, atol, solver, max_steps, max_iterations, lanes, stall_rejections, phi_tol :
+    force_limit, rtol, atol, solver, max_steps, max_iterations, lanes, stall_rejections, phi_tol, domain_radius :
         Planner settings; see :class:`Settings` for meanings, units and the
         defaults (``hapticrrt_jax._planner.DEFAULTS``). ``None`` means: the
         task's ``options`` if it has the setting, else the default.
@@ -740,7 +818,7 @@ def plan(task: Task, *, key, max_nodes: int | None = None, batch: int | None = N
                          energy_scale=energy_scale, z_weight=z_weight, goal_connect=goal_connect,
                          force_limit=force_limit, rtol=rtol, atol=atol, solver=solver,
                          max_steps=max_steps, max_iterations=max_iterations, lanes=lanes,
-                         stall_rejections=stall_rejections, phi_tol=phi_tol)
+                         stall_rejections=stall_rejections, phi_tol=phi_tol, domain_radius=domain_radius)
     if math.log(s.lam) >= task.logdet_start:
         raise ValueError(f"the start lies on the haptic obstacle for lam={s.lam:g} "
                          "(det Wzz(start) <= lam)")
@@ -758,9 +836,11 @@ def plan(task: Task, *, key, max_nodes: int | None = None, batch: int | None = N
 
     def grow_fn(state, target_n, params, pp):
         TRACE_COUNT["grow"] += 1
-        return _grow(task.W3, predicate, s.batch, cfg, has_goal, bz, state, target_n, params, pp, s.lanes)
+        return _grow(task.W3, predicate, s.batch, cfg, has_goal, bz, state, target_n, params, pp, s.lanes,
+                     dynamic)
 
-    static = (task.W3, predicate, capacity, s.batch, cfg, has_goal, tuple(bz.tolist()), s.lanes)
+    dynamic = math.isfinite(s.domain_radius)
+    static = (task.W3, predicate, capacity, s.batch, cfg, has_goal, tuple(bz.tolist()), s.lanes, dynamic)
     init_c, c1 = _compiled("init", static, init_fn, task.z0, task.u0, task.params, pp, key)
     target = jnp.asarray(max_nodes, jnp.int32)
     grow_c, c2 = _compiled(

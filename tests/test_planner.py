@@ -468,6 +468,67 @@ def test_force_limit_validation(fold_task):
         h.plan(fold_task, key=0, max_nodes=10, force_limit=[1.0, 2.0, 3.0])
 
 
+# --- dynamic domains (domain_radius) ------------------------------------------------------------
+
+def _children_after_first_failure(r):
+    """Per node with a dead-end child: how many children it got after that first one."""
+    first, later = {}, {}
+    for i in range(1, r.n):
+        p = int(r.parent[i])
+        if p in first:
+            later[p] += 1
+        elif r.dead_end[i]:
+            first[p], later[p] = i, 0
+    return later
+
+
+def test_dynamic_domain_stops_drawing_a_node_whose_extension_failed(coupled_task, coupled_tree):
+    """A node whose extension ended in a dead end gets the domain radius: a sample farther from it is
+    rejected (its lane idles). With a radius no sample can meet, such a node gets no more children;
+    without one, the same force limit makes nodes with many dead-end children."""
+    limit = np.quantile(np.abs(_control_forces(coupled_task, coupled_tree)), 0.4, axis=0)
+    free = h.plan(coupled_task, key=jax.random.key(2), max_nodes=400, stop_at_goal=False, force_limit=limit)
+    r = h.plan(coupled_task, key=jax.random.key(2), max_nodes=400, stop_at_goal=False, force_limit=limit,
+               batch=1, lanes="map", domain_radius=1e-9, max_iterations=20000)  # most samples rejected
+    _check_tree_invariants(coupled_task, r)
+    assert r.n == 400 and r.config["settings"]["domain_radius"] == 1e-9
+    later_free = _children_after_first_failure(free)
+    later = _children_after_first_failure(r)
+    assert sum(later_free.values()) >= 50  # the free tree keeps drawing the nodes that failed
+    assert len(later) >= 20 and sum(later.values()) == 0
+    # rejected samples idle their lane: fewer extensions than lanes, one node per extension that moved
+    assert r.extensions < r.iterations
+    assert r.n - 1 <= r.extensions
+    assert (r.dead_end.sum() / r.n) < 0.5 * (free.dead_end.sum() / free.n)
+
+
+def test_dynamic_domain_radius_that_rejects_nothing_grows_the_same_tree(coupled_task, coupled_tree):
+    """A finite radius larger than any distance rejects no sample: the tree of the plain planner."""
+    r = h.plan(coupled_task, key=jax.random.key(2), max_nodes=400, stop_at_goal=False, domain_radius=1e9)
+    for f in ("z", "u", "parent", "status", "phi"):
+        np.testing.assert_array_equal(getattr(r, f), getattr(coupled_tree, f))
+    assert r.extensions == coupled_tree.extensions
+
+
+def test_active_lanes_run_each_lane_as_alone_and_leave_idle_lanes_zero(fold_task, fold_map_tree):
+    one, z, u, d = _mixed_lanes(fold_task, fold_map_tree, 2)
+    active = jnp.asarray(np.arange(len(d)) % 3 != 1)
+    out = jax.jit(_planner._lanes_active(one, "map"))(active, z, u, d)
+    single = jax.jit(one)
+    for i in range(len(d)):
+        alone = single(z[i], u[i], d[i])
+        for f in alone._fields:
+            got = np.asarray(getattr(out, f))[i]
+            want = np.asarray(getattr(alone, f)) if active[i] else np.zeros_like(got)
+            np.testing.assert_array_equal(got, want)
+
+
+def test_domain_radius_validation(fold_task):
+    for bad in (0.0, -1.0, float("nan")):
+        with pytest.raises(ValueError, match="domain_radius"):
+            h.plan(fold_task, key=0, max_nodes=10, domain_radius=bad)
+
+
 def test_nearest_goal_scans_the_filled_blocks_lexicographically():
     """The greedy lanes' node: least state distance to the goal box, ties (here: many nodes inside
     it, in different blocks, one in the overlapping last block) broken by the control's distance,
