@@ -547,14 +547,16 @@ def _lanes_active(fn, lanes: str):
     if lanes == "vmap":
         return lambda active, *xs: jax.vmap(fn)(*xs)
 
+    fn_j = jax.jit(fn)  # traced once: eval_shape's trace is reused by the loop body
+
     def run(active, *xs):
         order = jnp.argsort(~active, stable=True)  # the active lanes first
-        shapes = jax.eval_shape(fn, *(x[0] for x in xs))
+        shapes = jax.eval_shape(fn_j, *(x[0] for x in xs))
         out0 = jax.tree.map(lambda x: jnp.zeros(active.shape + x.shape, x.dtype), shapes)
 
         def one(i, out):
             lane = order[i]
-            return jax.tree.map(lambda o, v: o.at[lane].set(v), out, fn(*(x[lane] for x in xs)))
+            return jax.tree.map(lambda o, v: o.at[lane].set(v), out, fn_j(*(x[lane] for x in xs)))
         return jax.lax.fori_loop(0, jnp.sum(active), one, out0)
     return run
 
