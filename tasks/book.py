@@ -220,6 +220,16 @@ Status (measured 2026-12-17 on a 2-core CPU, float64; tests/test_book.py):
   3.3 s; compile 13.0 s cold; 2 s still MISSED (x0 1.5x over).
   Tried and not kept: ``rtol = 1e-4`` (x0 seed 9's planned path jumped a
   fold and did not execute).
+  ``domain_radius = 0.1`` (dynamic-domain sampling, 2026-12-20): after a
+  node's first dead-end child, 88-93 % of its later children had been dead
+  ends too (x0 seeds 0, 1, 3; 21-39 % of each tree), the node nearest to a
+  region behind the force limit drawing every sample there. Now a node
+  whose extension failed keeps only a ball of radius 0.1 (the search's
+  distance) as its sampling domain. In one process, alternating, x0 seeds
+  0-29: 28/30 -> **30/30**, nodes mean 2370 -> 1468, dead ends 35 % -> 6 %,
+  summed run time -31 %. ``hapticrrt bench`` afterwards: 60 of 60, medians
+  x-0.05 1.7 s, x-0.025 2.5 s, **x0 1.5 s**, x+0.025 2.0 s, x+0.05 1.7 s,
+  big 2.4 s: x0's 2 s target MET, three variants above it.
 """
 
 import jax.numpy as jnp
@@ -345,7 +355,7 @@ def make_task(name="book", u_theta_max=0.9, **overrides):
         name=name,
         options={"epsilon": 2.0, "force_limit": [15.0, 15.0, 1.2], "z_weight": 1.0, "batch": 8,
                  "lanes": "map", "max_nodes": 5000, "stall_rejections": 16,
-                 "phi_tol": 1e-5},
+                 "phi_tol": 1e-5, "domain_radius": 0.1},
         z_names=["book zx (m)", "book zy (m)", "book ztheta (rad)",
                  "left z1x (m)", "left z1y (m)", "left z1theta (rad)",
                  "right z2x (m)", "right z2y (m)", "right z2theta (rad)"],

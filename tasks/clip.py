@@ -150,6 +150,14 @@ which set the step size on contact edges (clothespin5 seed 0's 616 edges:
 ``hapticrrt bench`` afterwards: clothespin5 0.330 s (0.18-0.53), clothespin3
 0.286 s, clipboard 1.58 s, clothespin1 0.387 s, all 10/10; 0.3 s still
 MISSED on clothespin5 (1.1x over).
+``domain_radius = 0.1`` (dynamic-domain sampling, see ``hapticrrt_jax.plan``;
+the planner's default is none): a node whose extension ended in a dead end
+keeps only a ball of that radius as its sampling domain. The clip's trees
+have few dead ends (1.6 %), so it gains little: seeds 0-29 in one process,
+749 -> 706 nodes mean, summed run time -5 %. ``hapticrrt bench`` afterwards
+(2026-12-20): clothespin5 0.334 s (0.19-0.53), clothespin3 0.263 s,
+clipboard 1.39 s, clothespin1 0.228 s, all 10/10; 0.3 s still MISSED on
+clothespin5.
 
 Branches: *stuck* — the object pushed before the clip is opened stops at the
 nose (``z_rx ~ 0``, ``z_theta ~ theta0``) while ``W`` grows with the right
@@ -289,7 +297,8 @@ def make_task(name="clip", **overrides):
         params=jp,
         name=name,
         options={"epsilon": 0.5, "energy_scale": 0.02, "batch": 2, "goal_connect": 0.1,
-                 "lanes": "map", "max_nodes": 5000, "stall_rejections": 8, "phi_tol": 1e-5},
+                 "lanes": "map", "max_nodes": 5000, "stall_rejections": 8, "phi_tol": 1e-5,
+                 "domain_radius": 0.1},
         z_names=["jaw angle z_theta (rad)", "left finger z_ly (m)", "object front z_rx (m)",
                  "proxy g1, object corner on jaw (rad)", "proxy g2, nose corner on object (rad)",
                  "proxy g3, finger on lever (rad)"],
