@@ -130,8 +130,8 @@ class Settings:
     paper's planner, every domain unbounded. Without it, the node nearest to a
     region past a haptic obstacle owns that whole Voronoi region and is drawn
     again and again: on the book (x0, seeds 0, 1, 3), after a node's first
-    dead-end child 88-93 % of its later children were dead ends too, and such
-    repeats were 24-39 % of each tree. The book and the clip set 0.1 (0.03 to
+    dead-end child 86-93 % of its later children were dead ends too, and such
+    repeats were 21-39 % of each tree. The book and the clip set 0.1 (0.03 to
     0.2 grew nearly the same trees; 0.3 and 0.5 fewer savings): on the book
     (x0 seeds 0-29, one process) 30/30 goals against 28/30, nodes mean
     2370 -> 1468, summed run time -31 %; on the clip nodes -6 %, run time -5 %.
@@ -545,7 +545,8 @@ def _lanes_active(fn, lanes: str):
     idle ones).
     """
     if lanes == "vmap":
-        return lambda active, *xs: jax.vmap(fn)(*xs)
+        every = _lanes(fn, lanes)
+        return lambda active, *xs: every(*xs)
 
     fn_j = jax.jit(fn)  # traced once: eval_shape's trace is reused by the loop body
 

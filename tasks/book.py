@@ -221,7 +221,7 @@ Status (measured 2026-12-17 on a 2-core CPU, float64; tests/test_book.py):
   Tried and not kept: ``rtol = 1e-4`` (x0 seed 9's planned path jumped a
   fold and did not execute).
   ``domain_radius = 0.1`` (dynamic-domain sampling, 2026-12-20): after a
-  node's first dead-end child, 88-93 % of its later children had been dead
+  node's first dead-end child, 86-93 % of its later children had been dead
   ends too (x0 seeds 0, 1, 3; 21-39 % of each tree), the node nearest to a
   region behind the force limit drawing every sample there. Now a node
   whose extension failed keeps only a ball of radius 0.1 (the search's
