@@ -211,7 +211,8 @@ def _force_limit(value, K: int) -> tuple:
 
 def resolve_settings(task: Task, max_nodes: int, **overrides) -> Settings:
     """Fill in every setting: explicit overrides, then ``task.options``, then defaults."""
-    given = {k: v for k, v in task.options.items() if k != "max_nodes"}  # the budget is plan()'s
+    # the budget is plan()'s; "dmp_bbo" holds the task's defaults for the DMP-BBO baseline
+    given = {k: v for k, v in task.options.items() if k not in ("max_nodes", "dmp_bbo")}
     given.update({k: v for k, v in overrides.items() if v is not None})
     unknown = set(given) - {f.name for f in dataclasses.fields(Settings)}
     if unknown:

@@ -245,7 +245,12 @@ class Task:
         Recommended planner settings for this task (e.g. ``epsilon``); explicit
         keyword arguments of :func:`plan` take precedence. ``max_nodes`` here is
         the task's node budget, the default of :func:`plan`'s ``max_nodes``
-        (and of ``hapticrrt plan --nodes``) instead of 1000.
+        (and of ``hapticrrt plan --nodes``) instead of 1000. ``dmp_bbo`` here
+        is a mapping of defaults for
+        :func:`hapticrrt_jax.baselines.dmp_bbo.optimize`'s keywords (explicit
+        keywords take precedence), e.g. ``{"epsilon": 0.5}`` to keep the
+        baseline's cost weights where it was tuned when the planner's own
+        ``epsilon`` changes.
     newton_iters : int
         Newton iterations allowed to project ``z0`` (default 50).
     z_names, u_names : sequence of str or None

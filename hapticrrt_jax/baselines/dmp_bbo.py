@@ -45,8 +45,10 @@ program (``vmap`` over the keys).
 from __future__ import annotations
 
 import dataclasses
+import inspect
 import math
 import time
+from collections.abc import Mapping
 
 import jax
 import jax.numpy as jnp
@@ -129,8 +131,26 @@ def optimize(task: Task, *, key, **options) -> DMPBBOResult:
     after another (``"map"``), as the planner's setting of that name [the
     task's planner setting, else ``"vmap"``: both methods run their
     extensions the same way].
+
+    The task's ``options["dmp_bbo"]`` (a mapping, if it has one) gives this
+    task's defaults for these keywords; keywords passed here take
+    precedence.
     """
-    return _optimize(task, [key], single=True, **options)[0]
+    return _optimize(task, [key], single=True, **_with_task_defaults(task, options))[0]
+
+
+def _with_task_defaults(task, options: dict) -> dict:
+    """``options`` over the task's ``options["dmp_bbo"]`` defaults."""
+    if not isinstance(task, Task):
+        raise TypeError("optimize() needs a hapticrrt_jax.Task")
+    defaults = task.options.get("dmp_bbo", {})
+    if not isinstance(defaults, Mapping):
+        raise ValueError(f"task option 'dmp_bbo' must be a mapping of optimize() keywords, got {defaults!r}")
+    known = set(inspect.signature(_optimize).parameters) - {"task", "keys", "single"}
+    unknown = set(defaults) - known
+    if unknown:
+        raise ValueError(f"task option 'dmp_bbo' has unknown optimize() keywords {sorted(unknown)}")
+    return {**defaults, **options}
 
 
 def optimize_batch(task: Task, *, keys, **options) -> list[DMPBBOResult]:
@@ -147,7 +167,7 @@ def optimize_batch(task: Task, *, keys, **options) -> list[DMPBBOResult]:
     keys = list(keys)
     if not keys:
         raise ValueError("optimize_batch needs at least one key")
-    return _optimize(task, keys, single=False, **options)
+    return _optimize(task, keys, single=False, **_with_task_defaults(task, options))
 
 
 def _optimize(task: Task, keys, *, single, samples: int = 16, max_updates: int = 100, n_basis: int = 10,
