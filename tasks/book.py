@@ -230,6 +230,18 @@ Status (measured 2026-12-17 on a 2-core CPU, float64; tests/test_book.py):
   summed run time -31 %. ``hapticrrt bench`` afterwards: 60 of 60, medians
   x-0.05 1.7 s, x-0.025 2.5 s, **x0 1.5 s**, x+0.025 2.0 s, x+0.05 1.7 s,
   big 2.4 s: x0's 2 s target MET, three variants above it.
+  ``max_length = 0.27`` (2026-12-20; 15 % of the box diagonal, three times
+  the planner's default of 0.0906, in the units of ``u``, whose diagonal the
+  tilt's 1.8 rad dominates): longer extensions. In one process, alternating,
+  x0 seeds 0-29: 30/30 both, nodes mean 1468 -> 818, summed run time 70.4 ->
+  49.8 s (-29 %), haptic distance median 26.9 -> 26.7, dead ends 5.6 % ->
+  7.9 %. The same way: 0.18 -16 %, 0.45 -27 % (haptic distance 29.9), 0.9
+  -13 %; ``epsilon = 3 N`` -7 % alone, -33 % with 0.18 and -37 % with 0.45
+  (haptic distance 30.0 and 33.0): not kept. ``hapticrrt bench`` afterwards
+  (benchmarks/README.md, "Longer extensions"): 60 of 60; x0 2.14 s median
+  in a slow phase of the machine (2.4-2.8 ms per node) and 1.29 s (the same
+  trees, 765.5 nodes median) 20 minutes later: 2 s met in one run of two;
+  the other variants 1.0-3.4 s in the slow run.
 """
 
 import jax.numpy as jnp
@@ -353,7 +365,7 @@ def make_task(name="book", u_theta_max=0.9, **overrides):
                          u=[0.0, c, 0.0], u_tol=[0.01, 0.01, 0.1]),
         params=jp,
         name=name,
-        options={"epsilon": 2.0, "force_limit": [15.0, 15.0, 1.2], "z_weight": 1.0, "batch": 8,
+        options={"epsilon": 2.0, "max_length": 0.27, "force_limit": [15.0, 15.0, 1.2], "z_weight": 1.0, "batch": 8,
                  "lanes": "map", "max_nodes": 5000, "stall_rejections": 16,
                  "phi_tol": 1e-5, "domain_radius": 0.1},
         z_names=["book zx (m)", "book zy (m)", "book ztheta (rad)",

@@ -87,10 +87,11 @@ least half the object's thickness at the nose (``z_theta >= theta0 + 0.5 t /
 Lj``), and the left finger off the lever (``u_ly >= 0``), so that the clip
 holds the object by its own spring.
 
-Planner settings (``options``): ``epsilon = 0.5 N``. The default, 2 % of
-``|G(start)|`` times the box diagonal, is meaningless here: nothing touches
-at the start, so ``G(start)`` is only the residual contact stiffness; 0.5 N
-is 5 % of the ~10 N the lever needs. ``energy_scale = 0.02 J``, the size of
+Planner settings (``options``): ``epsilon = 1.25 N`` (0.5 N, 5 % of the ~10 N
+the lever needs, until 2026-12-20; see the end of this paragraph). The
+default, 2 % of ``|G(start)|`` times the box diagonal, is meaningless here:
+nothing touches at the start, so ``G(start)`` is only the residual contact
+stiffness. ``energy_scale = 0.02 J``, the size of
 the energy gap between the branches (stuck ~0.1-0.2 J, success ~0.01 J), so
 that the nearest-node cost ``W~^beta |u - u_rand|`` prefers the low-energy
 branch where the two overlap in ``u``; with the default (1.9 J here) the
@@ -158,6 +159,27 @@ have few dead ends (1.6 %), so it gains little: seeds 0-29 in one process,
 (2026-12-20): clothespin5 0.334 s (0.19-0.53), clothespin3 0.263 s,
 clipboard 1.39 s, clothespin1 0.228 s, all 10/10; 0.3 s still MISSED on
 clothespin5.
+``epsilon = 1.25 N`` and ``max_length = 0.015 m`` (20 % of the box
+diagonal; the planner's default, 5 %, is 3.75 mm), 2026-12-20: longer
+extensions, so fewer nodes to the goal for a little more time per node.
+In one process, the settings alternating seed by seed, seeds 0-29, 5000
+nodes (before -> after; all 30/30 solved and executed both ways): summed
+run time clothespin5 10.67 -> 6.18 s (-42 %), clothespin3 7.90 -> 4.78 s,
+clothespin1 6.28 -> 2.94 s, clipboard 39.0 -> 17.8 s (-54 %); nodes mean
+706 -> 257, 553 -> 176, 354 -> 94, 3175 -> 973; haptic distance medians
+15.72 -> 15.39, 14.00 -> 15.01, 12.02 -> 11.62, 30.71 -> 29.76. Other
+pairs, clothespin5 (summed run time relative to the old settings; haptic
+distance median): ``max_length`` 0.0075 / 0.015 m alone 0.89 / 0.89
+(13.8, 12.7: longer edges, straighter paths); ``epsilon`` 0.75 / 1.0 /
+2.0 / 3.0 N with 0.015 m 0.76 / 0.63-0.69 / 0.49 / 0.42 (15.4, 16.5,
+17.3, 18.6: larger ``epsilon``, longer paths). ``hapticrrt bench``
+afterwards (benchmarks/README.md, "Longer extensions"): clothespin5
+0.206 s (0.11-0.70) and 0.203 s median in two runs, 0.308 s in a third
+whose later seeds ran 1.5-2x slower than the same trees in the other two:
+the 0.3 s target MET in two of three; clothespin3 0.180 s, clipboard 0.963
+s, clothespin1 0.128 s; all 10/10. The DMP-BBO baseline's cost
+weights are 50-100 x ``epsilon`` (``hapticrrt_jax.baselines.dmp_bbo``);
+``dmp_bbo = {"epsilon": 0.5}`` keeps them where it was tuned and measured.
 
 Branches: *stuck* — the object pushed before the clip is opened stops at the
 nose (``z_rx ~ 0``, ``z_theta ~ theta0``) while ``W`` grows with the right
@@ -296,9 +318,11 @@ def make_task(name="clip", **overrides):
         goal=goal,
         params=jp,
         name=name,
-        options={"epsilon": 0.5, "energy_scale": 0.02, "batch": 2, "goal_connect": 0.1,
+        options={"epsilon": 1.25, "max_length": 0.015, "energy_scale": 0.02, "batch": 2, "goal_connect": 0.1,
                  "lanes": "map", "max_nodes": 5000, "stall_rejections": 8, "phi_tol": 1e-5,
-                 "domain_radius": 0.1},
+                 "domain_radius": 0.1,
+                 # DMP-BBO's cost weights are 50-100 x epsilon: keep them where the baseline was tuned
+                 "dmp_bbo": {"epsilon": 0.5}},
         z_names=["jaw angle z_theta (rad)", "left finger z_ly (m)", "object front z_rx (m)",
                  "proxy g1, object corner on jaw (rad)", "proxy g2, nose corner on object (rad)",
                  "proxy g3, finger on lever (rad)"],

@@ -159,22 +159,35 @@ def clip_task():
     return h.load_task("clip")
 
 
+#: The clip's resolution before its task settings were coarsened for speed (2026-12-20): epsilon 0.5 N
+#: and the planner's default max_length (5 % of the box diagonal, 3.75 mm) instead of 1.25 N and 15 mm.
+CLIP_FINE = {"epsilon": 0.5, "max_length": 0.00375}
+
+
 @pytest.fixture(scope="session")
 def clip_trees(clip_task):
-    """Two full clip trees (3000 nodes, seeds 0 and 1): both reach the goal and cover both branches."""
-    return [h.plan(clip_task, key=jax.random.key(s), max_nodes=3000, stop_at_goal=False) for s in (0, 1)]
+    """Two full clip trees (3000 nodes, seeds 0 and 1): both reach the goal and cover both branches.
+
+    Grown at :data:`CLIP_FINE`, on past the goal: dense trees for the branch statistics of
+    tests/test_branches.py. The task's own coarser settings reach the goal 2-3x sooner, but a
+    3000-node tree grown with them puts 62-66 % of its nodes on the success branch, and most of
+    its jump pairs lie where the object is not yet pushed against the nose (measured on seeds
+    0 and 1), which is not where the stuck branch stores more energy.
+    """
+    return [h.plan(clip_task, key=jax.random.key(s), max_nodes=3000, stop_at_goal=False, **CLIP_FINE)
+            for s in (0, 1)]
 
 
 # Parallel runs (pytest-xdist: ``python -m pytest -q -n 2``; ``--dist loadgroup
 # --no-loadscope-reorder`` are set in pyproject.toml). Each test module is one unit of work, run
 # whole by one worker, so that its module fixtures are built once; modules that share an expensive
-# session fixture form one unit: the two 3000-node clip trees (``clip_trees``, ~85 s) serve
-# tests/test_branches.py and tests/test_contact_tasks.py. Units are handed out in the order of the
+# session fixture form one unit (the two 3000-node clip trees, ``clip_trees``, serve only
+# tests/test_branches.py now). Units are handed out in the order of the
 # collected tests, so the longest go first, XDIST_FIRST (seconds per unit, 2 workers, a 2.0 GHz
 # 2-core CPU: the clip trees 220, the book 156, the notebooks 190, the contact bricks 246, the
 # planner 147, DMP-BBO 132, the benchmark 113, AtlasRRT 92); the rest keep their files' order.
 # A serial run (no ``-n``) runs them in this order too.
-XDIST_GROUPS = {"test_branches": "clip_trees", "test_contact_tasks": "clip_trees"}
+XDIST_GROUPS = {"test_branches": "clip_trees"}
 XDIST_FIRST = ("clip_trees", "test_book", "test_notebooks", "test_contact", "test_planner", "test_dmp_bbo",
                "test_bench", "test_atlas")
 

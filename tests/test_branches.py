@@ -160,7 +160,7 @@ def test_clip_tree_has_a_stuck_and_a_success_branch(clip_task, clip_trees):
         # they coexist, and where they do the stuck state stores far more energy
         assert b.jumps[g, s] >= 20
         succ, stk = b.jump_pairs(g, s).T
-        # measured on the task's trees (B = 2, goal_connect 0.1): 97 % and 86 % of the pairs, median
+        # measured on these trees (B = 2, goal_connect 0.1, conftest.CLIP_FINE): 96.5 % and 87 % of the pairs, median
         # ratio 2.4 and 1.7 (B = 2 without goal_connect: 89 % / 85 %, 3.3 / 2.2; B = 32: > 95 %, > 3);
         # branches labelled at random would give ~50 % and ~1
         assert np.mean(r.W[stk] > r.W[succ]) > 0.8

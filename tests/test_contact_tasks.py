@@ -100,11 +100,11 @@ def test_clip_has_a_stuck_and_a_success_branch_at_the_same_control(clip_task, cl
 
 
 @pytest.fixture(scope="module")
-def clip_plan(clip_trees):
-    # a full 3000-node tree (seed 0, shared with tests/test_branches.py) that reaches the goal; the
-    # success rate over seeds is a benchmark matter (benchmarks/planner_speed.py), this test checks
-    # what a found path looks like
-    return clip_trees[0]
+def clip_plan(clip_task):
+    # a plan with the task's own settings (seed 0, stopped at the goal: 167 nodes); the success
+    # rate over seeds is a benchmark matter (benchmarks/bench.py), this test checks what a found
+    # path looks like (the force test below passed on seeds 0-9 alike, 145-691 nodes)
+    return h.plan(clip_task, key=jax.random.key(0))
 
 
 def test_clip_plan_on_the_manifold_and_reaches_the_goal(clip_task, clip_plan):
