@@ -64,7 +64,8 @@ def _cmd_plan(args) -> int:
     from . import load_task, plan
 
     task = load_task(args.task, args.variant)
-    overrides = {k: getattr(args, k) for k in ("batch", "lanes", "epsilon", "z_weight", "goal_connect", "force_limit")
+    overrides = {k: getattr(args, k) for k in ("batch", "lanes", "epsilon", "max_length", "z_weight", "goal_connect",
+                                             "force_limit")
                  if getattr(args, k) is not None}
     progress = None if args.no_progress else _Progress(f"planning {task.name}")
     if progress is not None and sys.stderr.isatty():
@@ -351,6 +352,8 @@ def build_parser() -> argparse.ArgumentParser:
                          "(map; faster on a CPU for costly potentials); default: the task's setting, else vmap")
     pp.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     pp.add_argument("--epsilon", type=_positive_float, default=None, help="haptic distance per extension")
+    pp.add_argument("--max-length", type=_positive_float, default=None,
+                    help="longest control travel of one extension (units of u)")
     pp.add_argument("--z-weight", type=float, default=None,
                     help="weight of the object state in the nearest-node distance (default 0: control only)")
     pp.add_argument("--goal-connect", type=float, default=None,

@@ -169,7 +169,7 @@ def clip_trees(clip_task):
     """Two full clip trees (3000 nodes, seeds 0 and 1): both reach the goal and cover both branches.
 
     Grown at :data:`CLIP_FINE`, on past the goal: dense trees for the branch statistics of
-    tests/test_branches.py. The task's own coarser settings reach the goal 2-3x sooner, but a
+    tests/test_branches.py. The task's own coarser settings reach the goal 1.7-2.2x sooner, but a
     3000-node tree grown with them puts 62-66 % of its nodes on the success branch, and most of
     its jump pairs lie where the object is not yet pushed against the nose (measured on seeds
     0 and 1), which is not where the stuck branch stores more energy.

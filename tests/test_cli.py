@@ -153,7 +153,7 @@ def test_variants_listed_without_importing(tmp_path):
 
 def test_plan_force_limit_option(tmp_path, capsys):
     """--force-limit takes one value or one per control coordinate, reaches the planner's settings,
-    and rejects non-positive or non-numeric input."""
+    and rejects non-positive or non-numeric input; --epsilon and --max-length reach them too."""
     out = tmp_path / "tree.npz"
     rc = main(["plan", "pendulum", "--nodes", "50", "--full", "--force-limit", "0.5,inf", "--out", str(out),
                "--json", "--no-progress"])
@@ -161,6 +161,16 @@ def test_plan_force_limit_option(tmp_path, capsys):
     json.loads(capsys.readouterr().out)
     r = h.load(out)
     assert r.config["settings"]["force_limit"] == [0.5, float("inf")]
+    assert r.config["settings"]["epsilon"] != 0.07
+    rc = main(["plan", "pendulum", "--nodes", "50", "--full", "--epsilon", "0.07", "--max-length", "0.01",
+               "--out", str(out), "--json", "--no-progress"])
+    assert rc == 0
+    json.loads(capsys.readouterr().out)
+    settings = h.load(out).config["settings"]
+    assert settings["epsilon"] == 0.07 and settings["max_length"] == 0.01
+    with pytest.raises(SystemExit):
+        main(["plan", "pendulum", "--max-length", "0"])
+    assert "max-length" in capsys.readouterr().err
     for bad in ("-1", "1,abc", "0"):
         with pytest.raises(SystemExit):
             main(["plan", "pendulum", "--force-limit", bad])
