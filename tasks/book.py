@@ -239,7 +239,7 @@ Status (measured 2026-12-17 on a 2-core CPU, float64; tests/test_book.py):
   -13 %; ``epsilon = 3 N`` -7 % alone, -33 % with 0.18 and -37 % with 0.45
   (haptic distance 30.0 and 33.0): not kept. ``hapticrrt bench`` afterwards
   (benchmarks/README.md, "Longer extensions"): 60 of 60; x0 2.14 s median
-  in a slow phase of the machine (2.4-2.8 ms per node) and 1.29 s (the same
+  in a slow phase of the machine (2.7 ms per node) and 1.29 s (the same
   trees, 765.5 nodes median) 20 minutes later: 2 s met in one run of two;
   the other variants 1.0-3.4 s in the slow run.
 """
