@@ -141,9 +141,8 @@ def planned():
     0-9 (all solved within 1500 nodes, paths of 7-24 vertices) seeds 5, 6 and 9 pass all of its
     checks, seeds 0, 1 and 8 all but the forward force's rise to twice its value at first contact,
     and seeds 2, 3, 4 and 7 (111-1278 nodes) feel at most 0.021 N m of torque before the forward
-    force's peak (0.05 asked). With the
-    planner's default max_length (a third of it) 6 of those 10 seeds were solved within 1500
-    nodes and 3 of the 6 passed every check."""
+    force's peak (0.05 asked). With the planner's default max_length (a third of it) 6 of those
+    10 seeds were solved within 1500 nodes and 3 of the 6 passed every check."""
     task = h.load_task("book", "x0")
     r = h.plan(task, key=5, max_nodes=1500)
     if not r.goal_reached:

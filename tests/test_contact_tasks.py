@@ -103,8 +103,10 @@ def test_clip_has_a_stuck_and_a_success_branch_at_the_same_control(clip_task, cl
 def clip_plan(clip_task):
     # a plan with the task's own settings (seed 0, stopped at the goal: 167 nodes); the success
     # rate over seeds is a benchmark matter (benchmarks/bench.py), this test checks what a found
-    # path looks like (the force test below passed on seeds 0-9 alike, 145-691 nodes)
-    return h.plan(clip_task, key=jax.random.key(0))
+    # path looks like (the force test below passed on seeds 0-9 alike, 145-691 nodes). A budget of
+    # 3000 shares the compiled planner of conftest's clip_trees (their settings differ only in
+    # traced values); the task's 5000 would compile a larger tree's program
+    return h.plan(clip_task, key=jax.random.key(0), max_nodes=3000)
 
 
 def test_clip_plan_on_the_manifold_and_reaches_the_goal(clip_task, clip_plan):

@@ -178,8 +178,6 @@ def _optimize(task: Task, keys, *, single, samples: int = 16, max_updates: int =
               w_force: float | None = None, force_limit=None,
               epsilon: float | None = None, u_goal=None, demo=None,
               lanes: str | None = None) -> list[DMPBBOResult]:
-    if not isinstance(task, Task):
-        raise TypeError("optimize() needs a hapticrrt_jax.Task")
     if task.goal is None:
         raise ValueError(f"task {task.name!r} has no goal: DMP-BBO needs one for its cost")
     if samples < 2 or max_updates < 1 or window < 1:
