@@ -110,8 +110,9 @@ Planner settings (``options``): ``epsilon = 2 N``: nothing touches at the
 start, so the default derived from ``G(start)`` (the bare gripper: G = 0)
 does not measure contact work. With 0.5 N no run reached the goal (seed 0,
 3000 and 10000 nodes); with 2 N seed 1 does, in 859 nodes.
-``z_weight = 1``: the planner's state term (see ``hapticrrt_jax.plan``), so
-that nodes whose book pose is unusual for their control get extended too.
+``z_weight = 8``: the planner's state term (see ``hapticrrt_jax.plan``), so
+that nodes whose book pose is unusual for their control get extended too
+(1 until 2026-12-20; the measurements below, at the end of Status).
 ``force_limit = (15 N, 15 N, 1.2 N m)``: the robot pushes no harder than
 that (a node beyond it is a dead end). The wedge-in paths found without a
 limit pushed with at most 6 / 11 N and 1.1 N m; the trees that failed
@@ -242,6 +243,24 @@ Status (measured 2026-12-17 on a 2-core CPU, float64; tests/test_book.py):
   in a slow phase of the machine (2.7 ms per node) and 1.29 s (the same
   trees, 765.5 nodes median) 20 minutes later: 2 s met in one run of two;
   the other variants 1.0-3.4 s in the slow run.
+  ``z_weight = 8`` (2026-12-20, late; the state term 8 times as heavy as
+  before): the nearest node is then chosen mostly by how far its book pose
+  is from a random pose in the tree's bounding box, so the nodes that got
+  furthest (deepest, most tilted, furthest aside) get extended more. In one
+  process, alternating, x0 seeds 20-59: 40/40 both, nodes mean 1009 -> 686,
+  summed run time 74.3 -> 51.0 s (-31 %), haptic distance median 31.0 ->
+  18.3 (-41 %); ``z_weight = 4`` the same (679 nodes, 51.0 s, 16.9), 16 the
+  same as 8 (x0 seeds 0-29: 536 against 537 nodes mean). The other
+  variants, seeds 0-9, 1 -> 8: all 10/10 both; summed run time x-0.05 24.7
+  -> 20.4 s, x-0.025 20.3 -> 13.1, x+0.025 9.7 -> 17.0, x+0.05 20.9 -> 18.1,
+  big 23.6 -> 27.3 (together -3 %); haptic distance medians 31.0 -> 18.4,
+  29.1 -> 18.8, 25.0 -> 14.0, 30.8 -> 14.7, 34.0 -> 27.3. The clip is not
+  helped by the state term (clothespin5 seeds 0-29: 257 nodes mean at its
+  ``z_weight = 0``, 1902 at 1, 886 at 4). ``hapticrrt bench`` afterwards
+  (benchmarks/README.md, "The book's state term"): 60 of 60, medians
+  x-0.05 1.36 s, x-0.025 1.12 s, **x0 0.62 s**, x+0.025 1.43 s, x+0.05
+  1.46 s, big 3.20 s; compile 14.0 s cold. The 2 s target: met on x0 and
+  four more variants, missed on big.
 """
 
 import jax.numpy as jnp
@@ -365,7 +384,7 @@ def make_task(name="book", u_theta_max=0.9, **overrides):
                          u=[0.0, c, 0.0], u_tol=[0.01, 0.01, 0.1]),
         params=jp,
         name=name,
-        options={"epsilon": 2.0, "max_length": 0.27, "force_limit": [15.0, 15.0, 1.2], "z_weight": 1.0, "batch": 8,
+        options={"epsilon": 2.0, "max_length": 0.27, "force_limit": [15.0, 15.0, 1.2], "z_weight": 8.0, "batch": 8,
                  "lanes": "map", "max_nodes": 5000, "stall_rejections": 16,
                  "phi_tol": 1e-5, "domain_radius": 0.1},
         z_names=["book zx (m)", "book zy (m)", "book ztheta (rad)",
