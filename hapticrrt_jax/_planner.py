@@ -79,13 +79,23 @@ class Settings:
     ``z_weight``: weight of the object state in the nearest-node distance
     (dimensionless; 0, the default, is the paper's control-only distance).
     With ``w > 0`` every sample also draws a state target ``z_rand`` uniformly
-    in the bounding box of the tree's nodes (over ``task.branch_z``; a
+    in the bounding box of the tree's nodes (over the coordinates ``z_dims``; a
     goal-biased sample draws it within the goal's ``z`` bounds where they are
     finite) and the distance is ``sqrt(|u - u_rand|^2_Sigma + w |z - z_rand|^2_box)``,
     ``|.|_box`` normalised by the box's widths. Nodes whose state is unusual for
     their control (a second equilibrium branch under controls the tree already
     covers) then get expanded too: a Voronoi bias in the state, while every
     extension still moves the control only.
+    ``z_dims``: the coordinates of ``z`` that the state term measures
+    (distinct indices; static: a change recompiles). Default: the task's
+    ``branch_z`` (the coordinates that tell its branches apart), else all of
+    ``z``. The book sets its book pose and both neighbours' ``x``
+    (``[0, 1, 2, 3, 6]``): how far the book got and how far it pushed each
+    neighbour aside. Measured (x0 seeds 0-29, one process, ``z_weight = 8``):
+    nodes mean 537 -> 360, summed run time -39 %, haptic distance median
+    18.0 -> 12.6 against the book pose alone; all nine coordinates solved
+    24/30 in 2554 nodes mean (the neighbours' ``y`` and tilt, which the
+    shelf's back holds, drew samples nothing could reach).
     ``goal_connect``: probability that an extension is greedy (0, the
     default, is the paper's planner): it starts from the expandable node
     whose state is nearest the goal, ties broken by the control
@@ -195,11 +205,26 @@ class Settings:
     stall_rejections: float = math.inf
     phi_tol: float = 0.0
     domain_radius: float = math.inf
+    z_dims: tuple = ()
 
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)
         d["sigma"] = [list(r) for r in self.sigma]
+        d["z_dims"] = list(self.z_dims)
         return d
+
+
+def _z_dims(value, task: Task) -> tuple:
+    """The state term's coordinates: ``value``, else ``task.branch_z``, else all of ``z``; validated."""
+    if value is None:
+        value = task.branch_z if task.branch_z is not None else range(task.N)
+    a = np.asarray(value)
+    if a.ndim != 1 or a.size == 0 or a.dtype.kind not in "iu":
+        raise ValueError(f"z_dims must be a non-empty sequence of int indices into z, got {value!r}")
+    dims = tuple(int(i) for i in a)
+    if min(dims) < 0 or max(dims) >= task.N or len(set(dims)) != len(dims):
+        raise ValueError(f"z_dims must be distinct indices into the {task.N} coordinates of z, got {list(dims)}")
+    return dims
 
 
 def _force_limit(value, K: int) -> tuple:
@@ -261,6 +286,7 @@ def resolve_settings(task: Task, max_nodes: int, **overrides) -> Settings:
         stall_rejections=float(given.get("stall_rejections", DEFAULTS["stall_rejections"])),
         phi_tol=float(given.get("phi_tol", DEFAULTS["phi_tol"])),
         domain_radius=float(given.get("domain_radius", DEFAULTS["domain_radius"])),
+        z_dims=_z_dims(given.get("z_dims"), task),
     )
     for name in ("epsilon", "max_length", "lam", "energy_scale", "rtol", "atol"):
         v = getattr(s, name)
@@ -781,7 +807,7 @@ def plan(task: Task, *, key, max_nodes: int | None = None, batch: int | None = N
          atol: float | None = None, solver: str | None = None,
          max_steps: int | None = None, max_iterations: int | None = None, lanes: str | None = None,
          stall_rejections: float | None = None, phi_tol: float | None = None,
-         domain_radius: float | None = None, stop_at_goal: bool = True,
+         domain_radius: float | None = None, z_dims=None, stop_at_goal: bool = True,
          progress: Callable[[int, int], Any] | None = None, progress_chunks: int = 20):
     """Grow a HapticRRT tree on ``task``'s equilibrium manifold.
 
@@ -796,7 +822,8 @@ def plan(task: Task, *, key, max_nodes: int | None = None, batch: int | None = N
         ``None``: the task's ``options["max_nodes"]``, else
         :data:`DEFAULT_MAX_NODES` (1000).
     batch, epsilon, eta, lam, beta, sigma, max_length, goal_bias, energy_scale, z_weight, goal_connect,
-    force_limit, rtol, atol, solver, max_steps, max_iterations, lanes, stall_rejections, phi_tol, domain_radius :
+    force_limit, rtol, atol, solver, max_steps, max_iterations, lanes, stall_rejections, phi_tol, domain_radius,
+    z_dims :
         Planner settings; see :class:`Settings` for meanings, units and the
         defaults (``hapticrrt_jax._planner.DEFAULTS``). ``None`` means: the
         task's ``options`` if it has the setting, else the default.
@@ -822,7 +849,8 @@ def plan(task: Task, *, key, max_nodes: int | None = None, batch: int | None = N
                          energy_scale=energy_scale, z_weight=z_weight, goal_connect=goal_connect,
                          force_limit=force_limit, rtol=rtol, atol=atol, solver=solver,
                          max_steps=max_steps, max_iterations=max_iterations, lanes=lanes,
-                         stall_rejections=stall_rejections, phi_tol=phi_tol, domain_radius=domain_radius)
+                         stall_rejections=stall_rejections, phi_tol=phi_tol, domain_radius=domain_radius,
+                         z_dims=z_dims)
     if math.log(s.lam) >= task.logdet_start:
         raise ValueError(f"the start lies on the haptic obstacle for lam={s.lam:g} "
                          "(det Wzz(start) <= lam)")
@@ -832,7 +860,7 @@ def plan(task: Task, *, key, max_nodes: int | None = None, batch: int | None = N
     predicate = task.goal.predicate if task.goal is not None else None
     has_goal = task.goal is not None
     capacity = tree_capacity(max_nodes)
-    bz = np.asarray(task.branch_z if task.branch_z is not None else range(task.N), dtype=np.int32)
+    bz = np.asarray(s.z_dims, dtype=np.int32)
 
     def init_fn(z0, u0, params, pp, key):
         TRACE_COUNT["init"] += 1

@@ -112,7 +112,11 @@ does not measure contact work. With 0.5 N no run reached the goal (seed 0,
 3000 and 10000 nodes); with 2 N seed 1 does, in 859 nodes.
 ``z_weight = 8``: the planner's state term (see ``hapticrrt_jax.plan``), so
 that nodes whose book pose is unusual for their control get extended too
-(1 until 2026-12-20; the measurements below, at the end of Status).
+(1 until 2026-12-20; the measurements below, at the end of Status), over
+``z_dims = [0, 1, 2, 3, 6]``: the book's pose and each neighbour's ``x``
+(how far it was pushed aside), not the neighbours' ``y`` and tilt, which
+the shelf's back holds (the book's pose alone, ``branch_z``, until
+2026-12-20).
 ``force_limit = (15 N, 15 N, 1.2 N m)``: the robot pushes no harder than
 that (a node beyond it is a dead end). The wedge-in paths found without a
 limit pushed with at most 6 / 11 N and 1.1 N m; the trees that failed
@@ -261,6 +265,15 @@ Status (measured 2026-12-17 on a 2-core CPU, float64; tests/test_book.py):
   x-0.05 1.36 s, x-0.025 1.12 s, **x0 0.62 s**, x+0.025 1.43 s, x+0.05
   1.46 s, big 3.20 s; compile 14.0 s cold. The 2 s target: met on x0 and
   four more variants, missed on big.
+  ``z_dims = [0, 1, 2, 3, 6]`` (the same evening): the state term over the
+  book's pose and both neighbours' ``x`` instead of the book's pose alone.
+  In one process, alternating, x0 seeds 0-29: 30/30 both, nodes mean 537
+  -> 360, summed run time 31.3 -> 19.1 s (-39 %), haptic distance median
+  18.0 -> 12.6; all nine coordinates of ``z``: 24/30, 2554 nodes mean. The
+  other variants, seeds 0-9: x-0.05 17.5 -> 8.9 s summed (852 -> 396 nodes
+  mean), x-0.025 14.3 -> 6.2 s, x+0.025 17.8 -> 7.3 s, x+0.05 14.0 -> 5.5
+  s, big 27.1 -> 14.3 s, all 10/10 both; haptic distance medians within
+  -15 % to +9 %.
 """
 
 import jax.numpy as jnp
@@ -386,7 +399,7 @@ def make_task(name="book", u_theta_max=0.9, **overrides):
         name=name,
         options={"epsilon": 2.0, "max_length": 0.27, "force_limit": [15.0, 15.0, 1.2], "z_weight": 8.0, "batch": 8,
                  "lanes": "map", "max_nodes": 5000, "stall_rejections": 16,
-                 "phi_tol": 1e-5, "domain_radius": 0.1},
+                 "phi_tol": 1e-5, "domain_radius": 0.1, "z_dims": [0, 1, 2, 3, 6]},
         z_names=["book zx (m)", "book zy (m)", "book ztheta (rad)",
                  "left z1x (m)", "left z1y (m)", "left z1theta (rad)",
                  "right z2x (m)", "right z2y (m)", "right z2theta (rad)"],

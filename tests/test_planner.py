@@ -366,6 +366,24 @@ def test_state_weight_grows_the_second_sheet_the_control_distance_starves(cusp_t
     np.testing.assert_array_equal(again.z, r.z)
 
 
+def test_z_dims_choose_the_state_terms_coordinates_in_place_of_branch_z():
+    """``z_dims`` replaces the task's ``branch_z`` in the state term: a plan with ``z_dims=[0]``
+    grows the same tree as the task whose ``branch_z`` is ``[0]`` (pendulum_impedance's is
+    ``[0, 2, 3]``), and the resolved coordinates are saved with the result; bad indices raise."""
+    task = h.load_task("pendulum_impedance")
+    assert task.branch_z == [0, 2, 3] and task.N == 4
+    a = h.plan(task, key=3, max_nodes=200, stop_at_goal=False, z_weight=4.0, z_dims=[0])
+    b = h.plan(task.replace(branch_z=[0]), key=3, max_nodes=200, stop_at_goal=False, z_weight=4.0)
+    np.testing.assert_array_equal(a.z, b.z)
+    np.testing.assert_array_equal(a.parent, b.parent)
+    assert a.config["settings"]["z_dims"] == [0] and b.config["settings"]["z_dims"] == [0]
+    assert _planner.resolve_settings(task, 10).z_dims == (0, 2, 3)          # the task's branch_z
+    assert _planner.resolve_settings(h.load_task("pendulum"), 10).z_dims == (0,)  # no branch_z: all of z
+    for bad in ([], [4], [-1], [0, 0], [0.5], [[0, 1]]):
+        with pytest.raises(ValueError, match="z_dims"):
+            h.plan(task, key=0, max_nodes=10, z_dims=bad)
+
+
 # --- greedy extensions from the node nearest the goal (goal_connect) ------------------------------
 
 def test_goal_connect_extends_the_node_nearest_the_goal_towards_the_goal_controls(cusp_task):
