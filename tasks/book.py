@@ -273,7 +273,10 @@ Status (measured 2026-12-17 on a 2-core CPU, float64; tests/test_book.py):
   other variants, seeds 0-9: x-0.05 17.5 -> 8.9 s summed (852 -> 396 nodes
   mean), x-0.025 14.3 -> 6.2 s, x+0.025 17.8 -> 7.3 s, x+0.05 14.0 -> 5.5
   s, big 27.1 -> 14.3 s, all 10/10 both; haptic distance medians within
-  -15 % to +9 %.
+  -15 % to +9 %. ``hapticrrt bench`` afterwards: 60 of 60, medians x-0.05
+  0.66 s, x-0.025 0.35 s, **x0 0.43 s**, x+0.025 0.53 s, x+0.05 0.43 s, big
+  1.70 s: the 2 s target met on every variant; compile 12.6-17.2 s cold in
+  three runs (15 s: met in one).
 """
 
 import jax.numpy as jnp
