@@ -218,13 +218,7 @@ def _z_dims(value, task: Task) -> tuple:
     """The state term's coordinates: ``value``, else ``task.branch_z``, else all of ``z``; validated."""
     if value is None:
         value = task.branch_z if task.branch_z is not None else range(task.N)
-    a = np.asarray(value)
-    if a.ndim != 1 or a.size == 0 or a.dtype.kind not in "iu":
-        raise ValueError(f"z_dims must be a non-empty sequence of int indices into z, got {value!r}")
-    dims = tuple(int(i) for i in a)
-    if min(dims) < 0 or max(dims) >= task.N or len(set(dims)) != len(dims):
-        raise ValueError(f"z_dims must be distinct indices into the {task.N} coordinates of z, got {list(dims)}")
-    return dims
+    return tuple(_task.z_indices("z_dims", value, task.N))
 
 
 def _force_limit(value, K: int) -> tuple:

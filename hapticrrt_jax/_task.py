@@ -66,6 +66,17 @@ def _positional_arity(fn) -> int | None:
     return n
 
 
+def z_indices(name: str, value, N: int) -> list:
+    """``value`` as a list of distinct int indices into the ``N`` coordinates of ``z`` (``ValueError`` otherwise)."""
+    a = np.asarray(value)
+    if a.ndim != 1 or a.size == 0 or a.dtype.kind not in "iu":
+        raise ValueError(f"{name} must be a non-empty sequence of int indices into z, got {value!r}")
+    idx = [int(i) for i in a]
+    if min(idx) < 0 or max(idx) >= N or len(set(idx)) != len(idx):
+        raise ValueError(f"{name} must be distinct indices into the {N} coordinates of z, got {idx}")
+    return idx
+
+
 def _f64_vector(name: str, x) -> jnp.ndarray:
     arr = np.asarray(x)
     if arr.dtype.kind not in "fiu":
@@ -389,11 +400,7 @@ class Task:
                 raise ValueError(f"{what} must have {n} entries, got {len(names)}")
         self.z_names = None if z_names is None else [str(x) for x in z_names]
         self.u_names = None if u_names is None else [str(x) for x in u_names]
-        if branch_z is not None:
-            branch_z = [int(i) for i in branch_z]
-            if not branch_z or min(branch_z) < 0 or max(branch_z) >= N or len(set(branch_z)) != len(branch_z):
-                raise ValueError(f"branch_z must be distinct indices into the {N} coordinates of z, got {branch_z}")
-        self.branch_z = branch_z
+        self.branch_z = None if branch_z is None else z_indices("branch_z", branch_z, N)
         self.W_start = float(loc.W)
         self.logdet_start = logdet  # log det Wzz at the projected start
         self.G_start = np.asarray(G_start)
