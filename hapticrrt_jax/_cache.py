@@ -1,12 +1,11 @@
 """JAX's persistent compilation cache: compiled planners reused by later processes.
 
 A planner program is compiled once per task, capacity rung (``_planner.tree_capacity``:
-budgets of up to 1024 nodes share one, then 1536, 2048, 3072, ...) and batch (7-32 s on a
-2-core CPU). With the cache on, a later process that plans on the same task
+budgets of up to 1024 nodes share one, then 1536, 2048, 3072, ...) and batch (seconds on a
+2-core CPU: ``benchmarks/compile_time.py``). With the cache on, a later process that plans on the same task
 loads the compiled program from disk instead: it still traces and lowers the
 program (the cache key is a hash of it), but skips XLA's compilation. Every
-program of this package is cacheable: none holds a host callback (see
-``_extend._EighthFirstStep``).
+program of this package is cacheable: none holds a host callback (tested).
 
 The ``hapticrrt`` command turns the cache on by default; a script or notebook
 calls :func:`enable_compilation_cache` first.

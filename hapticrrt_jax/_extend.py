@@ -3,18 +3,27 @@
 The independent variable ``t`` is arc length in control space, ``|u'| = 1``.
 Along the unit direction ``d`` the control is ``u(t) = u_near + t d``: the
 ``u' = d`` row of Eq. (8) is integrated exactly (in closed form) and the ODE
-solved by diffrax is the remaining ``(z, phi)`` system::
+solved is the remaining ``(z, phi)`` system::
 
     z'   = -Wzz^-1 (Wzu d + eta Wz)      (tangent step + Newton pull back onto M)
     phi' = |G d|,   G = Wuu - Wuz Wzz^-1 Wzu
 
-with ``(z, phi)(0) = (z_near, 0)``. ``Wzz`` is factored once per evaluation
-(Cholesky) and every ``Wzz^-1 b`` is a triangular solve with that factor. The
-solver's state carries one more component, ``m = log det Wzz`` at the last
-step's end, taken from the factor of the step's last stage (see
-:func:`_stored_margin`), so that the obstacle event costs no Hessian of its
-own at the step ends, nor in the root finder on a step whose ends are both
-clear of the obstacle.
+with ``(z, phi)(0) = (z_near, 0)``, by an embedded explicit Runge-Kutta pair
+(Dormand-Prince 5(4) by default) with diffrax's step-size rule, a root-found
+stop on an event, and a guarded Newton polish of the final state.
+
+**One evaluation per loop iteration.** The whole extension is a single
+``lax.while_loop`` whose body evaluates the derivative bundle of ``W``
+(``W, Wz, Wu, Wzz, Wzu, Wuu``, one forward-over-reverse Hessian, and one
+Cholesky factor of ``Wzz``) at one point, and a small state machine decides
+what that point is: a Runge-Kutta stage, the obstacle margin's Newton
+look-ahead, a root-finder candidate on a step's dense output, or a polish
+step. XLA's compile time follows the size of the program and the
+potential's second derivatives are by far its largest part; here they appear
+once, where a ``diffeqsolve`` with events held them at five call sites (its
+stages, the event at the step ends, the root finder, the look-ahead, the
+polish). Under ``vmap`` each lane runs its own state machine: a lane in its
+root finder does not make the others wait, as a nested solve did.
 
 The solve ends, in this order of precedence, with one :class:`Status`:
 
@@ -51,14 +60,13 @@ import enum
 import math
 from typing import NamedTuple
 
-import diffrax
 import jax
 import jax.numpy as jnp
-import optimistix as optx
+import numpy as np
+from equinox.internal import unvmap_any
 
 from . import _derivatives as _d
 from . import _linalg as _la
-from ._rootfind import Illinois
 
 
 class Status(enum.IntEnum):
@@ -96,16 +104,12 @@ class ExtendParams(NamedTuple):
     node still above it is a dead end (``inf``, the default: neither);
     ``stall_rejections`` the solve stops (``SOLVER_LIMIT``) once this many of
     its steps were rejected because a stage's field was NaN, i.e. ``Wzz`` was
-    not positive definite at a stage point (``inf``, the default: no limit).
-    Such a solve is creeping towards a fold too sharp for the ``det Wzz =
-    lambda`` event to see in time: each step that reaches past it is rejected,
-    the next accepted one ends a little closer, and the node stays at the same
-    place to 4 digits whether the solver gives up after 64 or 2048 steps.
-    ``phi_atol`` the absolute tolerance of ``phi``'s error in the step-size
-    control (units of ``epsilon``), in place of ``atol`` where it is larger:
-    ``phi`` runs from 0 to ``epsilon``, so ``atol``, in the units of ``z``, can
-    be far tighter on it than ``rtol`` is on ``z`` (0, the default: ``atol``).
-    The planner passes ``phi_tol * epsilon`` (its setting ``phi_tol``).
+    not positive definite at a stage point (``inf``, the default: no limit):
+    such a solve is creeping towards a fold too sharp for the ``det Wzz =
+    lambda`` event to see in time. ``phi_atol`` the absolute tolerance of
+    ``phi``'s error in the step-size control (units of ``epsilon``), in place
+    of ``atol`` where it is larger (0, the default: ``atol``); the planner
+    passes ``phi_tol * epsilon``.
     """
 
     epsilon: jax.Array
@@ -122,11 +126,12 @@ class ExtendParams(NamedTuple):
 
 
 #: Most guarded Newton steps the polish takes beyond ``polish_iters`` while a
-#: node's residual is above ``res_tol``. Measured on the book (x0 seed 3,
-#: 4233 nodes): 2 of the tree's live nodes ended 1.7e-7 and 7.5e-7
-#: ``force_scale`` off the manifold after the 2 steps (the ODE had drifted
-#: 1-2e-5 m), 8 Newton steps took both below 1e-16.
+#: node's residual is above ``res_tol`` (a drift of the ODE of ~1e-5 of the
+#: state needs up to 8 in all to reach 1e-16).
 POLISH_EXTRA = 6
+
+#: Most secant steps of the event's root finder (it converges in 3-10).
+ROOT_MAX_ITERS = 64
 
 
 class ExtendResult(NamedTuple):
@@ -142,44 +147,90 @@ class ExtendResult(NamedTuple):
     logdet: jax.Array     # () log det Wzz at the new node (sentinel -1000 if not PD)
     residual: jax.Array   # () max |Wz| at the new node
     num_steps: jax.Array  # () ODE steps taken (accepted + rejected)
+    force: jax.Array      # (K,) control force -Wu at the new node
 
 
-def _vector_field(W3, n):
-    def vf(t, y, args):
-        params, u0, d, eta = args
-        z = y[:n]
-        u = u0 + t * d
-        loc = _d.split_hessian(W3, z, u, params)
-        L, pd = _la.cholesky(loc.Wzz)
-        a = loc.Wzu @ d
-        sol = _la.cho_solve(L, jnp.stack([a, loc.Wz], axis=1))
-        zdot = -(sol[:, 0] + eta * sol[:, 1])
-        Gd = loc.Wuu @ d - loc.Wzu.T @ sol[:, 0]
-        phidot = _d.safe_norm(Gd)
-        out = jnp.concatenate([zdot, phidot[None]])
-        # Where W's own derivatives are non-finite the field is zero, so that the
-        # solver steps on and the obstacle event (whose margin is negative there)
-        # locates the edge of that region. A merely indefinite Wzz (past a fold)
-        # still gives NaN, so such steps are rejected and the fold is located
-        # on an uncontaminated interpolant.
-        out = jnp.where(_finite_local(loc), out, 0.0)
-        # Last component: not a derivative but log det Wzz here (the sentinel where Wzz is
-        # not positive definite or not finite), from the factor just computed. The solver
-        # (_StoredMargin) keeps it from the step's last stage, which is at the step's end.
-        logdet = _la.logdet_from_cholesky(L, pd, _d._LOGDET_NOT_PD)
-        return jnp.concatenate([out, logdet[None]])
+class ExtendConfig(NamedTuple):
+    """Static settings: a change recompiles. Hashable.
 
-    return vf
+    ``max_steps`` most ODE steps (accepted and rejected) of one extension;
+    ``polish_iters`` guarded Newton steps of the polish; ``solver`` the
+    Runge-Kutta pair, one of :data:`SOLVERS`.
+    """
+
+    max_steps: int = 64
+    polish_iters: int = 2
+    solver: str = "dopri5"
 
 
-def _residual(g):
-    r = jnp.max(jnp.abs(g))
-    return jnp.where(jnp.isfinite(r), r, jnp.inf)
+class _Tableau(NamedTuple):
+    """An explicit Runge-Kutta pair whose last stage is at the step's end (first same as last)."""
+
+    A: np.ndarray        # (S, S) stage coefficients, strictly lower triangular; row S-1 = b
+    b: np.ndarray        # (S,) solution weights
+    b_error: np.ndarray  # (S,) solution minus embedded weights: the error estimate
+    c: np.ndarray        # (S,) stage times, c[0] = 0, c[S-1] = 1
+    error_order: float   # order of the error estimate (the lower order plus one)
+    c_mid: np.ndarray | None  # (S,) dense output at the step's middle; None: cubic Hermite
+
+
+def _tableau(rows, b, b_hat, c, error_order, c_mid=None):
+    S = len(b)
+    A = np.zeros((S, S))
+    for j, r in enumerate(rows, start=1):
+        A[j, :len(r)] = r
+    b = np.asarray(b, float)
+    return _Tableau(A=A, b=b, b_error=b - np.asarray(b_hat, float), c=np.asarray([0.0, *c]),
+                    error_order=error_order, c_mid=None if c_mid is None else np.asarray(c_mid))
+
+
+#: The Runge-Kutta pairs (``ExtendConfig.solver``). ``"dopri5"``: Dormand and Prince's 5(4)
+#: pair with Shampine's (1986) fourth-order dense output, the same method, step-size rule
+#: and dense output as diffrax's ``Dopri5`` with a ``PIDController``. ``"bosh3"``: Bogacki and
+#: Shampine's 3(2) pair with cubic Hermite dense output (diffrax's ``Bosh3``).
+SOLVERS = {
+    "dopri5": _tableau(
+        rows=[[1 / 5], [3 / 40, 9 / 40], [44 / 45, -56 / 15, 32 / 9],
+              [19372 / 6561, -25360 / 2187, 64448 / 6561, -212 / 729],
+              [9017 / 3168, -355 / 33, 46732 / 5247, 49 / 176, -5103 / 18656],
+              [35 / 384, 0, 500 / 1113, 125 / 192, -2187 / 6784, 11 / 84]],
+        b=[35 / 384, 0, 500 / 1113, 125 / 192, -2187 / 6784, 11 / 84, 0],
+        b_hat=[1951 / 21600, 0, 22642 / 50085, 451 / 720, -12231 / 42400, 649 / 6300, 1 / 60],
+        c=[1 / 5, 3 / 10, 4 / 5, 8 / 9, 1.0, 1.0], error_order=5.0,
+        c_mid=[6025192743 / 30085553152 / 2, 0, 51252292925 / 65400821598 / 2,
+               -2691868925 / 45128329728 / 2, 187940372067 / 1594534317056 / 2,
+               -1776094331 / 19743644256 / 2, 11237099 / 235043384 / 2]),
+    "bosh3": _tableau(
+        rows=[[1 / 2], [0.0, 3 / 4], [2 / 9, 1 / 3, 4 / 9]],
+        b=[2 / 9, 1 / 3, 4 / 9, 0.0], b_hat=[7 / 24, 1 / 4, 1 / 3, 1 / 8],
+        c=[1 / 2, 3 / 4, 1.0], error_order=3.0),
+}
+
+# Step-size rule (diffrax's PIDController defaults: an integral controller).
+_SAFETY, _FACTOR_MIN, _FACTOR_MAX = 0.9, 0.2, 10.0
+
+#: The obstacle margin's Newton look-ahead is evaluated only where ``det Wzz``
+#: is below this multiple of ``lambda``: far from the obstacle it cannot change
+#: the margin's sign. A step whose two ends are both beyond the band is
+#: "clear": its event, if any, is ``phi``'s, root-found on the dense output
+#: alone without evaluating ``W``.
+LOOKAHEAD_FACTOR = 100.0
+_LOG_LOOKAHEAD = math.log(LOOKAHEAD_FACTOR)
+
+# The state machine's modes: what the point evaluated in the next iteration is.
+_INIT, _STAGE, _LOOK, _ROOT, _POLISH, _DONE = range(6)
+# What a look-ahead evaluation is for.
+_AT_START, _AT_STEP_END, _AT_ROOT = range(3)
 
 
 def _finite_local(loc) -> jax.Array:
     return (jnp.all(jnp.isfinite(loc.Wz)) & jnp.all(jnp.isfinite(loc.Wzz))
             & jnp.all(jnp.isfinite(loc.Wzu)) & jnp.all(jnp.isfinite(loc.Wuu)))
+
+
+def _residual(g):
+    r = jnp.max(jnp.abs(g))
+    return jnp.where(jnp.isfinite(r), r, jnp.inf)
 
 
 def _box_exit_length(u0, d, u_low, u_high):
@@ -191,303 +242,325 @@ def _box_exit_length(u0, d, u_low, u_high):
     return jnp.maximum(jnp.min(t), 0.0)
 
 
-class ExtendConfig(NamedTuple):
-    """Static settings: a change recompiles. Hashable."""
+def _dense_coeffs(tab: _Tableau, y0, y1, k):
+    """Polynomial coefficients (highest power first, ``(5, n)``) of a step's dense output in
+    ``theta = (t - t0) / (t1 - t0)``; ``k (S, n)`` the stage increments ``h f``."""
+    f0, f1 = k[0], k[-1]
+    if tab.c_mid is None:  # cubic Hermite through (y0, f0), (y1, f1)
+        a = f0 + f1 + 2 * y0 - 2 * y1
+        b = -2 * f0 - f1 - 3 * y0 + 3 * y1
+        return jnp.stack([jnp.zeros_like(y0), a, b, f0, y0])
+    ymid = y0 + jnp.asarray(tab.c_mid, y0.dtype) @ k
+    a = 2 * (f1 - f0) - 8 * (y1 + y0) + 16 * ymid
+    b = 5 * f0 - 3 * f1 + 18 * y0 + 14 * y1 - 32 * ymid
+    c = f1 - 4 * f0 - 11 * y0 - 5 * y1 + 16 * ymid
+    return jnp.stack([a, b, c, f0, y0])
 
-    max_steps: int = 64
-    polish_iters: int = 2
-    solver: str = "dopri5"
+
+def _dense_eval(coeffs, t0, t1, t):
+    theta = jnp.where(t1 == t0, 0.0, (t - t0) / jnp.where(t1 == t0, 1.0, t1 - t0))
+    out = coeffs[0]
+    for row in coeffs[1:]:
+        out = out * theta + row
+    return out
 
 
-class _EighthFirstStep(diffrax.PIDController):
-    """A PID controller whose first step is an eighth of the interval ``t1 - t0``.
+# ----------------------------------------------------------------------------
+# Illinois regula falsi, one step at a time (the event's root finder)
+# ----------------------------------------------------------------------------
 
-    The same first step as ``diffeqsolve(..., dt0=(t1 - t0) / 8)``, bit for
-    bit, but taken with ``dt0=None``: with a traced ``dt0`` diffeqsolve adds a
-    run-time sign check of ``(t1 - t0) * dt0`` that is a host callback
-    (equinox's ``error_if``), and JAX's persistent compilation cache refuses
-    every program that holds a host callback. Here ``t1 - t0 > 0`` always.
 
-    It also counts the steps it rejects because the step's solution or error
-    estimate is not finite (a stage where ``Wzz`` was not positive definite),
-    and stops the solve (diffrax's ``dt_min_reached``, the extension's
-    ``SOLVER_LIMIT``) at ``stall_rejections`` of them
-    (:class:`ExtendParams`). Otherwise the steps are diffrax's, bit for bit.
+class Bracket(NamedTuple):
+    """Root-finder state: ``f(a) > 0 >= f(b)``.
+
+    ``fa`` / ``fb`` are the values the secant uses (the Illinois rule halves
+    the value kept at an end that stays twice in a row), ``fa_true`` is
+    ``f(a)`` itself, ``side`` which end moved last (+1 a, -1 b, 0 none),
+    ``k`` the secant steps taken.
     """
 
-    stall_rejections: float | jax.Array = math.inf
-
-    def init(self, terms, t0, t1, y0, dt0, args, func, error_order):
-        if dt0 is None:
-            dt0 = (t1 - t0) / 8.0
-        t, state = super().init(terms, t0, t1, y0, dt0, args, func, error_order)
-        return t, (state, jnp.zeros((), jnp.result_type(y0)))
-
-    def adapt_step_size(self, t0, t1, y0, y1_candidate, args, y_error, error_order, controller_state):
-        state, stalls = controller_state
-        keep, t_next0, t_next1, jump, state, result = super().adapt_step_size(
-            t0, t1, y0, y1_candidate, args, y_error, error_order, state)
-        nan = ~keep & ~(jnp.all(jnp.isfinite(y1_candidate[:-1])) & jnp.all(jnp.isfinite(y_error[:-1])))
-        stalls = stalls + nan.astype(stalls.dtype)
-        result = diffrax.RESULTS.where(stalls >= self.stall_rejections, diffrax.RESULTS.dt_min_reached, result)
-        return keep, t_next0, t_next1, jump, (state, stalls), result
+    a: jax.Array
+    b: jax.Array
+    fa: jax.Array
+    fb: jax.Array
+    fa_true: jax.Array
+    side: jax.Array
+    k: jax.Array
 
 
-#: The obstacle margin's Newton look-ahead is evaluated only where ``det Wzz``
-#: is below this multiple of ``lambda``. Measured on a 2-core CPU: re-running
-#: the extensions of one tree (613 clip / 1326 book / 890 pendulum_push edges),
-#: the same nodes and statuses to the last bit on clip and book and to 4e-16
-#: on pendulum_push, 18 % / 13 % / 0 % less time per extension; whole plans
-#: (``hapticrrt bench``, seeds 0-9 / 0-4 / 0-9, the same trees) 7 % / 6 % / 5 %
-#: less run time (median of the per-seed ratios).
-LOOKAHEAD_FACTOR = 100.0
-_LOG_LOOKAHEAD = math.log(LOOKAHEAD_FACTOR)
-
-try:  # a batch-wide "any" that keeps a loop's predicate unbatched under vmap (diffrax uses it too)
-    from equinox.internal import unvmap_any as _unvmap_any
-except ImportError:  # pragma: no cover - then every margin looks ahead, as before
-    def _unvmap_any(x):
-        return jnp.asarray(True)
+def bracket(a, b, fa, fb) -> Bracket:
+    """A bracket from its two ends and their values (``fa > 0 >= fb``)."""
+    return Bracket(a=a, b=b, fa=fa, fb=fb, fa_true=fa, side=jnp.asarray(0, jnp.int32), k=jnp.asarray(0, jnp.int32))
 
 
-def _stored_margin(base):
-    """``base`` (an explicit Runge-Kutta solver) that keeps ``log det Wzz`` at the step's end.
-
-    The state is ``(z, phi, m)``; the vector field's last component is ``log det Wzz`` at the
-    stage's point, not a derivative. A first-same-as-last method (Dopri5, Tsit5, Bosh3)
-    evaluates its last stage at ``(t1, y1)``, so after each step ``m`` is set to that value:
-    the obstacle event then reads ``log det Wzz`` at the step's end from the state instead of
-    computing a Hessian of its own (one z-Hessian and factor per step, also after a rejected
-    step, whose state is the previous one). ``m`` has no error (the controller's norm leaves it
-    out). A solver without that property stores ``-inf``: nothing stored.
-
-    The dense output of ``m``, which the root finder evaluates the event on, is not an
-    interpolant of ``log det Wzz``. It is the constant ``m_clear + 1`` on a step whose start
-    and end both hold ``m >= m_clear`` (the extension passes ``log lambda`` plus the
-    look-ahead band, where the obstacle margin exceeds 1 and so every value of the
-    normalised phi margin), and NaN on any other step, where the event computes the margin
-    itself. On a clear step the event found by the root finder is the ``phi`` one, whose
-    margin is the smaller wherever the obstacle's is above 1, so the root finder need not
-    compute a Hessian per evaluation: the same roots wherever ``log det Wzz`` does not dip
-    into the band inside a step whose ends are both clear of it (a dip the event, which
-    looks at step ends, would miss anyway).
-    """
-
-    class StoredMargin(base):
-        m_clear: float | jax.Array = math.inf
-
-        def step(self, terms, t0, t1, y0, args, solver_state, made_jump):
-            y1, y_error, dense_info, new_state, result = super().step(
-                terms, t0, t1, y0, args, solver_state, made_jump)
-            fsal = isinstance(new_state, tuple) and len(new_state) == 2
-            m1 = new_state[1][-1] if fsal else -jnp.inf
-            y1 = y1.at[-1].set(m1)
-            y_error = y_error.at[-1].set(0.0)
-            clear = (y0[-1] >= self.m_clear) & (m1 >= self.m_clear)
-            nan = jnp.asarray(jnp.nan, y1.dtype)
-            # a constant on a clear step: both ends m_clear + 1 and zero stage increments, which
-            # every interpolant diffrax's explicit Runge-Kutta solvers use reproduces exactly
-            marker = {"y0": jnp.where(clear, self.m_clear + 1.0, nan), "k": jnp.where(clear, 0.0, nan)}
-            marker["y1"] = marker["y0"]
-            dense_info = {k: v.at[..., -1].set(marker.get(k, nan)) for k, v in dense_info.items()}
-            return y1, y_error, dense_info, new_state, result
-
-    StoredMargin.__name__ = StoredMargin.__qualname__ = f"StoredMargin{base.__name__}"
-    return StoredMargin
+def secant_point(br: Bracket):
+    """The next point to evaluate: the secant's zero, or the midpoint where that is not strictly inside."""
+    denom = br.fa - br.fb
+    c = jnp.where(denom != 0, (br.b * br.fa - br.a * br.fb) / jnp.where(denom != 0, denom, 1.0),
+                  0.5 * (br.a + br.b))
+    lo, hi = jnp.minimum(br.a, br.b), jnp.maximum(br.a, br.b)
+    return jnp.where(jnp.isfinite(c) & (c > lo) & (c < hi), c, 0.5 * (br.a + br.b))
 
 
-_SOLVERS = {
-    "tsit5": _stored_margin(diffrax.Tsit5),
-    "dopri5": _stored_margin(diffrax.Dopri5),
-    "bosh3": _stored_margin(diffrax.Bosh3),
-    "dopri8": _stored_margin(diffrax.Dopri8),
-}
+def secant_update(br: Bracket, c, fc) -> Bracket:
+    """``c`` (with ``fc = f(c)``) replaces the end of its sign."""
+    pos = fc > 0
+    return Bracket(a=jnp.where(pos, c, br.a), b=jnp.where(pos, br.b, c),
+                   fa=jnp.where(pos, fc, jnp.where(br.side == -1, 0.5 * br.fa, br.fa)),
+                   fb=jnp.where(pos, jnp.where(br.side == 1, 0.5 * br.fb, br.fb), fc),
+                   fa_true=jnp.where(pos, fc, br.fa_true), side=jnp.where(pos, 1, -1).astype(jnp.int32),
+                   k=br.k + 1)
 
 
-def _norm_without_margin(x):
-    """The controller's RMS norm (diffrax's default) over ``(z, phi)``: ``m`` is not solved for."""
-    return optx.rms_norm(x[:-1])
+#: The root finder stops when the bracket is below ``_ROOT_ATOL + _ROOT_RTOL |b|`` (units of
+#: arc length) or the positive end's value is at most ``_ROOT_FTOL`` (the margins are
+#: normalised: phi's by epsilon, the obstacle's is a log).
+_ROOT_RTOL, _ROOT_ATOL, _ROOT_FTOL = 1e-12, 1e-12, 1e-7
+
+
+def secant_done(br: Bracket):
+    small = jnp.abs(br.b - br.a) < _ROOT_ATOL + _ROOT_RTOL * jnp.abs(br.b)
+    close = (br.fa_true >= 0) & (br.fa_true <= _ROOT_FTOL)
+    return small | close | (br.fb == 0) | (br.k >= ROOT_MAX_ITERS)
+
+
+def secant_root(br: Bracket):
+    """The end of the final bracket on the safe side (``b`` only where ``f(b) == 0`` exactly)."""
+    return jnp.where(br.fb == 0, br.b, br.a)
 
 
 def extend(W3, params, z0, u0, d, ep: ExtendParams, cfg: ExtendConfig = ExtendConfig(),
-           *, use_epsilon: bool = True, use_box: bool = True, logdet0=None) -> ExtendResult:
+           *, use_epsilon: bool = True, use_box: bool = True) -> ExtendResult:
     """Extend one node ``(z0, u0)`` along unit control direction ``d``.
 
     Pure and traceable: call it under ``jit``; batch it with ``vmap``.
     ``use_epsilon=False`` disables the ``phi = epsilon`` stop and
     ``use_box=False`` the control-box stop (used by the rollout, which follows a
-    given control segment of length ``ep.max_length``). ``logdet0``, if given,
-    is ``log det Wzz`` at ``(z0, u0)`` (the node's :attr:`ExtendResult.logdet`):
-    the obstacle event then starts from it instead of computing it.
+    given control segment of length ``ep.max_length``).
     """
+    if cfg.solver not in SOLVERS:
+        raise ValueError(f"unknown solver {cfg.solver!r}; one of {sorted(SOLVERS)}")
+    tab = SOLVERS[cfg.solver]
+    S = len(tab.c)
     n = z0.shape[0]
-    vf = _vector_field(W3, n)
-    args = (params, u0, d, ep.eta)
+    dt = z0.dtype
+    A, B, E, Cs = (jnp.asarray(x, dt) for x in (tab.A, tab.b, tab.b_error, tab.c))
+    look_band = _LOG_LOOKAHEAD  # read when traced (tests switch the gate off)
+    lam = ep.log_lambda
+    eta = ep.eta
 
     t_box = _box_exit_length(u0, d, ep.u_low, ep.u_high) if use_box else jnp.inf
     t1 = jnp.minimum(ep.max_length, t_box)
     hit_box = t_box <= ep.max_length
     nonzero = t1 > 0
     t1s = jnp.where(nonzero, t1, 1.0)  # a valid interval for the zero-length case
-
-    def obstacle_margin(t, y):
-        """``log det Wzz - log lambda``, evaluated one Newton step closer to the manifold.
-
-        Near a fold ``z`` is so sensitive to ``u`` that the ODE's own small drift
-        would otherwise put the stop measurably past ``det Wzz = lambda`` on the
-        true manifold. Negative (the sentinel) where ``Wzz`` is not positive
-        definite or not finite.
-        """
-        u = u0 + t * d
-
-        # Up to two passes of one loop body (so the Hessian is compiled once
-        # per margin, not twice): pass 0 at the state, giving log det and the
-        # Newton step; pass 1 at the stepped state, only where the state is
-        # near the obstacle (det Wzz < LOOKAHEAD_FACTOR lambda): far from it the
-        # look-ahead cannot change the margin's sign, and skipping it saves one
-        # z-Hessian per evaluation. At a step's end the state holds log det Wzz
-        # (``m``, from the solver's last stage): far from the obstacle neither
-        # pass runs; on the interpolant of a step whose ends are both far from
-        # it, ``m`` is a constant beyond the band, and again neither runs.
-        # Under vmap a pass runs for every lane when any lane needs it, and
-        # the lanes that do not keep their own log det, so a lane's result
-        # does not depend on the other lanes.
-        stored = y[-1]
-        have = jnp.isfinite(stored)
-
-        def look(c):
-            i, z, lds = c
-            _, Wz, Wzz = _d.z_grad_hessian(W3, z, u, params)
-            L, logdet = _d.cholesky_logdet(Wzz)
-            return i + 1, z - _la.cho_solve(L, Wz), lds.at[i].set(logdet)
-
-        def again(c):
-            i, _, lds = c
-            return (((i == 0) & _unvmap_any(~have | _near(stored)))
-                    | ((i == 1) & _unvmap_any(_near(jnp.where(have, stored, lds[0])))))
-
-        _near = lambda logdet: logdet - ep.log_lambda < _LOG_LOOKAHEAD  # noqa: E731
-        _, _, (logdet0, logdet1) = jax.lax.while_loop(
-            again, look, (jnp.asarray(0), y[:n], jnp.zeros(2, y.dtype)))
-        logdet0 = jnp.where(have, stored, logdet0)
-        logdet1 = jnp.where(_near(logdet0), logdet1, logdet0)
-        # Where the Newton step itself overshoots into a region where Wzz is not
-        # positive definite (a sharp contact transition ahead, while the state is
-        # well clear of any fold), the look-ahead says nothing about this state:
-        # fall back to the state's own log det. Without this, such overshoots
-        # stopped extensions as "haptic obstacles" at states with det Wzz many
-        # orders of magnitude above lambda (clip task).
-        lookahead_pd = logdet1 > _d._LOGDET_NOT_PD
-        logdet = jnp.where(lookahead_pd, logdet1, logdet0)
-        return logdet - ep.log_lambda
-
-    def phi_margin(y):
-        return (ep.epsilon - y[n]) / ep.epsilon if use_epsilon else jnp.inf
-
-    def cond(t, y, args, **kw):
-        # One real-valued event (the root finder takes a scalar): the minimum of
-        # the two margins is continuous and crosses zero when either does.
-        return jnp.minimum(phi_margin(y), obstacle_margin(t, y))
-
-    # Illinois regula falsi on the dense interpolant (see _rootfind: superlinear
-    # where bisection needed ~30 margin evaluations; per lane at B = 32 on the
-    # pendulum the whole extension went from ~41 to ~31-33 us); it returns the
-    # safe end of its bracket, so the node is never past the event.
-    event = diffrax.Event(cond, root_finder=Illinois(rtol=1e-12, atol=1e-12, ftol=1e-7),
-                          direction=False)
-    m0 = -jnp.inf if logdet0 is None else logdet0  # -inf: nothing stored
-    y0 = jnp.concatenate([z0, jnp.zeros((1,), z0.dtype), jnp.full((1,), m0, z0.dtype)])
-    solver = _SOLVERS[cfg.solver](m_clear=ep.log_lambda + _LOG_LOOKAHEAD)
-    atol = jnp.asarray(ep.atol, z0.dtype)
-    atol = jnp.concatenate([jnp.full((n,), atol), jnp.maximum(atol, ep.phi_atol)[None], atol[None]])
-    sol = diffrax.diffeqsolve(
-        diffrax.ODETerm(vf), solver, 0.0, t1s, None, y0, args=args,
-        stepsize_controller=_EighthFirstStep(rtol=ep.rtol, atol=atol, norm=_norm_without_margin,
-                                             stall_rejections=ep.stall_rejections),
-        event=event, max_steps=cfg.max_steps, throw=False,
-        saveat=diffrax.SaveAt(subs=[diffrax.SubSaveAt(t1=True), diffrax.SubSaveAt(steps=True)]),
-    )
-    (ts_1, ts_steps), (ys_1, ys_steps) = sol.ts, sol.ys
-    # A lane without an event ends at its last accepted step. Alone, diffrax returns exactly
-    # that; under vmap, once any lane has an event, it root-finds for every lane, and a lane
-    # without one gets the interpolant of its last *attempted* step, which is non-finite when
-    # that step was rejected (a lane out of steps near a fold): its node was then lost
-    # instead of kept as a SOLVER_LIMIT dead end. The saved steps give it back.
-    k = sol.stats["num_accepted_steps"]
-    t_acc = jnp.where(k > 0, ts_steps[jnp.maximum(k - 1, 0)], 0.0)
-    y_acc = jnp.where(k > 0, ys_steps[jnp.maximum(k - 1, 0)], y0)
-    t_end = jnp.where(nonzero, jnp.where(sol.event_mask, ts_1[-1], t_acc), 0.0)
-    y_end = jnp.where(nonzero, jnp.where(sol.event_mask, ys_1[-1], y_acc), y0)
-    event_hit = sol.event_mask & nonzero
-    # Which margin stopped the solve: phi lands within 1e-7 (relative) below epsilon.
-    ev_phi = event_hit & (phi_margin(y_end) <= 1e-6)
-    ev_obs = event_hit & ~ev_phi
-    R = diffrax.RESULTS
-    ok = (sol.result == R.successful) | (sol.result == R.event_occurred)
-    ok = ok | (event_hit & (sol.result == R.nonlinear_max_steps_reached)) | ~nonzero
-
-    # One loop, so the Hessian of W is compiled once for all of the following.
-    # Pass 0 looks just ahead of the end point: non-finite derivatives there
-    # mean the obstacle event stopped at (or a failed solve stalled before) a
-    # region where W is not finite, and the end steps back past the root
-    # finder's bracket so the node returned is the last finite state. Any other
-    # end (phi reached epsilon, or the whole interval travelled) has a finite
-    # margin at its step's end, and pass 0 is skipped there. Pass 1 evaluates
-    # y_end at that end control (a zero gradient and unit Hessian in the carry
-    # make its step zero; always kept). Later passes polish z there: guarded
-    # Newton steps, kept only if they lower max|Wz| and stay finite, each
-    # reusing the previous evaluation; a step not kept is halved for the next
-    # pass (backtracking from the same point: the full step would only be
-    # refused again), and a kept one restores the full step.
-    bracket = 1e-12 + 1e-12 * t_end
-    t_ahead = t_end + 2.0 * bracket + 1e-9 * t1s
-    t_back = jnp.maximum(t_end - 4.0 * bracket - 1e-9 * t1s, 0.0)
-    phi_end = y_end[n]
-
-    def polish(i, c):
-        z_pol, W_pol, g, Wzz, res, t_at, ahead, alpha = c
-        L, _ = _la.cholesky(Wzz)
-        z_try = z_pol - alpha * _la.cho_solve(L, g)  # passes 0 and 1: y_end (zero step)
-        u_at = u0 + jnp.where(i == 0, t_ahead, t_at) * d
-        W_t, g_t, Wzz_t = _d.z_grad_hessian(W3, z_try, u_at, params)
-        finite_t = jnp.all(jnp.isfinite(g_t)) & jnp.all(jnp.isfinite(Wzz_t))
-        ahead = jnp.where(i == 0, finite_t, ahead)
-        t_at = jnp.where(i == 0, jnp.where(finite_t & ok, t_end, t_back), t_at)
-        r_t = _residual(g_t)
-        take = (i == 1) | ((i > 1) & (r_t < res) & jnp.all(jnp.isfinite(z_try)) & finite_t)
-        pick = lambda new, old: jnp.where(take, new, old)  # noqa: E731
-        alpha = jnp.where(take | (i < 1), 1.0, 0.5 * alpha)
-        return (pick(z_try, z_pol), pick(W_t, W_pol), pick(g_t, g), pick(Wzz_t, Wzz), pick(r_t, res),
-                t_at, ahead, alpha)
-
-    zero = jnp.zeros_like(z0)
-    eye = jnp.eye(n, dtype=y_end.dtype)
+    # a step proposed to end within ~100 ulp of t1 ends at t1 (no sliver of a last step)
+    t1_floor = t1s - 100 * jnp.finfo(dt).eps * jnp.abs(t1s)
+    atol = jnp.asarray(ep.atol, dt)
+    atol_vec = jnp.concatenate([jnp.full((n,), atol), jnp.maximum(atol, ep.phi_atol)[None]])
+    m_clear = lam + look_band
     n_polish = cfg.polish_iters + 2
+    # every path through the machine ends: a bound on its evaluations, for safety only
+    cap = (S + 1) * cfg.max_steps + 2 * (ROOT_MAX_ITERS + 1) + n_polish + POLISH_EXTRA + 4
 
-    def polish_more(c):  # the first n_polish passes always; then only while the residual is above res_tol
-        i, carry = c
-        return (i < n_polish) | ((i < n_polish + POLISH_EXTRA) & (carry[4] > ep.res_tol))
+    def phi_margin(phi):
+        return (ep.epsilon - phi) / ep.epsilon if use_epsilon else jnp.asarray(jnp.inf, dt)
 
-    first_pass = jnp.where(ev_obs | ~ok, 0, 1)  # pass 0 only after an obstacle event or a failed solve
-    _, (z_pol, W_pol, g, Wzz, res, t_end, ahead_finite, _) = jax.lax.while_loop(
-        polish_more, lambda c: (c[0] + 1, polish(c[0], c[1])),
-        (first_pass, (y_end[:n], jnp.zeros((), y_end.dtype), zero, eye, jnp.inf, t_end, jnp.asarray(True),
-                      jnp.ones((), y_end.dtype))))
-    u_end = u0 + t_end * d
-    _, logdet = _d.cholesky_logdet(Wzz)
-    finite = jnp.all(jnp.isfinite(y_end[:n + 1])) & jnp.all(jnp.isfinite(z_pol)) & jnp.isfinite(W_pol)
+    def evaluate(z, t):
+        """Everything one iteration needs at ``(z, u0 + t d)``, from one Hessian and one factor."""
+        loc = _d.split_hessian(W3, z, u0 + t * d, params)
+        L, pd = _la.cholesky(loc.Wzz)
+        sol = _la.cho_solve(L, jnp.stack([loc.Wzu @ d, loc.Wz], axis=1))
+        zdot = -(sol[:, 0] + eta * sol[:, 1])
+        phidot = _d.safe_norm(loc.Wuu @ d - loc.Wzu.T @ sol[:, 0])
+        # Where W's own derivatives are non-finite the field is zero, so that the solver
+        # steps on and the obstacle margin (negative there) locates the edge of that
+        # region. A merely indefinite Wzz (past a fold) still gives NaN, so such steps
+        # are rejected and the fold is located on an uncontaminated dense output.
+        f = jnp.where(_finite_local(loc), jnp.concatenate([zdot, phidot[None]]), 0.0)
+        logdet = _la.logdet_from_cholesky(L, pd, _d._LOGDET_NOT_PD)
+        return loc, f, sol[:, 1], logdet
 
-    S = Status
+    def put(c, mask, **kw):
+        def sel(new, old):
+            return jnp.where(mask, new, old).astype(old.dtype)
+        return {**c, **{k: jax.tree.map(sel, v, c[k]) for k, v in kw.items()}}
+
+    def polish_setup(t_end, y_end, event, ok):
+        """The fields of the carry that start the polish at ``(t_end, y_end)``."""
+        ev_phi = event & (phi_margin(y_end[n]) <= 1e-6)  # phi lands within 1e-7 (relative) below epsilon
+        ev_obs = event & ~ev_phi
+        margin = 1e-12 + 1e-12 * t_end  # the root finder's bracket
+        return dict(t_end=t_end, y_end=y_end, ev_phi=ev_phi, ev_obs=ev_obs, ok=ok,
+                    pi=jnp.where(ev_obs | ~ok, 0, 1),  # pass 0 only after an obstacle event or a failed solve
+                    z_pol=y_end[:n], nt_pol=jnp.zeros_like(z0), res=jnp.inf, t_at=t_end, alpha=1.0,
+                    t_ahead=t_end + 2.0 * margin + 1e-9 * t1s,
+                    t_back=jnp.maximum(t_end - 4.0 * margin - 1e-9 * t1s, 0.0))
+
+    def phi_root(coef, ta, tb, mask, br: Bracket):
+        """Root of the phi margin alone on a clear step's dense output: no evaluation of ``W``."""
+        br = br._replace(k=jnp.where(mask, br.k, ROOT_MAX_ITERS).astype(jnp.int32))
+
+        def body(b):
+            t = secant_point(b)
+            new = secant_update(b, t, phi_margin(_dense_eval(coef, ta, tb, t)[n]))
+            return jax.tree.map(lambda p, q: jnp.where(secant_done(b), q, p), new, b)
+
+        # batch-wide: the loop runs while any lane's bracket is open (a done lane is unchanged),
+        # instead of vmap's select of every carried value by each lane's own predicate
+        return jax.lax.while_loop(lambda b: unvmap_any(~secant_done(b)), body, br)
+
+    def body(c):
+        mode = c["mode"]
+        t0, tn, j = c["t"], c["tn"], c["j"]
+        h = tn - t0
+        y_rc = _dense_eval(c["coef"], c["ta"], c["tb"], c["rc"])
+        modes = [mode == _INIT, mode == _STAGE, mode == _LOOK, mode == _ROOT]
+        zq = jnp.select(modes, [c["y"][:n], (c["y"] + A[j] @ c["k"])[:n], c["look_z"], y_rc[:n]],
+                        c["z_pol"] - c["alpha"] * c["nt_pol"])
+        tq = jnp.select(modes, [t0, t0 + Cs[j] * h, c["look_t"], c["rc"]],
+                        jnp.where(c["pi"] == 0, c["t_ahead"], c["t_at"]))
+
+        # barriers: XLA would otherwise copy every value computed once per iteration (the
+        # derivatives, the masks below) into each of the carry's update fusions
+        loc, f, newton, logdet = jax.lax.optimization_barrier(evaluate(zq, tq))
+        near = logdet - lam < look_band
+        m_init, m_stage, m_look, m_root = modes
+        m_pol = mode == _POLISH
+        ctx = c["look_ctx"]
+        # The obstacle margin of a look-ahead, one Newton step closer to the manifold. Where the
+        # Newton step itself lands where Wzz is not positive definite (a sharp contact
+        # transition ahead, the state well clear of any fold), it says nothing about the state:
+        # the state's own log det is kept.
+        obs = jnp.where(m_look, jnp.where(logdet > _d._LOGDET_NOT_PD, logdet, c["look_ld0"]), logdet) - lam
+
+        # -- a Runge-Kutta stage; after the last one (or a NaN one: the step is rejected
+        # whatever the rest give) the step's error, acceptance and next size
+        k = c["k"].at[j].set(h * f)
+        bad = ~jnp.all(jnp.isfinite(f))
+        step_over = m_stage & (bad | (j == S - 1))
+        y0 = c["y"]
+        y1 = jnp.where(bad, jnp.nan, y0 + B @ k)
+        err = jnp.where(bad, jnp.inf, E @ k)
+        y1_safe = jnp.where(jnp.any(jnp.isnan(y1)), y0, y1)
+        scale = atol_vec + ep.rtol * jnp.maximum(jnp.abs(y0), jnp.abs(y1_safe))
+        err = jnp.where(jnp.isnan(err), jnp.inf, err)
+        scaled = jnp.sqrt(jnp.mean((err / scale) ** 2))
+        keep = scaled < 1
+        factor = jnp.clip(_SAFETY * (1.0 / scaled) ** (1.0 / tab.error_order),
+                          jnp.where(keep, 1.0, _FACTOR_MIN), jnp.where(keep, _FACTOR_MAX, _SAFETY))
+        t_next = jnp.minimum(jnp.where(keep, tn, t0), t1s)
+        tn_next = t_next + h * factor
+        tn_next = jnp.where(tn_next > t1_floor, jnp.where(keep, t1s, t_next + 0.5 * (t1s - t_next)), tn_next)
+        stalled = ~keep & ~(jnp.all(jnp.isfinite(y1)) & jnp.all(jnp.isfinite(err)))
+        nsteps = c["nsteps"] + step_over
+        stalls = c["stalls"] + (step_over & stalled)
+        accepted = step_over & keep
+        rejected = step_over & ~keep
+        fail = rejected & ((nsteps >= cfg.max_steps) | (stalls >= ep.stall_rejections))
+        (m_stage, step_over, accepted, rejected, fail, nsteps, stalls, tn_next, t_next, y1_safe, k) = (
+            jax.lax.optimization_barrier((m_stage, step_over, accepted, rejected, fail, nsteps, stalls, tn_next,
+                                          t_next, y1_safe, k)))
+        c = put(c, m_stage, k=k, j=j + 1)
+        c = put(c, step_over, nsteps=nsteps, stalls=stalls, tn=tn_next)
+        c = put(c, accepted, coef=_dense_coeffs(tab, y0, y1_safe, k), ta=t0, tb=tn, t=t_next, y=y1_safe, m1=logdet)
+        c = put(c, accepted | m_init, f0=f)
+
+        # -- an accepted step's end (from its last stage, or its look-ahead): an event, or on
+        step_end = (m_look & (ctx == _AT_STEP_END)) | (accepted & ~near)
+        g_new = jnp.minimum(phi_margin(c["y"][n]), obs)
+        event = step_end & (c["g"] > 0) & (g_new <= 0)
+        clear = (c["m"] >= m_clear) & (c["m1"] >= m_clear)
+        br = bracket(c["ta"], c["tb"], c["g"], g_new)
+        # an event on a clear step is phi's: its root on the dense output alone
+        br = jax.tree.map(lambda p, q: jnp.where(clear, p, q), phi_root(c["coef"], c["ta"], c["tb"], event & clear, br), br)
+        go_on = step_end & ~event
+        at_end = c["t"] >= t1s
+        out_of_steps = c["nsteps"] >= cfg.max_steps
+        # -- a root-finder candidate on the event step's dense output (or its look-ahead)
+        at_c = (m_root & ~near) | (m_look & (ctx == _AT_ROOT))
+        br_c = secant_update(c["br"], c["rc"], jnp.minimum(phi_margin(y_rc[n]), obs))
+        br = jax.tree.map(lambda p, q: jnp.where(event, p, q), br, br_c)
+        secant = event | at_c
+        found = secant & secant_done(br)
+        t_root = secant_root(br)
+
+        # -- where each lane goes next
+        start_g = m_init | (m_look & (ctx == _AT_START))
+        to_look = near & (m_init | accepted | m_root)
+        finish = fail | (go_on & (at_end | out_of_steps)) | found
+        start = (start_g & ~to_look) | (rejected & ~fail) | (go_on & ~at_end & ~out_of_steps)
+        start_g, to_look, finish, start, go_on, secant, found, at_end, g_new, obs, br, t_root = (
+            jax.lax.optimization_barrier((start_g, to_look, finish, start, go_on, secant, found, at_end, g_new,
+                                          obs, br, t_root)))
+        c = put(c, start_g & ~to_look, g=jnp.minimum(phi_margin(c["y"][n]), obs))
+        c = put(c, go_on, g=g_new, m=c["m1"])
+        c = put(c, m_init, m=logdet)
+        c = put(c, to_look, look_z=zq - newton, look_t=tq, look_ld0=logdet,
+                look_ctx=jnp.where(m_init, _AT_START, jnp.where(m_root, _AT_ROOT, _AT_STEP_END)))
+        c = put(c, secant & ~found, br=br, rc=secant_point(br))
+        # the other rows are zeroed: a NaN row of a rejected step would poison the next stages (0 * NaN)
+        c = put(c, start, j=1, k=jnp.zeros_like(c["k"]).at[0].set((c["tn"] - c["t"]) * c["f0"]))
+        c = put(c, finish, **polish_setup(jnp.where(found, t_root, c["t"]),
+                                          jnp.where(found, _dense_eval(c["coef"], c["ta"], c["tb"], t_root), c["y"]),
+                                          found, found | at_end))
+
+        # -- the polish: pass 0 looks just past the end for non-finite derivatives (the node
+        # then steps back past the root finder's bracket, to the last finite state); pass 1
+        # takes the end state as it is; later passes are guarded Newton steps, each kept only
+        # if it lowers max|Wz| and stays finite, a refused one halved for the next pass.
+        i = c["pi"]
+        finite_t = jnp.all(jnp.isfinite(loc.Wz)) & jnp.all(jnp.isfinite(loc.Wzz))
+        r_t = _residual(loc.Wz)
+        c = put(c, m_pol & (i == 0), ahead=finite_t,
+                t_at=jnp.where(finite_t & c["ok"], c["t_end"], c["t_back"]))
+        take = m_pol & ((i == 1) | ((i > 1) & (r_t < c["res"]) & jnp.all(jnp.isfinite(zq)) & finite_t))
+        c = put(c, take, z_pol=zq, W_pol=loc.W, Wu_pol=loc.Wu, nt_pol=newton, ld_pol=logdet, res=r_t)
+        c = put(c, m_pol, alpha=jnp.where(take | (i < 1), 1.0, 0.5 * c["alpha"]), pi=i + 1)
+        more = (c["pi"] < n_polish) | ((c["pi"] < n_polish + POLISH_EXTRA) & (c["res"] > ep.res_tol))
+
+        new_mode = jnp.select(
+            [m_pol, finish, to_look, secant, start, m_stage],
+            [jnp.where(more, _POLISH, _DONE), _POLISH, _LOOK, _ROOT, _STAGE, _STAGE], mode)
+        # a lane at the (never reached) evaluation cap stops where it is
+        new_mode = jnp.where(c["iters"] + 1 >= cap, _DONE, new_mode)
+        return {**c, "mode": new_mode.astype(jnp.int32), "iters": c["iters"] + 1}
+
+    zero = jnp.zeros((), dt)
+    y_init = jnp.concatenate([z0, jnp.zeros((1,), dt)])
+    c = dict(
+        mode=jnp.int32(_INIT), iters=jnp.int32(0), j=jnp.int32(1),
+        t=zero, tn=t1s / 8.0, y=y_init, k=jnp.zeros((S, n + 1), dt), f0=jnp.zeros((n + 1,), dt),
+        m=zero, m1=zero, g=jnp.ones((), dt), nsteps=jnp.int32(0), stalls=zero,
+        coef=jnp.zeros((5, n + 1), dt), ta=zero, tb=zero, rc=zero,
+        br=bracket(zero, zero, zero, zero),
+        look_z=jnp.zeros_like(z0), look_t=zero, look_ld0=zero, look_ctx=jnp.int32(0),
+        t_end=zero, y_end=y_init, ev_phi=jnp.asarray(False), ev_obs=jnp.asarray(False), ok=jnp.asarray(True),
+        pi=jnp.int32(0), z_pol=z0, nt_pol=jnp.zeros_like(z0), W_pol=zero, Wu_pol=jnp.zeros_like(u0), ld_pol=zero,
+        res=jnp.asarray(jnp.inf, dt), t_at=zero, alpha=jnp.ones((), dt), ahead=jnp.asarray(True),
+        t_ahead=zero, t_back=zero,
+    )
+    # a zero-length extension (the start on the box's edge, heading out) is only polished
+    c = put(c, ~nonzero, mode=_POLISH, **polish_setup(zero, y_init, jnp.asarray(False), jnp.asarray(True)))
+    # Batch-wide: under vmap the loop runs while any lane is not done. A done lane passes through
+    # the body unchanged (every update is masked by its mode), so the loop needs no select of
+    # each carried value by each lane's own predicate: a program half the size.
+    c = jax.lax.while_loop(lambda c: unvmap_any((c["mode"] != _DONE) & (c["iters"] < cap)), body, c)
+
+    y_end, t_end = c["y_end"], c["t_at"]
+    finite = jnp.all(jnp.isfinite(y_end)) & jnp.all(jnp.isfinite(c["z_pol"])) & jnp.isfinite(c["W_pol"])
+    ok, ev_phi, ev_obs = c["ok"], c["ev_phi"], c["ev_obs"]
+    St = Status
     status = jnp.where(
-        ~finite | ~ahead_finite, S.NONFINITE,
-        jnp.where(~ok, S.SOLVER_LIMIT,
-                  jnp.where(ev_phi, S.REACHED_EPSILON,
-                            jnp.where(ev_obs, S.HAPTIC_OBSTACLE,
-                                      jnp.where(hit_box, S.LEFT_BOX, S.MAX_LENGTH))))).astype(jnp.int32)
-    dead = (status == S.HAPTIC_OBSTACLE) | (status == S.NONFINITE) | (status == S.SOLVER_LIMIT)
-    dead = dead | (logdet <= ep.log_lambda) | ~(res <= ep.res_tol)
+        ~finite | ~c["ahead"], St.NONFINITE,
+        jnp.where(~ok, St.SOLVER_LIMIT,
+                  jnp.where(ev_phi, St.REACHED_EPSILON,
+                            jnp.where(ev_obs, St.HAPTIC_OBSTACLE,
+                                      jnp.where(hit_box, St.LEFT_BOX, St.MAX_LENGTH))))).astype(jnp.int32)
+    logdet = c["ld_pol"]
+    dead = (status == St.HAPTIC_OBSTACLE) | (status == St.NONFINITE) | (status == St.SOLVER_LIMIT)
+    dead = dead | (logdet <= lam) | ~(c["res"] <= ep.res_tol)
     return ExtendResult(
-        z=z_pol, u=u_end, phi=phi_end, length=t_end, status=status, dead_end=dead,
-        W=W_pol, logdet=logdet, residual=res,
-        num_steps=jnp.asarray(sol.stats["num_steps"], jnp.int32),
+        z=c["z_pol"], u=u0 + t_end * d, phi=y_end[n], length=t_end, status=status, dead_end=dead,
+        W=c["W_pol"], logdet=logdet, residual=c["res"], num_steps=c["nsteps"], force=-c["Wu_pol"],
     )

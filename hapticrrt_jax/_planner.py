@@ -300,8 +300,8 @@ def resolve_settings(task: Task, max_nodes: int, **overrides) -> Settings:
         raise ValueError("goal_connect needs a task with a goal")
     if s.batch < 1 or s.max_steps < 1 or s.max_iterations < 1:
         raise ValueError("batch, max_steps and max_iterations must be positive")
-    if s.solver not in ("tsit5", "dopri5", "bosh3", "dopri8"):
-        raise ValueError(f"unknown solver {s.solver!r}")
+    if s.solver not in ("dopri5", "bosh3"):
+        raise ValueError(f"unknown solver {s.solver!r}: 'dopri5' or 'bosh3'")
     if not s.stall_rejections >= 1:
         raise ValueError(f"stall_rejections must be at least 1 (inf: no limit), got {s.stall_rejections}")
     if not (s.phi_tol >= 0 and math.isfinite(s.phi_tol)):
@@ -534,19 +534,19 @@ def _nearest_goal(pp: PlanParams, z, u, expandable, n=None, active=True):
     return idx
 
 
-def _init_state(W3, predicate, capacity, z0, u0, params, pp: PlanParams, key, has_goal, bz):
+def _init_state(predicate, capacity, z0, u0, W0, logdet, pp: PlanParams, key, has_goal, bz):
+    """The tree holding the root ``(z0, u0)``; ``W0``, ``logdet``: ``W`` and ``log det Wzz`` there (the
+    task's start check has them: no derivative of ``W`` in this program)."""
     N, K = z0.shape[0], u0.shape[0]
-    loc = _d.split_hessian(W3, z0, u0, params)
-    _, logdet = _d.cholesky_logdet(loc.Wzz)
     tree = Tree.empty(capacity, N, K)
     goal0 = _in_goal(pp, predicate, z0, u0) if has_goal else jnp.asarray(False)
     tree = tree.insert(
-        jnp.ones((1,), bool), z=z0[None], u=u0[None], W=loc.W[None], logdet=logdet[None],
+        jnp.ones((1,), bool), z=z0[None], u=u0[None], W=W0[None], logdet=logdet[None],
         parent=jnp.full((1,), -1, jnp.int32), dead_end=jnp.zeros((1,), bool),
         phi=jnp.zeros((1,)), cost=jnp.zeros((1,)), length=jnp.zeros((1,)),
         status=jnp.full((1,), -1, jnp.int32), goal=goal0[None])
     return LoopState(tree=tree, key=key, iterations=jnp.asarray(0, jnp.int32),
-                     extensions=jnp.asarray(0, jnp.int32), W_min=loc.W, z_lo=z0[bz], z_hi=z0[bz],
+                     extensions=jnp.asarray(0, jnp.int32), W_min=W0, z_lo=z0[bz], z_hi=z0[bz],
                      radius2=jnp.full((capacity,), jnp.inf, jnp.float64))
 
 
@@ -589,8 +589,8 @@ def _grow(W3, predicate, batch, cfg: ExtendConfig, has_goal, bz, state: LoopStat
     K = state.tree.u.shape[1]
     idx = jnp.arange(capacity)
 
-    def ext_one(z, u, d, logdet):
-        return extend(W3, params, z, u, d, pp.ext, cfg, logdet0=logdet)
+    def ext_one(z, u, d):
+        return extend(W3, params, z, u, d, pp.ext, cfg)
 
     if dynamic_domain:
         ext = _lanes_active(ext_one, lanes)
@@ -668,10 +668,9 @@ def _grow(W3, predicate, batch, cfg: ExtendConfig, has_goal, bz, state: LoopStat
         rnd = rnd / jnp.linalg.norm(rnd, axis=1, keepdims=True)
         d = jnp.where(norm > 0, step / jnp.where(norm > 0, norm, 1.0), rnd)
 
-        r = ext(active, z_near, u_near, d, t.logdet[near])
+        r = ext(active, z_near, u_near, d)
         # Force limit: a node where the robot would push harder than allowed is a dead end.
-        force = _d._forces_padded(W3, r.z, r.u, params)                      # (B, K): -Wu
-        over = jnp.any(jnp.abs(force) > pp.force_limit, axis=1) & ~r.dead_end
+        over = jnp.any(jnp.abs(r.force) > pp.force_limit, axis=1) & ~r.dead_end
         r = r._replace(dead_end=r.dead_end | over,
                        status=jnp.where(over, jnp.int32(Status.FORCE_LIMIT), r.status))
         # per lane: one lane ending non-finite must not discard the whole batch
@@ -856,9 +855,9 @@ def plan(task: Task, *, key, max_nodes: int | None = None, batch: int | None = N
     capacity = tree_capacity(max_nodes)
     bz = np.asarray(s.z_dims, dtype=np.int32)
 
-    def init_fn(z0, u0, params, pp, key):
+    def init_fn(z0, u0, W0, logdet0, pp, key):
         TRACE_COUNT["init"] += 1
-        return _init_state(task.W3, predicate, capacity, z0, u0, params, pp, key, has_goal, bz)
+        return _init_state(predicate, capacity, z0, u0, W0, logdet0, pp, key, has_goal, bz)
 
     def grow_fn(state, target_n, params, pp):
         TRACE_COUNT["grow"] += 1
@@ -867,14 +866,15 @@ def plan(task: Task, *, key, max_nodes: int | None = None, batch: int | None = N
 
     dynamic = math.isfinite(s.domain_radius)
     static = (task.W3, predicate, capacity, s.batch, cfg, has_goal, tuple(bz.tolist()), s.lanes, dynamic)
-    init_c, c1 = _compiled("init", static, init_fn, task.z0, task.u0, task.params, pp, key)
+    W0, logdet0 = jnp.asarray(task.W_start), jnp.asarray(task.logdet_start)
+    init_c, c1 = _compiled("init", static, init_fn, task.z0, task.u0, W0, logdet0, pp, key)
     target = jnp.asarray(max_nodes, jnp.int32)
     grow_c, c2 = _compiled(
         "grow", static, grow_fn, None, target, task.params, pp,
-        abstract_args=lambda: (jax.eval_shape(init_fn, task.z0, task.u0, task.params, pp, key),
+        abstract_args=lambda: (jax.eval_shape(init_fn, task.z0, task.u0, W0, logdet0, pp, key),
                                target, task.params, pp))
     t0 = time.perf_counter()
-    state = init_c(task.z0, task.u0, task.params, pp, key)
+    state = init_c(task.z0, task.u0, W0, logdet0, pp, key)
     if progress is None:
         state = grow_c(state, target, task.params, pp)
         jax.block_until_ready(state)

@@ -73,7 +73,7 @@ def _rollout_fn(W3, cfg, z0, u_path, params, eta, log_lambda, rtol, atol, iters,
         run = ~lost & (L > 0)
 
         def go(_):
-            r = extend(W3, params, z, u, d, ep, cfg, use_epsilon=False, use_box=False, logdet0=logdet)
+            r = extend(W3, params, z, u, d, ep, cfg, use_epsilon=False, use_box=False)
             return r.z, r.u, r.logdet.astype(z.dtype), r.status.astype(jnp.int32), r.phi.astype(z.dtype)
 
         def skip(_):

@@ -19,7 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import _derivatives as _d
-from ._equilibrium import newton_project, newton_project_local
+from ._equilibrium import newton_project
 
 Array = jax.Array
 
@@ -329,44 +329,6 @@ class Task:
         if out.dtype != jnp.float64:
             raise ValueError(f"W returned {out.dtype}; hapticrrt_jax computes in float64 only "
                              "(do not cast inside the potential)")
-        # One compiled program for the whole start check (W at the given z0, the
-        # Newton projection, the derivatives there, log det Wzz and G).
-        W_given, z_proj, res, loc, logdet, G_start = _start_jit(W3, z0, u0, params, newton_iters)
-        W_given = float(W_given)
-        if not math.isfinite(W_given):
-            raise ValueError(f"W is not finite at the start (W(z0, u0) = {W_given})")
-        if force_scale is None:
-            fs = float(np.linalg.norm(np.asarray(loc.Wzu)) * np.linalg.norm(np.asarray(u_high - u_low)))
-            if not (fs > 0 and math.isfinite(fs)):
-                fs = float(np.linalg.norm(np.asarray(loc.Wzz)))
-            if not (fs > 0 and math.isfinite(fs)):
-                fs = 1.0
-            force_scale = fs
-        force_scale = float(force_scale)
-        if not (force_scale > 0 and math.isfinite(force_scale)):
-            raise ValueError(f"force_scale must be positive and finite, got {force_scale}")
-        res = float(res)
-        if not (res <= MANIFOLD_TOL * force_scale):
-            raise ValueError(
-                f"the start did not converge onto the equilibrium manifold: after {newton_iters} "
-                f"Newton steps max|Wz| = {res:.3g} > {MANIFOLD_TOL:g} * force_scale ({force_scale:.3g}); "
-                "give a z0 closer to a stable equilibrium at u0")
-        logdet = float(logdet)
-        if logdet <= _d._LOGDET_NOT_PD:
-            eig = np.linalg.eigvalsh(np.asarray(loc.Wzz))
-            raise ValueError(
-                f"the start is not stable: Wzz is not positive definite at the projected start "
-                f"z={np.asarray(z_proj)} (eigenvalues {eig})")
-        if haptic_threshold is None:
-            haptic_threshold = LAMBDA_REL * math.exp(logdet)
-        haptic_threshold = float(haptic_threshold)
-        if not (haptic_threshold > 0 and math.isfinite(haptic_threshold)):
-            raise ValueError(f"haptic_threshold must be positive and finite, got {haptic_threshold}")
-        if logdet <= math.log(haptic_threshold):
-            raise ValueError(
-                f"the start is not stable: det Wzz = {math.exp(logdet):.3g} <= haptic_threshold "
-                f"lambda = {haptic_threshold:.3g} (the start lies on the haptic obstacle)")
-
         if goal is not None and not isinstance(goal, Goal):
             if callable(goal):
                 goal = Goal(None, None, None, None, predicate=goal)
@@ -375,7 +337,7 @@ class Task:
         if goal is not None:
             goal = goal._completed(N, K)
             try:
-                gout = jax.eval_shape(goal.contains, z_proj, u0)
+                gout = jax.eval_shape(goal.contains, z0, u0)
             except Exception as exc:  # noqa: BLE001
                 raise ValueError(f"evaluating the goal predicate failed: {exc}") from exc
             if gout.shape != ():
@@ -384,14 +346,13 @@ class Task:
         self.potential = potential
         self.W3 = W3
         self.params = params
-        self.z0 = z_proj
         self.z0_given = z0
         self.u0 = u0
         self.u_low = u_low
         self.u_high = u_high
         self.goal = goal
-        self.haptic_threshold = haptic_threshold
-        self.force_scale = force_scale
+        self._explicit = (explicit_threshold, explicit_force_scale)
+        self._start = None  # the start check's results, computed on first use (see check())
         self.name = str(name)
         self.options = dict(options or {})
         self.newton_iters = int(newton_iters)
@@ -401,9 +362,6 @@ class Task:
         self.z_names = None if z_names is None else [str(x) for x in z_names]
         self.u_names = None if u_names is None else [str(x) for x in u_names]
         self.branch_z = None if branch_z is None else z_indices("branch_z", branch_z, N)
-        self.W_start = float(loc.W)
-        self.logdet_start = logdet  # log det Wzz at the projected start
-        self.G_start = np.asarray(G_start)
         self._init_kwargs = dict(potential=potential, z0=z0, u0=u0, u_low=u_low, u_high=u_high,
                                  goal=goal, params=params, haptic_threshold=explicit_threshold,
                                  force_scale=explicit_force_scale, name=name, options=options,
@@ -420,6 +378,61 @@ class Task:
     def K(self) -> int:
         """Dimension of the control ``u``."""
         return int(self.u0.shape[0])
+
+    # -- the start check, on first use -------------------------------------
+    def check(self) -> "Task":
+        """Run the start check now (it runs on first use otherwise); returns the task.
+
+        Projects ``z0`` onto the manifold at ``u0`` (guarded Newton steps) and
+        checks that the start is finite, converged (``max|Wz| <= 1e-8 *
+        force_scale``) and stable (``Wzz`` positive definite, ``det Wzz >
+        haptic_threshold``); derives the default ``haptic_threshold`` and
+        ``force_scale``. Constructing a task compiles nothing: this check
+        evaluates ``W``'s derivatives with one small compiled program
+        (:func:`hapticrrt_jax.derivatives`'), the first time any of
+        ``z0``, ``haptic_threshold``, ``force_scale``, ``W_start``,
+        ``logdet_start``, ``G_start`` is read, or ``plan`` is called.
+
+        Raises
+        ------
+        ValueError
+            The start is not finite, does not converge, or is not stable.
+        """
+        if self._start is None:
+            with jax.ensure_compile_time_eval():  # also when first read inside a traced function
+                self._start = _start_check(self.W3, self.z0_given, self.u0, self.u_low, self.u_high, self.params,
+                                           self.newton_iters, *self._explicit)
+        return self
+
+    @property
+    def z0(self):
+        """``(N,)`` the start state projected onto the manifold at ``u0``."""
+        return self.check()._start["z0"]
+
+    @property
+    def haptic_threshold(self) -> float:
+        """``lambda`` of the haptic-obstacle test ``det Wzz <= lambda``."""
+        return self.check()._start["haptic_threshold"]
+
+    @property
+    def force_scale(self) -> float:
+        """Scale of generalised forces for the on-manifold criterion (units of W per unit of z)."""
+        return self.check()._start["force_scale"]
+
+    @property
+    def W_start(self) -> float:
+        """``W`` at the projected start."""
+        return self.check()._start["W"]
+
+    @property
+    def logdet_start(self) -> float:
+        """``log det Wzz`` at the projected start."""
+        return self.check()._start["logdet"]
+
+    @property
+    def G_start(self) -> np.ndarray:
+        """``(K, K)`` haptic matrix at the projected start."""
+        return self.check()._start["G"]
 
     # -- derived copies -------------------------------------------------------
     def replace(self, **changes) -> "Task":
@@ -508,8 +521,79 @@ def _project_jit(W3, z, u, params, iters):
     return newton_project(W3, z, u, params, iters=iters)
 
 
-@functools.partial(jax.jit, static_argnums=(0, 4))
-def _start_jit(W3, z0, u0, params, iters):
-    z, res, loc = newton_project_local(W3, z0, u0, params, iters=iters)
-    L, logdet = _d.cholesky_logdet(loc.Wzz)
-    return W3(z0, u0, params), z, res, loc, logdet, _d.haptic_from_local(loc, L)
+def _residual(g) -> float:
+    r = float(np.max(np.abs(g)))
+    return r if math.isfinite(r) else math.inf
+
+
+def _start_check(W3, z0, u0, u_low, u_high, params, newton_iters, haptic_threshold, force_scale) -> dict:
+    """The start check of :meth:`Task.check`; returns its results.
+
+    Newton's method on ``Wz(., u0) = 0`` from ``z0``, each step solved with an
+    LU factor of ``Wzz`` (so it converges to any root; the stability test then
+    judges it) and taken at the first of the scales ``1, 1/2, ..., 1/32`` that
+    lowers ``max|Wz|`` and stays finite; it stops at ``newton_iters`` steps, at a
+    zero residual, or where no scale lowers it. Every evaluation is one call of
+    the compiled derivative kernel (``_derivatives._local_jit``), the program
+    :func:`hapticrrt_jax.derivatives` uses: no program of its own to compile.
+    """
+    def local(z):
+        loc, _, logdet, G = _d._local_jit(W3, jnp.asarray(z), u0, params)
+        return jax.device_get((loc, logdet, G))
+
+    loc, logdet, G = local(z0)
+    W_given = float(loc.W)
+    if not math.isfinite(W_given):
+        raise ValueError(f"W is not finite at the start (W(z0, u0) = {W_given})")
+    z = np.asarray(z0, dtype=np.float64)
+    r = _residual(loc.Wz)
+    for _ in range(int(newton_iters)):
+        if r == 0.0:
+            break
+        try:
+            dz = np.linalg.solve(np.asarray(loc.Wzz), np.asarray(loc.Wz))
+        except np.linalg.LinAlgError:
+            break
+        for k in range(6):
+            zn = z - 0.5**k * dz
+            if not np.all(np.isfinite(zn)):
+                continue
+            new = local(zn)
+            rn = _residual(new[0].Wz)
+            if rn < r:
+                z, (loc, logdet, G), r = zn, new, rn
+                break
+        else:
+            break  # no scale lowers the residual: the next step would be the same
+    if force_scale is None:
+        fs = float(np.linalg.norm(np.asarray(loc.Wzu)) * np.linalg.norm(np.asarray(u_high - u_low)))
+        if not (fs > 0 and math.isfinite(fs)):
+            fs = float(np.linalg.norm(np.asarray(loc.Wzz)))
+        if not (fs > 0 and math.isfinite(fs)):
+            fs = 1.0
+        force_scale = fs
+    force_scale = float(force_scale)
+    if not (force_scale > 0 and math.isfinite(force_scale)):
+        raise ValueError(f"force_scale must be positive and finite, got {force_scale}")
+    if not (r <= MANIFOLD_TOL * force_scale):
+        raise ValueError(
+            f"the start did not converge onto the equilibrium manifold: after {newton_iters} "
+            f"Newton steps max|Wz| = {r:.3g} > {MANIFOLD_TOL:g} * force_scale ({force_scale:.3g}); "
+            "give a z0 closer to a stable equilibrium at u0")
+    logdet = float(logdet)
+    if logdet <= _d._LOGDET_NOT_PD:
+        eig = np.linalg.eigvalsh(np.asarray(loc.Wzz))
+        raise ValueError(
+            f"the start is not stable: Wzz is not positive definite at the projected start "
+            f"z={z} (eigenvalues {eig})")
+    if haptic_threshold is None:
+        haptic_threshold = LAMBDA_REL * math.exp(logdet)
+    haptic_threshold = float(haptic_threshold)
+    if not (haptic_threshold > 0 and math.isfinite(haptic_threshold)):
+        raise ValueError(f"haptic_threshold must be positive and finite, got {haptic_threshold}")
+    if logdet <= math.log(haptic_threshold):
+        raise ValueError(
+            f"the start is not stable: det Wzz = {math.exp(logdet):.3g} <= haptic_threshold "
+            f"lambda = {haptic_threshold:.3g} (the start lies on the haptic obstacle)")
+    return dict(z0=jnp.asarray(z), haptic_threshold=haptic_threshold, force_scale=force_scale,
+                W=float(loc.W), logdet=logdet, G=np.asarray(G))

@@ -67,10 +67,12 @@ def _cmd_plan(args) -> int:
     overrides = {k: getattr(args, k) for k in ("batch", "lanes", "epsilon", "max_length", "z_weight", "goal_connect",
                                              "force_limit")
                  if getattr(args, k) is not None}
-    progress = None if args.no_progress else _Progress(f"planning {task.name}")
-    if progress is not None and sys.stderr.isatty():
-        sys.stderr.write(f"compiling the planner for {task.name} (N={task.N}, K={task.K}) ...\r")
-        sys.stderr.flush()
+    # a progress bar only on a terminal: its chunked calls cost short plans several times their run time
+    progress = None if args.no_progress or not sys.stderr.isatty() else _Progress(f"planning {task.name}")
+    # what the wait is: the planner's compile (seconds) comes before any node
+    sys.stderr.write(f"compiling the planner for {task.name} (N={task.N}, K={task.K}) ..."
+                     + ("\r" if sys.stderr.isatty() else "\n"))
+    sys.stderr.flush()
     result = plan(task, key=jax.random.key(args.seed), max_nodes=args.nodes,
                   stop_at_goal=not args.full, progress=progress, **overrides)
     if progress is not None:

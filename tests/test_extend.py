@@ -3,7 +3,6 @@
 import functools
 import math
 
-import diffrax
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -122,18 +121,49 @@ def test_vmap_equals_single(coupled_task):
 
 
 def test_extension_program_holds_no_host_callback(coupled_task):
-    """JAX's persistent compilation cache refuses any program with a host callback.
-
-    diffeqsolve adds one (equinox's ``error_if`` on the sign of ``dt0``) when
-    ``dt0`` is traced; the extension takes its first step from its controller
-    instead. Lowered only, not compiled.
-    """
+    """JAX's persistent compilation cache refuses any program with a host callback. Lowered only."""
     ep = params_for(coupled_task, 0.1, 0.5)
     lowered = jax.jit(lambda z, u, d, ep: extend(coupled_task.W3, None, z, u, d, ep)).lower(
         coupled_task.z0, coupled_task.u0, jnp.array([1.0, 0.0]), ep)
     text = lowered.as_text()
     assert "stablehlo.while" in text  # the solve is in there
     assert "callback" not in text
+
+
+def test_the_potential_is_differentiated_at_one_place_in_the_program(coupled_task):
+    """XLA's compile time follows the program's size, and W's second derivatives are its largest
+    part: the extension's one loop evaluates them at one call site, for every stage, look-ahead,
+    root-finder candidate and polish step (a marker operation in W counts them)."""
+    def W3(z, u, p):
+        return coupled_task.W3(z, u, p) + 0.0 * jnp.sinh(z[0])
+
+    ep = params_for(coupled_task, 0.1, 0.5)
+    text = jax.jit(lambda z, u, d: extend(W3, None, z, u, d, ep)).lower(
+        coupled_task.z0, coupled_task.u0, jnp.array([1.0, 0.0])).as_text()
+    assert text.count("call @split_hessian") == 1
+    assert "z_grad_hessian" not in text
+    # W itself (and so its sinh) appears only inside that one Hessian kernel
+    body = text[text.index("func.func private @split_hessian"):]
+    assert text.count("sinh") == body.count("sinh") >= 1
+
+
+def test_force_is_minus_the_control_gradient_at_the_new_node(coupled_task):
+    t = coupled_task
+    r = run(t, t.z0, t.u0, [0.6, 0.8], params_for(t, 0.1, 0.5))
+    np.testing.assert_allclose(r.force, -jax.grad(t.W3, argnums=1)(r.z, r.u, t.params), rtol=1e-12, atol=1e-14)
+
+
+def test_solvers_agree_and_bosh3_takes_more_steps(pendulum_task):
+    """The Runge-Kutta pairs integrate the same ODE: the same node to their tolerances."""
+    t = pendulum_task
+    ep = params_for(t, 0.5, 0.3)
+    out = {s: jax.jit(lambda ep, s=s: extend(t.W3, t.params, t.z0, t.u0, jnp.array([1.0, 0.0]), ep,
+                                              ExtendConfig(solver=s)))(ep) for s in ("dopri5", "bosh3")}
+    assert int(out["dopri5"].status) == int(out["bosh3"].status) == S.REACHED_EPSILON
+    np.testing.assert_allclose(out["bosh3"].u, out["dopri5"].u, rtol=0, atol=1e-4)
+    assert int(out["bosh3"].num_steps) > int(out["dopri5"].num_steps)
+    with pytest.raises(ValueError, match="unknown solver"):
+        extend(t.W3, t.params, t.z0, t.u0, jnp.array([1.0, 0.0]), ep, ExtendConfig(solver="euler"))
 
 
 def test_look_ahead_only_near_the_obstacle_changes_nothing(fold_task, monkeypatch):
@@ -167,79 +197,6 @@ def test_look_ahead_only_near_the_obstacle_changes_nothing(fold_task, monkeypatc
                                        rtol=1e-12, atol=1e-14, err_msg=f"lane {i} {name}: gated vs always")
             np.testing.assert_allclose(np.asarray(getattr(single, name)), np.asarray(getattr(always, name))[i],
                                        rtol=1e-12, atol=1e-14, err_msg=f"lane {i} {name}: single vs batch")
-
-
-def test_stored_margin_is_log_det_at_the_step_end_and_changes_nothing(fold_task, coupled_task, monkeypatch):
-    """The solver keeps ``log det Wzz`` from its last stage for the obstacle event at the step ends.
-
-    The vector field's last component is ``log det Wzz`` at its point (the sentinel where
-    ``Wzz`` is not positive definite); after a step the state holds it at the step's end,
-    and its dense output marks a step clear of the obstacle for the root finder.
-    Extensions whose solver stores nothing (the event computes every margin itself, as
-    before) give the same nodes, statuses and step counts, towards the fold and away, and
-    where ``phi`` reaches epsilon.
-    """
-    from hapticrrt_jax import _derivatives as _d
-    from hapticrrt_jax import _extend
-
-    task = coupled_task
-    vf = _extend._vector_field(task.W3, task.N)
-    d = jnp.asarray([1.0] + [0.0] * (task.K - 1))
-    args = (task.params, task.u0, d, jnp.asarray(3.0))
-    y = jnp.concatenate([task.z0, jnp.zeros(1), jnp.full(1, -jnp.inf)])
-    for t in (0.0, 0.05, 0.2):
-        out = vf(jnp.asarray(t), y, args)
-        _, logdet = _d.cholesky_logdet(_d.split_hessian(task.W3, task.z0, task.u0 + t * d, task.params).Wzz)
-        assert float(out[-1]) == pytest.approx(float(logdet), rel=1e-12, abs=1e-12)
-    # one Dopri5 step from y: the new state holds log det Wzz at (t1, y1), y1's error excludes it
-    solver = _extend._SOLVERS["dopri5"]()
-    term = diffrax.ODETerm(vf)
-    state = solver.init(term, 0.0, 0.1, y, args)
-    y1, y_err, dense, _, _ = solver.step(term, 0.0, 0.1, y, args, state, False)
-    _, logdet1 = _d.cholesky_logdet(_d.split_hessian(task.W3, y1[:task.N], task.u0 + 0.1 * d, task.params).Wzz)
-    assert float(y1[-1]) == pytest.approx(float(logdet1), rel=1e-10)
-    assert float(y_err[-1]) == 0.0
-    # the dense output of m: NaN after a step from a state with nothing stored; on a step whose
-    # two ends are both at least m_clear the constant m_clear + 1, NaN where either end is below
-    interp = lambda dense: [float(solver.interpolation_cls(t0=0.1, t1=0.2, **dense).evaluate(t)[-1])  # noqa: E731
-                            for t in (0.1, 0.13, 0.2)]
-    assert all(np.isnan(interp(dense)))
-    y1_state = solver.init(term, 0.1, 0.2, y1, args)
-    for m_clear, expect in ((float(logdet1) - 1.0, float(logdet1)), (float(logdet1) + 1e-9, np.nan)):
-        clear_solver = _extend._SOLVERS["dopri5"](m_clear=jnp.asarray(m_clear))
-        dense2 = clear_solver.step(term, 0.1, 0.2, y1, args, y1_state, False)[2]
-        np.testing.assert_allclose(interp(dense2), [expect] * 3, rtol=1e-15)
-
-    D = [[-1.0, 0.0], [1.0, 0.0], [-np.sqrt(0.5), np.sqrt(0.5)], [1.0, 0.0], [-1.0, 0.0], [0.0, 1.0]]
-    E = [1e6, 1e6, 1e6, 0.2, 0.05, 0.3]  # the last three reach epsilon: root-found on clear steps
-
-    def extensions(logdet0=None):
-        f = jax.jit(lambda d, eps: extend(fold_task.W3, fold_task.params, fold_task.z0, fold_task.u0, d,
-                                          params_for(fold_task, eps, 2.0), logdet0=logdet0))
-        return [f(jnp.asarray(di), jnp.asarray(ei)) for di, ei in zip(D, E)]
-
-    stored = extensions()
-    # the start's log det handed in (as the planner does with its node's): the same extensions
-    _, logdet_start = _d.cholesky_logdet(_d.z_grad_hessian(fold_task.W3, fold_task.z0, fold_task.u0,
-                                                           fold_task.params)[2])
-    for a, b in zip(stored, extensions(logdet_start)):
-        for name in ("z", "u", "phi", "status", "num_steps", "logdet"):
-            np.testing.assert_array_equal(np.asarray(getattr(a, name)), np.asarray(getattr(b, name)), err_msg=name)
-    base = _extend._SOLVERS["dopri5"]
-
-    class NothingStored(base):
-        def step(self, *a):
-            y1, y_error, dense_info, new_state, result = super().step(*a)
-            return y1.at[-1].set(-jnp.inf), y_error, dense_info, new_state, result
-
-    monkeypatch.setitem(_extend._SOLVERS, "dopri5", NothingStored)
-    computed = extensions()
-    assert [int(r.status) for r in stored] == [S.HAPTIC_OBSTACLE, S.LEFT_BOX, S.HAPTIC_OBSTACLE] + [
-        S.REACHED_EPSILON] * 3
-    for a, b in zip(stored, computed):
-        for name in ("z", "u", "phi", "status", "num_steps", "logdet"):
-            np.testing.assert_allclose(np.asarray(getattr(a, name)), np.asarray(getattr(b, name)),
-                                       rtol=1e-12, atol=1e-14, err_msg=name)
 
 
 def test_polish_goes_on_until_the_node_is_on_the_manifold_or_makes_it_a_dead_end(coupled_task):
@@ -311,3 +268,31 @@ def test_stall_rejections_stop_a_solve_creeping_into_a_fold(fold_task):
             np.testing.assert_array_equal(np.asarray(getattr(same, name)), np.asarray(getattr(f(away, jnp.inf), name)))
     with pytest.raises(ValueError, match="stall_rejections"):
         h.plan(t, key=0, max_nodes=10, stall_rejections=0)
+
+
+def test_integration_equals_diffrax_dopri5_on_the_same_ode(coupled_task):
+    """Without an event the extension is diffrax's ``Dopri5`` with its ``PIDController``: the same
+    steps and the same end state (the reference the loop was written against)."""
+    import diffrax
+
+    t = coupled_task
+    d = jnp.array([0.6, 0.8])
+    ep = params_for(t, 1e9, 0.4)._replace(log_lambda=jnp.asarray(-700.0))  # no event: the whole interval
+    cfg = ExtendConfig(polish_iters=0, max_steps=256)
+    r = jax.jit(lambda: extend(t.W3, t.params, t.z0, t.u0, d, ep, cfg))()
+    assert int(r.status) == S.MAX_LENGTH
+
+    def vf(s, y, args):
+        loc = h.derivatives(t, y[:-1], t.u0 + s * d)
+        a = jnp.linalg.solve(loc.Wzz, jnp.stack([loc.Wzu @ d, loc.Wz], axis=1))
+        zdot = -(a[:, 0] + 3.0 * a[:, 1])
+        return jnp.concatenate([zdot, jnp.linalg.norm(loc.Wuu @ d - loc.Wzu.T @ a[:, 0])[None]])
+
+    sol = jax.jit(lambda: diffrax.diffeqsolve(
+        diffrax.ODETerm(vf), diffrax.Dopri5(), 0.0, 0.4, 0.05, jnp.concatenate([t.z0, jnp.zeros(1)]),
+        stepsize_controller=diffrax.PIDController(rtol=1e-5, atol=1e-8), max_steps=256))()
+    assert int(r.num_steps) == int(sol.stats["num_steps"])
+    np.testing.assert_allclose(r.phi, sol.ys[-1, -1], rtol=1e-10)
+    # the end state before the polish: the residual there is the ODE's own drift, the same in both
+    np.testing.assert_allclose(float(r.residual), float(jnp.max(jnp.abs(h.Wz(t, sol.ys[-1, :-1], r.u)))),
+                               rtol=1e-6, atol=1e-15)

@@ -8,7 +8,7 @@ import pytest
 import hapticrrt_jax as h
 from conftest import BOX2, coupled, fold
 from hapticrrt_jax import _derivatives as _d
-from hapticrrt_jax._equilibrium import newton_project, newton_project_local
+from hapticrrt_jax._equilibrium import newton_project
 
 
 def test_start_is_projected_onto_the_manifold():
@@ -52,10 +52,29 @@ def test_params_are_traced_data():
     (dict(potential=lambda z, u: z @ jnp.ones(3) + u[0]), "evaluating W"),
 ])
 def test_bad_input_is_a_clear_error(kwargs, match):
+    """Shapes, bounds and W's output at construction; the start's convergence and stability at the
+    start check (``check()``, or first use)."""
     base = dict(potential=fold, z0=[1.0], u0=[0.0, 0.0], **BOX2)
     base.update(kwargs)
     with pytest.raises(ValueError, match=match):
-        h.Task(**base)
+        h.Task(**base).check()
+
+
+def test_construction_compiles_nothing_and_the_start_check_runs_once(monkeypatch):
+    """A Task is built without evaluating W's derivatives; the start check runs on first use, once."""
+    from hapticrrt_jax import _task
+
+    calls = []
+    real = _task._start_check
+    monkeypatch.setattr(_task, "_start_check", lambda *a: calls.append(1) or real(*a))
+    t = h.Task(lambda z, u: -0.5 * z[0] ** 2 + u[0] * z[0], z0=[1.0], u0=[0.0, 0.0], **BOX2)  # unstable start
+    assert calls == []
+    with pytest.raises(ValueError, match="not stable"):
+        t.z0
+    good = h.Task(fold, z0=[1.0], u0=[0.0, 0.0], **BOX2)
+    assert len(calls) == 1
+    good.haptic_threshold, good.force_scale, good.z0, good.G_start
+    assert len(calls) == 2
 
 
 def test_unstable_start_names_the_reason():
@@ -63,7 +82,7 @@ def test_unstable_start_names_the_reason():
     from hapticrrt_jax.tasks import pendulum as P
     with pytest.raises(ValueError, match="positive definite"):
         h.Task(P.potential, z0=[np.pi / 2], u0=[0.0, -0.3], u_low=[-0.45, -0.45], u_high=[0.45, 0.45],
-               params=P.PARAMS)
+               params=P.PARAMS).check()
 
 
 def test_goal_region_and_predicate():
@@ -82,18 +101,17 @@ def test_goal_region_and_predicate():
 
 @pytest.mark.parametrize("W, z0, u", [(fold, [0.9], [0.1, 0.0]), (coupled, [0.3, -0.4], [0.2, 0.5])])
 def test_start_check_projection_equals_newton_and_its_derivatives(W, z0, u):
-    """The start check's one-kernel projection: newton_project's point, and the derivatives there."""
+    """The start check's projection: newton_project's point, and the derivatives there."""
     W3 = lambda z, u, p: W(z, u)  # noqa: E731
     z0, u = jnp.asarray(z0, jnp.float64), jnp.asarray(u, jnp.float64)
     z_ref, r_ref = jax.jit(lambda z: newton_project(W3, z, u, None, iters=30))(z0)
-    z, r, loc = jax.jit(lambda z: newton_project_local(W3, z, u, None, iters=30))(z0)
+    t = h.Task(W, z0=z0, u0=u, u_low=[-1.0, -1.0], u_high=[1.0, 1.0])
+    z = np.asarray(t.z0)
     np.testing.assert_allclose(z, z_ref, rtol=0, atol=1e-12)
-    assert float(r) <= 1e-12 and float(r_ref) <= 1e-12
-    assert np.max(np.abs(np.asarray(z) - np.asarray(z0))) > 1e-3  # it moved
-    ref = _d.split_hessian(W3, z, u, None)
-    for a, b in zip(loc, ref):
-        np.testing.assert_allclose(a, b, rtol=1e-13, atol=1e-13)
-    # one pass only evaluates: zero Newton steps give the start point and its derivatives
-    z1, _, loc1 = newton_project_local(W3, z0, u, None, iters=0)
-    np.testing.assert_array_equal(z1, z0)
-    np.testing.assert_allclose(loc1.Wz, jax.grad(W3)(z0, u, None), rtol=1e-14)
+    assert float(r_ref) <= 1e-12 and np.max(np.abs(np.asarray(t.Wz(z, u)))) <= 1e-12
+    assert np.max(np.abs(z - np.asarray(z0))) > 1e-3  # it moved
+    ref = _d.split_hessian(W3, jnp.asarray(z), u, None)
+    assert t.W_start == pytest.approx(float(ref.W), rel=1e-13)
+    _, logdet = _d.cholesky_logdet(ref.Wzz)
+    assert t.logdet_start == pytest.approx(float(logdet), rel=1e-12)
+    np.testing.assert_allclose(t.G_start, h.haptic_matrix(t, z, u), rtol=1e-12, atol=1e-14)

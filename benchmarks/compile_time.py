@@ -1,0 +1,130 @@
+"""From potential to first plan: cold compile time per task, and the whole process's wall time.
+
+Each measurement is a fresh process with JAX's persistent compilation cache off
+(``hapticrrt plan TASK --nodes 50 --no-cache --json``): ``compile_s`` is what the
+planner reports (tracing, lowering and XLA compilation of its programs), ``wall_s``
+the whole process (import, task, compile, plan, exit). Also: the package import plus
+``load_task("book")`` beyond importing jax, the rollout's and DMP-BBO's rollout
+program's compile, and the user-written contact task of ``benchmarks/peg_contact.py``
+with 5, 10, 20 and 40 contact terms. Every figure is a median with min-max over
+``--repeats`` processes, printed beside its target.
+
+    python benchmarks/compile_time.py [--repeats 3] [--quick]
+
+``--quick``: one variant per task and the peg with 20 terms only.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import time
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+PEG = os.path.join(HERE, "peg_contact.py")
+
+#: (label, task, variant, target compile_s)
+PLANS = [
+    ("pendulum", "pendulum", None, 2.0),
+    ("pendulum_push", "pendulum_push", None, 5.0),
+    ("pendulum_impedance", "pendulum_impedance", None, 5.0),
+    ("clip", "clip", None, 5.0),
+    ("book x0", "book", "x0", 5.0),
+    ("book x-0.05", "book", "x-0.05", 5.0),
+    ("book x-0.025", "book", "x-0.025", 5.0),
+    ("book x+0.025", "book", "x+0.025", 5.0),
+    ("book x+0.05", "book", "x+0.05", 5.0),
+    ("book big", "book", "big", 5.0),
+]
+WALL_TARGET = 10.0
+IMPORT_TARGET = 1.5
+
+_IMPORT = """
+import time, json
+t0 = time.perf_counter()
+import jax
+t1 = time.perf_counter()
+import hapticrrt_jax
+from hapticrrt_jax import load_task
+task = load_task("book")
+t2 = time.perf_counter()
+print(json.dumps({"jax_s": t1 - t0, "beyond_jax_s": t2 - t1}))
+"""
+
+_ROLLOUT = """
+import json, time
+import numpy as np
+import hapticrrt_jax as h
+from hapticrrt_jax.baselines import dmp_bbo
+task = h.load_task({task!r})
+path = np.linspace(np.asarray(task.u0), np.asarray(task.u0) + 0.2 * (np.asarray(task.u_high) - np.asarray(task.u0)), 20)
+r = h.rollout(task, path)
+res = dmp_bbo.optimize(task, max_updates=1, samples=4, key=0)
+print(json.dumps({{"rollout_compile_s": r.compile_s, "dmp_bbo_compile_s": res.compile_s}}))
+"""
+
+
+def _run(cmd, env=None):
+    t = time.perf_counter()
+    out = subprocess.run(cmd, capture_output=True, text=True, env=env)
+    wall = time.perf_counter() - t
+    if out.returncode != 0:
+        raise RuntimeError(f"{' '.join(cmd)} failed:\n{out.stderr[-2000:]}")
+    return json.loads(out.stdout.strip().splitlines()[-1]), wall
+
+
+def _stats(xs):
+    return f"{statistics.median(xs):6.2f} ({min(xs):.2f}-{max(xs):.2f})"
+
+
+def _plan(task, variant, repeats):
+    cmd = ["hapticrrt", "plan", task, "--nodes", "50", "--no-cache", "--json"]
+    if variant:
+        cmd += ["--variant", variant]
+    comp, wall = [], []
+    for _ in range(repeats):
+        d, w = _run(cmd)
+        comp.append(d["compile_s"])
+        wall.append(w)
+    return comp, wall
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--quick", action="store_true")
+    args = ap.parse_args(argv)
+    plans = PLANS[:5] if args.quick else PLANS
+    peg_terms = [20] if args.quick else [5, 10, 20, 40]
+    print(f"# cold processes, --no-cache, {args.repeats} each; median (min-max) seconds; "
+          f"{os.cpu_count()} CPUs")
+    print(f"{'task':22s} {'compile_s':>18s} {'target':>7s} {'wall_s':>18s} {'target':>7s}")
+    for label, task, variant, target in plans:
+        comp, wall = _plan(task, variant, args.repeats)
+        ok = lambda x, t: "met" if statistics.median(x) <= t else "MISSED"  # noqa: E731
+        print(f"{label:22s} {_stats(comp)} {target:5.1f} {ok(comp, target):6s} {_stats(wall)} "
+              f"{WALL_TARGET:5.1f} {ok(wall, WALL_TARGET)}", flush=True)
+    for n in peg_terms:
+        comp, wall = _plan(PEG, str(n), args.repeats)
+        ok = "met" if statistics.median(comp) <= 5.0 else "MISSED"
+        print(f"{'peg, ' + str(n) + ' terms':22s} {_stats(comp)} {5.0:5.1f} {ok:6s} {_stats(wall)}", flush=True)
+    imp = [_run([sys.executable, "-c", _IMPORT])[0] for _ in range(args.repeats)]
+    beyond = [d["beyond_jax_s"] for d in imp]
+    ok = "met" if statistics.median(beyond) <= IMPORT_TARGET else "MISSED"
+    print(f"{'import + load_task(book)':22s} {_stats(beyond)} {IMPORT_TARGET:5.1f} {ok:6s} "
+          f"(import jax {_stats([d['jax_s'] for d in imp])})")
+    for task in ("pendulum",) if args.quick else ("pendulum", "clip", "book"):
+        ro = [_run([sys.executable, "-c", _ROLLOUT.format(task=task)])[0] for _ in range(args.repeats)]
+        for key in ("rollout_compile_s", "dmp_bbo_compile_s"):
+            xs = [d[key] for d in ro]
+            ok = "met" if statistics.median(xs) <= 5.0 else "MISSED"
+            print(f"{task + ' ' + key:22s} {_stats(xs)} {5.0:5.1f} {ok}", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
