@@ -360,6 +360,7 @@ def extend(W3, params, z0, u0, d, ep: ExtendParams, cfg: ExtendConfig = ExtendCo
     atol_vec = jnp.concatenate([jnp.full((n,), atol), jnp.maximum(atol, ep.phi_atol)[None]])
     m_clear = lam + look_band
     n_polish = cfg.polish_iters + 2
+    zero = jnp.zeros((), dt)
     # every path through the machine ends: a bound on its evaluations, for safety only
     cap = (S + 1) * cfg.max_steps + 2 * (ROOT_MAX_ITERS + 1) + n_polish + POLISH_EXTRA + 4
 
@@ -411,21 +412,45 @@ def extend(W3, params, z0, u0, d, ep: ExtendParams, cfg: ExtendConfig = ExtendCo
         return jax.lax.while_loop(lambda b: unvmap_any(~secant_done(b)), body, br)
 
     def body(c):
+        """Evaluate, then move every lane on. A step's inner stages only store their stage, so
+        they run back to back in an inner loop whose carry is just the stages; the loop exits
+        at the first evaluation that needs the whole transition (a step's last stage, a NaN
+        stage, a look-ahead, a root-finder candidate, a polish step). It holds the program's
+        one call site of the potential's derivatives."""
+        mode = c["mode"]
+        t0, tn = c["t"], c["tn"]
+        h = tn - t0
+        y_rc = _dense_eval(c["coef"], c["ta"], c["tb"], c["rc"])
+        modes = [mode == _INIT, mode == _STAGE, mode == _LOOK, mode == _ROOT]
+        z_other = c["z_pol"] - c["alpha"] * c["nt_pol"]
+        t_other = jnp.where(c["pi"] == 0, c["t_ahead"], c["t_at"])
+
+        def inner(s):
+            j, k, _, _, old, go = s
+            zq = jnp.select(modes, [c["y"][:n], (c["y"] + A[j] @ k)[:n], c["look_z"], y_rc[:n]], z_other)
+            tq = jnp.select(modes, [t0, t0 + Cs[j] * h, c["look_t"], c["rc"]], t_other)
+            # under vmap the loop runs while any lane is inside a step: the others keep theirs
+            ev = jax.tree.map(lambda p, q: jnp.where(go, p, q), evaluate(zq, tq), old)
+            f = ev[1]
+            on = go & (mode == _STAGE) & (j < S - 1) & jnp.all(jnp.isfinite(f))
+            return (jnp.where(on, j + 1, j), jnp.where(on, k.at[j].set(h * f), k),
+                    jnp.where(go, zq, s[2]), jnp.where(go, tq, s[3]), ev, on)
+
+        ev0 = jax.tree.map(lambda x: jnp.zeros(x.shape, x.dtype), jax.eval_shape(evaluate, z0, zero))
+        # a do-while: every lane evaluates at least once (go starts true)
+        j, k, zq, tq, ev, _ = jax.lax.while_loop(lambda s: unvmap_any(s[-1]), inner,
+                                                 (c["j"], c["k"], z0, zero, ev0, jnp.asarray(True)))
+        return transition({**c, "j": j, "k": k}, zq, tq, ev)
+
+    def transition(c, zq, tq, ev):
+        """Every lane's next state after evaluating ``ev`` at ``(zq, u0 + tq d)``."""
         mode = c["mode"]
         t0, tn, j = c["t"], c["tn"], c["j"]
         h = tn - t0
         y_rc = _dense_eval(c["coef"], c["ta"], c["tb"], c["rc"])
-        modes = [mode == _INIT, mode == _STAGE, mode == _LOOK, mode == _ROOT]
-        zq = jnp.select(modes, [c["y"][:n], (c["y"] + A[j] @ c["k"])[:n], c["look_z"], y_rc[:n]],
-                        c["z_pol"] - c["alpha"] * c["nt_pol"])
-        tq = jnp.select(modes, [t0, t0 + Cs[j] * h, c["look_t"], c["rc"]],
-                        jnp.where(c["pi"] == 0, c["t_ahead"], c["t_at"]))
-
-        # barriers: XLA would otherwise copy every value computed once per iteration (the
-        # derivatives, the masks below) into each of the carry's update fusions
-        loc, f, newton, logdet = jax.lax.optimization_barrier(evaluate(zq, tq))
+        loc, f, newton, logdet = ev
         near = logdet - lam < look_band
-        m_init, m_stage, m_look, m_root = modes
+        m_init, m_stage, m_look, m_root = (mode == _INIT, mode == _STAGE, mode == _LOOK, mode == _ROOT)
         m_pol = mode == _POLISH
         ctx = c["look_ctx"]
         # The obstacle margin of a look-ahead, one Newton step closer to the manifold. Where the
@@ -458,9 +483,6 @@ def extend(W3, params, z0, u0, d, ep: ExtendParams, cfg: ExtendConfig = ExtendCo
         accepted = step_over & keep
         rejected = step_over & ~keep
         fail = rejected & ((nsteps >= cfg.max_steps) | (stalls >= ep.stall_rejections))
-        (m_stage, step_over, accepted, rejected, fail, nsteps, stalls, tn_next, t_next, y1_safe, k) = (
-            jax.lax.optimization_barrier((m_stage, step_over, accepted, rejected, fail, nsteps, stalls, tn_next,
-                                          t_next, y1_safe, k)))
         c = put(c, m_stage, k=k, j=j + 1)
         c = put(c, step_over, nsteps=nsteps, stalls=stalls, tn=tn_next)
         c = put(c, accepted, coef=_dense_coeffs(tab, y0, y1_safe, k), ta=t0, tb=tn, t=t_next, y=y1_safe, m1=logdet)
@@ -490,9 +512,6 @@ def extend(W3, params, z0, u0, d, ep: ExtendParams, cfg: ExtendConfig = ExtendCo
         to_look = near & (m_init | accepted | m_root)
         finish = fail | (go_on & (at_end | out_of_steps)) | found
         start = (start_g & ~to_look) | (rejected & ~fail) | (go_on & ~at_end & ~out_of_steps)
-        start_g, to_look, finish, start, go_on, secant, found, at_end, g_new, obs, br, t_root = (
-            jax.lax.optimization_barrier((start_g, to_look, finish, start, go_on, secant, found, at_end, g_new,
-                                          obs, br, t_root)))
         c = put(c, start_g & ~to_look, g=jnp.minimum(phi_margin(c["y"][n]), obs))
         c = put(c, go_on, g=g_new, m=c["m1"])
         c = put(c, m_init, m=logdet)
@@ -526,7 +545,6 @@ def extend(W3, params, z0, u0, d, ep: ExtendParams, cfg: ExtendConfig = ExtendCo
         new_mode = jnp.where(c["iters"] + 1 >= cap, _DONE, new_mode)
         return {**c, "mode": new_mode.astype(jnp.int32), "iters": c["iters"] + 1}
 
-    zero = jnp.zeros((), dt)
     y_init = jnp.concatenate([z0, jnp.zeros((1,), dt)])
     c = dict(
         mode=jnp.int32(_INIT), iters=jnp.int32(0), j=jnp.int32(1),

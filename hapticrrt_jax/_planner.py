@@ -28,6 +28,7 @@ import numpy as np
 
 from . import _derivatives as _d
 from . import _task
+from . import _xla
 from ._extend import ExtendConfig, ExtendParams, Status, extend
 from ._task import Task
 from ._tree import Tree
@@ -177,10 +178,9 @@ class Settings:
     4-27 % slower. Under ``map`` every lane is solved on its own, to the last
     bit as alone; under ``vmap`` a lane rounds differently in the last bits,
     so the two modes' trees are alike but not identical (book seed 0: the
-    same 833 nodes and path). (Until 2026-12-18 a ``vmap`` lane that ran out
-    of solver steps beside a lane stopped by an event got a NaN state from
-    diffrax's batched root find and its node was dropped; the extension now
-    takes its last accepted step, see :func:`hapticrrt_jax._extend.extend`.)
+    same 833 nodes and path).
+    ``solver``: the extension's Runge-Kutta pair, ``"dopri5"`` (the default) or
+    ``"bosh3"`` (:data:`hapticrrt_jax._extend.SOLVERS`).
     """
 
     epsilon: float
@@ -699,77 +699,11 @@ def _grow(W3, predicate, batch, cfg: ExtendConfig, has_goal, bz, state: LoopStat
     return jax.lax.while_loop(cond, body, state)
 
 
-# Compiled programs, keyed by everything static plus the shapes of the traced
-# arguments. A second plan() with the same task shapes reuses them.
-_COMPILED: dict = {}
 TRACE_COUNT = {"init": 0, "grow": 0}
-
-
-def _abstract(tree):
-    leaves, treedef = jax.tree_util.tree_flatten(tree)
-    return treedef, tuple((tuple(np.shape(x)), str(x.dtype if hasattr(x, "dtype") else np.asarray(x).dtype))
-                          for x in leaves)
-
-
-#: XLA options for every program this package compiles for the CPU (planner, rollout, DMP-BBO).
-#: ``xla_cpu_use_fusion_emitters = False``: XLA:CPU's older elemental emitters instead of its
-#: MLIR fusion emitters. Measured on a 2-core CPU, three seeds each, the same trees to rounding
-#: (last bits): the planner's XLA compile pendulum_push 22.6 -> 19.2 s, book 25.2 -> 21.9 s,
-#: clip 31.6 -> 24.1 s (pendulum 13.2 -> 8.9 s); run times as fast or faster (book 300 nodes
-#: 16.1/17.2/14.0 -> 13.0/13.5/10.1 s, clip 600 nodes 3.0/3.0/4.9 -> 2.6/2.1/4.0 s).
-#: ``xla_cpu_experimental_ynn_fusion_type = ""``: no YNNPACK fusions (XLA puts its dots into
-#: them by default); tiny dots (the rotations of a contact potential, the tangents of its
-#: Hessian) then run as plain XLA dots. Measured on a 2-core CPU, re-running one tree's edges
-#: (book x0 seed 0, 832 edges; clip seed 0, 616): 4.05 -> 3.20 ms and 0.909 -> 0.825 ms per
-#: extension, the same statuses (the clip bit for bit, the book's nodes within 1.2e-7).
-#: ``xla_cpu_multi_thread_eigen = False``: XLA's Eigen dots on one thread; the dots here are
-#: 2 x 2 to 16 x 16, where handing work to a second thread costs more than it saves. The same
-#: book edges: 2.42 -> 2.24 ms per extension (nodes within 2.1e-7, the same statuses); whole
-#: plans, book x0 seeds 0-9, two alternating rounds: 3.44 / 3.53 -> 3.27 / 3.39 s median (the
-#: same node and haptic-distance medians); clip and pendulum_push: no change (0.681 / 0.686 ms,
-#: 0.761 / 0.774 ms per extension; pendulum_push plans 0.363 / 0.365 -> 0.367 / 0.364 s).
-#: An option the installed XLA does not know is dropped for the rest of the process (JAX
-#: rejects it with "No such compile option"), so a newer jaxlib still compiles; set this to
-#: ``{}`` for XLA's defaults.
-CPU_COMPILER_OPTIONS: dict = {"xla_cpu_use_fusion_emitters": False, "xla_cpu_experimental_ynn_fusion_type": "",
-                              "xla_cpu_multi_thread_eigen": False}
-_REJECTED_OPTIONS: set = set()
-
-
-def _compile(lowered):
-    """``lowered.compile()`` with :data:`CPU_COMPILER_OPTIONS` on the CPU backend."""
-    if jax.default_backend() != "cpu":
-        return lowered.compile()
-    while True:
-        opts = {k: v for k, v in CPU_COMPILER_OPTIONS.items() if k not in _REJECTED_OPTIONS}
-        if not opts:
-            return lowered.compile()
-        try:
-            return lowered.compile(compiler_options=opts)
-        except Exception as e:  # jaxlib's runtime error; only an unknown option is handled
-            bad = [k for k in opts if f"No such compile option: '{k}'" in str(e)]
-            if not bad:
-                raise
-            _REJECTED_OPTIONS.update(bad)
-
-
-def _compiled(kind, static, fn, *args, abstract_args=None):
-    """AOT-compile ``fn`` for ``args`` once per static key and argument shapes.
-
-    Returns ``(compiled, seconds spent compiling now)``. ``abstract_args``, a
-    thunk, supplies shape-only stand-ins for arguments not computed yet.
-    """
-    k = (kind, static, _abstract(args))
-    hit = _COMPILED.get(k)
-    if hit is not None:
-        return hit, 0.0
-    t = time.perf_counter()
-    if abstract_args is not None:
-        args = abstract_args()
-    compiled = _compile(jax.jit(fn).lower(*args))
-    dt = time.perf_counter() - t
-    _COMPILED[k] = compiled
-    return compiled, dt
+# the package's compiled programs and XLA options live in _xla; these names stay for callers
+_compile = _xla.compile_lowered
+_compiled = _xla.compiled
+_COMPILED = _xla._COMPILED
 
 
 def _as_key(key):

@@ -19,6 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import _derivatives as _d
+from . import _xla
 from ._equilibrium import newton_project
 
 Array = jax.Array
@@ -399,9 +400,15 @@ class Task:
             The start is not finite, does not converge, or is not stable.
         """
         if self._start is None:
-            with jax.ensure_compile_time_eval():  # also when first read inside a traced function
-                self._start = _start_check(self.W3, self.z0_given, self.u0, self.u_low, self.u_high, self.params,
-                                           self.newton_iters, *self._explicit)
+            args = (self.W3, self.z0_given, self.u0, self.u_low, self.u_high, self.params, self.newton_iters,
+                    *self._explicit)
+            try:
+                self._start = _start_check(*args)
+            except (jax.errors.ConcretizationTypeError, jax.errors.TracerArrayConversionError,
+                    jax.errors.TracerBoolConversionError, jax.errors.TracerIntegerConversionError):
+                # first read inside a traced function: evaluate the check eagerly there (slower)
+                with jax.ensure_compile_time_eval():
+                    self._start = _start_check(*args)
         return self
 
     @property
@@ -534,11 +541,15 @@ def _start_check(W3, z0, u0, u_low, u_high, params, newton_iters, haptic_thresho
     judges it) and taken at the first of the scales ``1, 1/2, ..., 1/32`` that
     lowers ``max|Wz|`` and stays finite; it stops at ``newton_iters`` steps, at a
     zero residual, or where no scale lowers it. Every evaluation is one call of
-    the compiled derivative kernel (``_derivatives._local_jit``), the program
-    :func:`hapticrrt_jax.derivatives` uses: no program of its own to compile.
+    one compiled derivative kernel (``_derivatives._local_jit``, compiled with the
+    package's CPU options, :mod:`._xla`): a Python loop of small calls, not a
+    compiled loop, so that the program holds the potential's derivatives once.
     """
+    z_in = jnp.asarray(z0, jnp.float64)
+    kernel, _ = _xla.compiled("start_check", (W3,), lambda z, u, p: _d._local_jit(W3, z, u, p), z_in, u0, params)
+
     def local(z):
-        loc, _, logdet, G = _d._local_jit(W3, jnp.asarray(z), u0, params)
+        loc, _, logdet, G = kernel(jnp.asarray(z, jnp.float64), u0, params)
         return jax.device_get((loc, logdet, G))
 
     loc, logdet, G = local(z0)

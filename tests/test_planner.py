@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import hapticrrt_jax as h
-from hapticrrt_jax import _planner
+from hapticrrt_jax import _planner, _xla
 from conftest import LAMBDA_FOLD, check_tree_invariants as _check_tree_invariants, cusp_wedge, fold_dead_u0, nan_region
 
 S = h.Status
@@ -428,16 +428,16 @@ def test_cpu_compiler_options_apply_and_unknown_ones_are_dropped(monkeypatch):
     if jax.default_backend() != "cpu":
         pytest.skip("CPU_COMPILER_OPTIONS apply to the CPU backend only")
     rejected = set()
-    monkeypatch.setattr(_planner, "_REJECTED_OPTIONS", rejected)
+    monkeypatch.setattr(_xla, "_REJECTED_OPTIONS", rejected)
     low = jax.jit(lambda x: jnp.sin(x) * 2.0).lower(jnp.asarray(0.5))
-    monkeypatch.setattr(_planner, "CPU_COMPILER_OPTIONS",
-                        dict(_planner.CPU_COMPILER_OPTIONS, xla_no_such_option_for_this_test=True))
+    monkeypatch.setattr(_xla, "CPU_COMPILER_OPTIONS",
+                        dict(_xla.CPU_COMPILER_OPTIONS, xla_no_such_option_for_this_test=True))
     out = _planner._compile(low)(jnp.asarray(0.5))
     assert float(out) == pytest.approx(2.0 * np.sin(0.5), rel=1e-15)
     # the package's own options are known to this jaxlib (else their measured effect is gone)
     assert rejected == {"xla_no_such_option_for_this_test"}
     # another error (a value of the wrong type) is not mistaken for an unknown option
-    monkeypatch.setattr(_planner, "CPU_COMPILER_OPTIONS", {"xla_cpu_use_fusion_emitters": "maybe"})
+    monkeypatch.setattr(_xla, "CPU_COMPILER_OPTIONS", {"xla_cpu_use_fusion_emitters": "maybe"})
     with pytest.raises(Exception, match="not a valid bool"):
         _planner._compile(low)
 

@@ -1,0 +1,73 @@
+"""Compiling this package's programs: XLA options for the CPU, and one compiled program per key.
+
+Every program of the package is compiled ahead of time here (``jax.jit(fn).lower(...)``,
+then :func:`compile_lowered`), so that the CPU options apply to all of them and a
+program is compiled once per process for a static key and argument shapes.
+"""
+
+from __future__ import annotations
+
+import time
+
+import jax
+import numpy as np
+
+#: XLA options for every program this package compiles for the CPU (planner, start check,
+#: rollout, DMP-BBO). ``xla_cpu_use_fusion_emitters = False``: XLA:CPU's older elemental
+#: emitters instead of its MLIR fusion emitters (faster to compile, runs as fast or faster
+#: here). ``xla_cpu_experimental_ynn_fusion_type = ""``: no YNNPACK fusions; the tiny dots of
+#: a potential's Hessian run as plain XLA dots. ``xla_cpu_multi_thread_eigen = False``: the
+#: 2 x 2 to 16 x 16 dots here cost more to hand to a second thread than they save.
+#: (``benchmarks/README.md`` has the measurements.) An option the installed XLA does not
+#: know is dropped for the rest of the process (JAX rejects it with "No such compile
+#: option"), so a newer jaxlib still compiles; set this to ``{}`` for XLA's defaults.
+CPU_COMPILER_OPTIONS: dict = {"xla_cpu_use_fusion_emitters": False, "xla_cpu_experimental_ynn_fusion_type": "",
+                              "xla_cpu_multi_thread_eigen": False}
+_REJECTED_OPTIONS: set = set()
+
+
+def compile_lowered(lowered):
+    """``lowered.compile()`` with :data:`CPU_COMPILER_OPTIONS` on the CPU backend."""
+    if jax.default_backend() != "cpu":
+        return lowered.compile()
+    while True:
+        opts = {k: v for k, v in CPU_COMPILER_OPTIONS.items() if k not in _REJECTED_OPTIONS}
+        if not opts:
+            return lowered.compile()
+        try:
+            return lowered.compile(compiler_options=opts)
+        except Exception as e:  # jaxlib's runtime error; only an unknown option is handled
+            bad = [k for k in opts if f"No such compile option: '{k}'" in str(e)]
+            if not bad:
+                raise
+            _REJECTED_OPTIONS.update(bad)
+
+
+# Compiled programs, keyed by a kind, everything static, and the shapes of the traced arguments.
+_COMPILED: dict = {}
+
+
+def _abstract(tree):
+    leaves, treedef = jax.tree_util.tree_flatten(tree)
+    return treedef, tuple((tuple(np.shape(x)), str(x.dtype if hasattr(x, "dtype") else np.asarray(x).dtype))
+                          for x in leaves)
+
+
+def compiled(kind, static, fn, *args, abstract_args=None):
+    """AOT-compile ``fn`` for ``args`` once per ``(kind, static)`` and argument shapes.
+
+    Returns ``(compiled, seconds spent compiling now)``: 0 when the program was
+    compiled before in this process. ``abstract_args``, a thunk, supplies
+    shape-only stand-ins for arguments not computed yet.
+    """
+    k = (kind, static, _abstract(args))
+    hit = _COMPILED.get(k)
+    if hit is not None:
+        return hit, 0.0
+    t = time.perf_counter()
+    if abstract_args is not None:
+        args = abstract_args()
+    out = compile_lowered(jax.jit(fn).lower(*args))
+    dt = time.perf_counter() - t
+    _COMPILED[k] = out
+    return out, dt
