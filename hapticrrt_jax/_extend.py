@@ -223,6 +223,16 @@ _INIT, _STAGE, _LOOK, _ROOT, _POLISH, _DONE = range(6)
 _AT_START, _AT_STEP_END, _AT_ROOT = range(3)
 
 
+class _Eval(NamedTuple):
+    """What an iteration keeps of the derivatives at its point: ``W``, ``Wz``, ``Wu``, and whether
+    ``Wz`` and ``Wzz`` are finite."""
+
+    W: jax.Array
+    Wz: jax.Array
+    Wu: jax.Array
+    finite_z: jax.Array
+
+
 def _finite_local(loc) -> jax.Array:
     return (jnp.all(jnp.isfinite(loc.Wz)) & jnp.all(jnp.isfinite(loc.Wzz))
             & jnp.all(jnp.isfinite(loc.Wzu)) & jnp.all(jnp.isfinite(loc.Wuu)))
@@ -380,7 +390,9 @@ def extend(W3, params, z0, u0, d, ep: ExtendParams, cfg: ExtendConfig = ExtendCo
         # are rejected and the fold is located on an uncontaminated dense output.
         f = jnp.where(_finite_local(loc), jnp.concatenate([zdot, phidot[None]]), 0.0)
         logdet = _la.logdet_from_cholesky(L, pd, _d._LOGDET_NOT_PD)
-        return loc, f, sol[:, 1], logdet
+        # only what the transition reads: the carried Hessian blocks would be copied every stage
+        finite_z = jnp.all(jnp.isfinite(loc.Wz)) & jnp.all(jnp.isfinite(loc.Wzz))
+        return _Eval(W=loc.W, Wz=loc.Wz, Wu=loc.Wu, finite_z=finite_z), f, sol[:, 1], logdet
 
     def put(c, mask, **kw):
         def sel(new, old):
@@ -529,7 +541,7 @@ def extend(W3, params, z0, u0, d, ep: ExtendParams, cfg: ExtendConfig = ExtendCo
         # takes the end state as it is; later passes are guarded Newton steps, each kept only
         # if it lowers max|Wz| and stays finite, a refused one halved for the next pass.
         i = c["pi"]
-        finite_t = jnp.all(jnp.isfinite(loc.Wz)) & jnp.all(jnp.isfinite(loc.Wzz))
+        finite_t = loc.finite_z
         r_t = _residual(loc.Wz)
         c = put(c, m_pol & (i == 0), ahead=finite_t,
                 t_at=jnp.where(finite_t & c["ok"], c["t_end"], c["t_back"]))
