@@ -97,27 +97,32 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--parts", default="plans,peg,import,rollout",
+                    help="comma-separated subset of: plans, peg, import, rollout")
     args = ap.parse_args(argv)
+    parts = set(args.parts.split(","))
     plans = PLANS[:5] if args.quick else PLANS
     peg_terms = [20] if args.quick else [5, 10, 20, 40]
     print(f"# cold processes, --no-cache, {args.repeats} each; median (min-max) seconds; "
           f"{os.cpu_count()} CPUs")
     print(f"{'task':22s} {'compile_s':>18s} {'target':>7s} {'wall_s':>18s} {'target':>7s}")
-    for label, task, variant, target in plans:
+    for label, task, variant, target in (plans if "plans" in parts else []):
         comp, wall = _plan(task, variant, args.repeats)
         ok = lambda x, t: "met" if statistics.median(x) <= t else "MISSED"  # noqa: E731
         print(f"{label:22s} {_stats(comp)} {target:5.1f} {ok(comp, target):6s} {_stats(wall)} "
               f"{WALL_TARGET:5.1f} {ok(wall, WALL_TARGET)}", flush=True)
-    for n in peg_terms:
+    for n in (peg_terms if "peg" in parts else []):
         comp, wall = _plan(PEG, str(n), args.repeats)
         ok = "met" if statistics.median(comp) <= 5.0 else "MISSED"
         print(f"{'peg, ' + str(n) + ' terms':22s} {_stats(comp)} {5.0:5.1f} {ok:6s} {_stats(wall)}", flush=True)
-    imp = [_run([sys.executable, "-c", _IMPORT])[0] for _ in range(args.repeats)]
-    beyond = [d["beyond_jax_s"] for d in imp]
-    ok = "met" if statistics.median(beyond) <= IMPORT_TARGET else "MISSED"
-    print(f"{'import + load_task(book)':22s} {_stats(beyond)} {IMPORT_TARGET:5.1f} {ok:6s} "
-          f"(import jax {_stats([d['jax_s'] for d in imp])})")
-    for task in ("pendulum",) if args.quick else ("pendulum", "clip", "book"):
+    if "import" in parts:
+        imp = [_run([sys.executable, "-c", _IMPORT])[0] for _ in range(args.repeats)]
+        beyond = [d["beyond_jax_s"] for d in imp]
+        ok = "met" if statistics.median(beyond) <= IMPORT_TARGET else "MISSED"
+        print(f"{'import + load_task(book)':22s} {_stats(beyond)} {IMPORT_TARGET:5.1f} {ok:6s} "
+              f"(import jax {_stats([d['jax_s'] for d in imp])})")
+    rollout_tasks = ("pendulum",) if args.quick else ("pendulum", "clip", "book")
+    for task in (rollout_tasks if "rollout" in parts else ()):
         ro = [_run([sys.executable, "-c", _ROLLOUT.format(task=task)])[0] for _ in range(args.repeats)]
         for key in ("rollout_compile_s", "dmp_bbo_compile_s"):
             xs = [d[key] for d in ro]

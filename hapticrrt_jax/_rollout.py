@@ -21,7 +21,7 @@ import numpy as np
 from ._equilibrium import newton_project
 from ._extend import ExtendConfig, ExtendParams, Status, extend
 from ._planner import DEFAULTS, _compiled, _force_limit
-from ._task import MANIFOLD_TOL, Task
+from ._task import MANIFOLD_TOL, Task, newton_steps
 
 
 @dataclasses.dataclass
@@ -59,7 +59,8 @@ class RolloutResult:
 def _rollout_fn(W3, cfg, z0, u_path, params, eta, log_lambda, rtol, atol, iters, skip_idle=True,
                 stall_rejections=math.inf):
     u_path = jnp.asarray(u_path)
-    z0, _ = newton_project(W3, z0, u_path[0], params, iters=iters)
+    if iters:  # 0: z0 is on the manifold at u_path[0] already (no second Hessian in the program)
+        z0, _ = newton_project(W3, z0, u_path[0], params, iters=iters)
     seg = u_path[1:] - u_path[:-1]
     lengths = jnp.linalg.norm(seg, axis=1)
     inf = jnp.full(u_path.shape[1], jnp.inf)
@@ -109,7 +110,8 @@ def rollout(task: Task, u_path, z0=None, *, eta: float | None = None, lam: float
     """Execute the control polyline ``u_path (M, K)`` quasi-statically from ``z0``.
 
     ``z0`` (default: the task's start) is first projected onto the manifold at
-    ``u_path[0]``. Settings default as in :func:`plan` (``eta``, ``lam``:
+    ``u_path[0]`` (:func:`hapticrrt_jax._task.newton_steps`, outside the compiled
+    program). Settings default as in :func:`plan` (``eta``, ``lam``:
     the task's haptic threshold, ``rtol``, ``atol``, ``solver``, ``max_steps``);
     each segment may use up to ``max_steps`` solver steps. Compiled once per
     bucket of path lengths (``M`` is padded to the next power of two with
@@ -131,8 +133,11 @@ def rollout(task: Task, u_path, z0=None, *, eta: float | None = None, lam: float
     atol = f(DEFAULTS["atol"] if atol is None else atol)
     cfg = ExtendConfig(max_steps=int(max_steps or 4 * DEFAULTS["max_steps"]),
                        polish_iters=DEFAULTS["polish_iters"], solver=solver or DEFAULTS["solver"])
-    iters = task.newton_iters
     log_lambda = f(math.log(lam))
+    if not (z0 is task.z0 and np.array_equal(u_path[0], np.asarray(task.u0))):  # the start is projected
+        z_p, _, _, _, r = newton_steps(task.W3, z0, jnp.asarray(u_path[0]), task.params, task.newton_iters)
+        z0 = jnp.asarray(z_p) if np.all(np.isfinite(z_p)) else jnp.full_like(z0, jnp.nan)
+    iters = 0
 
     def fn(z0, u_path, params, eta, log_lambda, rtol, atol):
         return _rollout_fn(task.W3, cfg, z0, u_path, params, eta, log_lambda, rtol, atol, iters)

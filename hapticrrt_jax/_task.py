@@ -533,32 +533,30 @@ def _residual(g) -> float:
     return r if math.isfinite(r) else math.inf
 
 
-def _start_check(W3, z0, u0, u_low, u_high, params, newton_iters, haptic_threshold, force_scale) -> dict:
-    """The start check of :meth:`Task.check`; returns its results.
+def _local(W3, z, u, params):
+    """``(Local, log det Wzz, G)`` at one point, as host arrays, from one AOT-compiled kernel
+    (``_derivatives._local_jit`` with the package's CPU options, :mod:`._xla`)."""
+    z = jnp.asarray(z, jnp.float64)
+    kernel, _ = _xla.compiled("start_check", (W3,), lambda z, u, p: _d._local_jit(W3, z, u, p), z, u, params)
+    loc, _, logdet, G = kernel(z, u, params)
+    return jax.device_get((loc, logdet, G))
 
-    Newton's method on ``Wz(., u0) = 0`` from ``z0``, each step solved with an
-    LU factor of ``Wzz`` (so it converges to any root; the stability test then
-    judges it) and taken at the first of the scales ``1, 1/2, ..., 1/32`` that
-    lowers ``max|Wz|`` and stays finite; it stops at ``newton_iters`` steps, at a
-    zero residual, or where no scale lowers it. Every evaluation is one call of
-    one compiled derivative kernel (``_derivatives._local_jit``, compiled with the
-    package's CPU options, :mod:`._xla`): a Python loop of small calls, not a
-    compiled loop, so that the program holds the potential's derivatives once.
+
+def newton_steps(W3, z0, u, params, iters: int):
+    """Project ``z0`` onto ``Wz(., u) = 0``: ``(z, Local, log det Wzz, G, max|Wz|)`` at the result.
+
+    Newton's method, each step solved with an LU factor of ``Wzz`` (so it converges
+    to any root; a stability test then judges it) and taken at the first of the
+    scales ``1, 1/2, ..., 1/32`` that lowers ``max|Wz|`` and stays finite; it stops
+    at ``iters`` steps, at a zero residual, or where no scale lowers it. Each
+    evaluation is one call of a compiled derivative kernel (:func:`_local`): a
+    Python loop of small calls, so that no compiled program holds a second copy of
+    the potential's derivatives for it.
     """
-    z_in = jnp.asarray(z0, jnp.float64)
-    kernel, _ = _xla.compiled("start_check", (W3,), lambda z, u, p: _d._local_jit(W3, z, u, p), z_in, u0, params)
-
-    def local(z):
-        loc, _, logdet, G = kernel(jnp.asarray(z, jnp.float64), u0, params)
-        return jax.device_get((loc, logdet, G))
-
-    loc, logdet, G = local(z0)
-    W_given = float(loc.W)
-    if not math.isfinite(W_given):
-        raise ValueError(f"W is not finite at the start (W(z0, u0) = {W_given})")
     z = np.asarray(z0, dtype=np.float64)
+    loc, logdet, G = _local(W3, z, u, params)
     r = _residual(loc.Wz)
-    for _ in range(int(newton_iters)):
+    for _ in range(int(iters)):
         if r == 0.0:
             break
         try:
@@ -569,13 +567,23 @@ def _start_check(W3, z0, u0, u_low, u_high, params, newton_iters, haptic_thresho
             zn = z - 0.5**k * dz
             if not np.all(np.isfinite(zn)):
                 continue
-            new = local(zn)
+            new = _local(W3, zn, u, params)
             rn = _residual(new[0].Wz)
             if rn < r:
                 z, (loc, logdet, G), r = zn, new, rn
                 break
         else:
             break  # no scale lowers the residual: the next step would be the same
+    return z, loc, logdet, G, r
+
+
+def _start_check(W3, z0, u0, u_low, u_high, params, newton_iters, haptic_threshold, force_scale) -> dict:
+    """The start check of :meth:`Task.check` (the projection: :func:`newton_steps`); returns its results."""
+    loc0, _, _ = _local(W3, z0, u0, params)
+    W_given = float(loc0.W)
+    if not math.isfinite(W_given):
+        raise ValueError(f"W is not finite at the start (W(z0, u0) = {W_given})")
+    z, loc, logdet, G, r = newton_steps(W3, z0, u0, params, newton_iters)
     if force_scale is None:
         fs = float(np.linalg.norm(np.asarray(loc.Wzu)) * np.linalg.norm(np.asarray(u_high - u_low)))
         if not (fs > 0 and math.isfinite(fs)):

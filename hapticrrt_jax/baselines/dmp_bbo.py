@@ -228,7 +228,9 @@ def _optimize(task: Task, keys, *, single, samples: int = 16, max_updates: int =
     n_w = K_u * n_basis
     D = n_w + (K_u if learn_goal else 0)
     ecfg = ExtendConfig(max_steps=4 * s.max_steps, polish_iters=s.polish_iters, solver=s.solver)
-    iters = task.newton_iters
+    # every rollout starts at (task.z0, task.u0), the task's projected start: no projection
+    # (and no second copy of the potential's Hessian) in the program
+    iters = 0
     goal = task.goal
     d_start = float(goal.distance(task.z0, task.u0))
     if not d_start > 0:
