@@ -107,7 +107,9 @@ class Settings:
     jitter). Nearest-neighbour growth in ``u`` keeps
     extending whichever branch covers the controls; a greedy extension
     carries on from the state that is closest to done (the clip: the object
-    inserted, the finger still pressing; then the release).
+    inserted, the finger still pressing; then the release). Traced, except
+    that a program for ``goal_connect = 0`` holds no greedy lanes: a change
+    from or to 0 compiles another program.
     ``force_limit``: ``(K,)`` largest control force ``|-dW/du_k|`` the robot may
     apply per control coordinate (units of W per unit of ``u_k``: N, N m; a
     scalar means the same for all; ``inf``, the default, is the paper's
@@ -584,7 +586,7 @@ def _lanes_active(fn, lanes: str):
 
 
 def _grow(W3, predicate, batch, cfg: ExtendConfig, has_goal, bz, state: LoopState, target_n, params,
-          pp: PlanParams, lanes: str = "vmap", dynamic_domain: bool = False) -> LoopState:
+          pp: PlanParams, lanes: str = "vmap", dynamic_domain: bool = False, greedy_lanes: bool = True) -> LoopState:
     capacity = state.tree.capacity
     K = state.tree.u.shape[1]
     idx = jnp.arange(capacity)
@@ -646,7 +648,7 @@ def _grow(W3, predicate, batch, cfg: ExtendConfig, has_goal, bz, state: LoopStat
             du = (t.u[near] - u_rand) @ Lw
             dx = (t.z[near][:, bz] - st.z_lo) * scale - x_rand
             active = jnp.sum(du * du, axis=1) + jnp.sum(dx * dx, axis=1) <= st.radius2[near]
-        if has_goal:
+        if has_goal and greedy_lanes:
             # Greedy lanes: from the expandable node nearest the goal, towards the goal's controls.
             greedy = jax.random.uniform(jax.random.fold_in(k_d, 2), (batch,)) < pp.goal_connect
             # scans of the filled rows, only in iterations with a greedy lane (none at goal_connect = 0)
@@ -796,10 +798,14 @@ def plan(task: Task, *, key, max_nodes: int | None = None, batch: int | None = N
     def grow_fn(state, target_n, params, pp):
         TRACE_COUNT["grow"] += 1
         return _grow(task.W3, predicate, s.batch, cfg, has_goal, bz, state, target_n, params, pp, s.lanes,
-                     dynamic)
+                     dynamic, greedy_lanes)
 
     dynamic = math.isfinite(s.domain_radius)
-    static = (task.W3, predicate, capacity, s.batch, cfg, has_goal, tuple(bz.tolist()), s.lanes, dynamic)
+    # greedy lanes are compiled only where goal_connect > 0 (at 0 there are none: the same tree,
+    # a smaller program); its value is traced, so only a change from or to 0 recompiles
+    greedy_lanes = s.goal_connect > 0
+    static = (task.W3, predicate, capacity, s.batch, cfg, has_goal, tuple(bz.tolist()), s.lanes, dynamic,
+              greedy_lanes)
     W0, logdet0 = jnp.asarray(task.W_start), jnp.asarray(task.logdet_start)
     init_c, c1 = _compiled("init", static, init_fn, task.z0, task.u0, W0, logdet0, pp, key)
     target = jnp.asarray(max_nodes, jnp.int32)

@@ -402,13 +402,12 @@ class Task:
         if self._start is None:
             args = (self.W3, self.z0_given, self.u0, self.u_low, self.u_high, self.params, self.newton_iters,
                     *self._explicit)
-            try:
-                self._start = _start_check(*args)
-            except (jax.errors.ConcretizationTypeError, jax.errors.TracerArrayConversionError,
-                    jax.errors.TracerBoolConversionError, jax.errors.TracerIntegerConversionError):
+            if isinstance(jnp.zeros(()), jax.core.Tracer):
                 # first read inside a traced function: evaluate the check eagerly there (slower)
                 with jax.ensure_compile_time_eval():
-                    self._start = _start_check(*args)
+                    self._start = _start_check(*args, compiled=False)
+            else:
+                self._start = _start_check(*args)
         return self
 
     @property
@@ -533,16 +532,20 @@ def _residual(g) -> float:
     return r if math.isfinite(r) else math.inf
 
 
-def _local(W3, z, u, params):
+def _local(W3, z, u, params, compiled=True):
     """``(Local, log det Wzz, G)`` at one point, as host arrays, from one AOT-compiled kernel
-    (``_derivatives._local_jit`` with the package's CPU options, :mod:`._xla`)."""
+    (``_derivatives._local_jit`` with the package's CPU options, :mod:`._xla`); ``compiled=False``:
+    the jitted kernel itself (eagerly evaluated under ``jax.ensure_compile_time_eval``)."""
     z = jnp.asarray(z, jnp.float64)
-    kernel, _ = _xla.compiled("start_check", (W3,), lambda z, u, p: _d._local_jit(W3, z, u, p), z, u, params)
+    if compiled:
+        kernel, _ = _xla.compiled("start_check", (W3,), lambda z, u, p: _d._local_jit(W3, z, u, p), z, u, params)
+    else:
+        kernel = functools.partial(_d._local_jit, W3)
     loc, _, logdet, G = kernel(z, u, params)
     return jax.device_get((loc, logdet, G))
 
 
-def newton_steps(W3, z0, u, params, iters: int):
+def newton_steps(W3, z0, u, params, iters: int, compiled: bool = True):
     """Project ``z0`` onto ``Wz(., u) = 0``: ``(z, Local, log det Wzz, G, max|Wz|)`` at the result.
 
     Newton's method, each step solved with an LU factor of ``Wzz`` (so it converges
@@ -554,7 +557,7 @@ def newton_steps(W3, z0, u, params, iters: int):
     the potential's derivatives for it.
     """
     z = np.asarray(z0, dtype=np.float64)
-    loc, logdet, G = _local(W3, z, u, params)
+    loc, logdet, G = _local(W3, z, u, params, compiled)
     r = _residual(loc.Wz)
     for _ in range(int(iters)):
         if r == 0.0:
@@ -567,7 +570,7 @@ def newton_steps(W3, z0, u, params, iters: int):
             zn = z - 0.5**k * dz
             if not np.all(np.isfinite(zn)):
                 continue
-            new = _local(W3, zn, u, params)
+            new = _local(W3, zn, u, params, compiled)
             rn = _residual(new[0].Wz)
             if rn < r:
                 z, (loc, logdet, G), r = zn, new, rn
@@ -577,13 +580,14 @@ def newton_steps(W3, z0, u, params, iters: int):
     return z, loc, logdet, G, r
 
 
-def _start_check(W3, z0, u0, u_low, u_high, params, newton_iters, haptic_threshold, force_scale) -> dict:
+def _start_check(W3, z0, u0, u_low, u_high, params, newton_iters, haptic_threshold, force_scale,
+                 compiled: bool = True) -> dict:
     """The start check of :meth:`Task.check` (the projection: :func:`newton_steps`); returns its results."""
-    loc0, _, _ = _local(W3, z0, u0, params)
+    loc0, _, _ = _local(W3, z0, u0, params, compiled)
     W_given = float(loc0.W)
     if not math.isfinite(W_given):
         raise ValueError(f"W is not finite at the start (W(z0, u0) = {W_given})")
-    z, loc, logdet, G, r = newton_steps(W3, z0, u0, params, newton_iters)
+    z, loc, logdet, G, r = newton_steps(W3, z0, u0, params, newton_iters, compiled)
     if force_scale is None:
         fs = float(np.linalg.norm(np.asarray(loc.Wzu)) * np.linalg.norm(np.asarray(u_high - u_low)))
         if not (fs > 0 and math.isfinite(fs)):

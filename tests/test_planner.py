@@ -412,11 +412,17 @@ def test_goal_connect_extends_the_node_nearest_the_goal_towards_the_goal_control
     far = r.u[p, 0] < 0.9
     assert far.sum() > 10 and np.all(du[far, 0] > 0)
     assert np.all(np.abs(du[far, 1]) < np.abs(du[far, 0]) + np.abs(r.u[p][far, 1]))
-    # goal_connect = 0 (the default) leaves the paper's planner untouched
+    # goal_connect = 0 (the default) leaves the paper's planner untouched; its program holds no
+    # greedy lanes (a smaller program), and one that does, at a probability no draw meets, grows
+    # the same tree (to the last bits: XLA fuses the two programs differently); any other value is
+    # traced (the same program as 1.0)
     r0 = h.plan(t, key=jax.random.key(3), max_nodes=120, batch=1, stop_at_goal=False)
     assert r0.config["settings"]["goal_connect"] == 0.0
-    assert r0.compile_s == 0.0  # a traced setting: the same program
     assert not np.all(r0.parent[1:] == r0.parent[1]) and not np.array_equal(r0.parent, r.parent)
+    r_tiny = h.plan(t, key=jax.random.key(3), max_nodes=120, batch=1, stop_at_goal=False, goal_connect=1e-300)
+    assert r_tiny.compile_s == 0.0
+    np.testing.assert_array_equal(r_tiny.parent, r0.parent)
+    np.testing.assert_allclose(r_tiny.u, r0.u, rtol=0, atol=1e-12)
     with pytest.raises(ValueError, match="goal_connect must be in"):
         h.plan(t, key=0, max_nodes=10, goal_connect=1.5)
     with pytest.raises(ValueError, match="needs a task with a goal"):

@@ -115,3 +115,14 @@ def test_start_check_projection_equals_newton_and_its_derivatives(W, z0, u):
     _, logdet = _d.cholesky_logdet(ref.Wzz)
     assert t.logdet_start == pytest.approx(float(logdet), rel=1e-12)
     np.testing.assert_allclose(t.G_start, h.haptic_matrix(t, z, u), rtol=1e-12, atol=1e-14)
+
+
+def test_start_check_first_read_inside_a_traced_function():
+    """A task's derived values read first inside ``jit`` are the same as read outside it."""
+    fresh = lambda: h.Task(fold, z0=[1.0], u0=[0.1, 0.0], **BOX2)  # noqa: E731
+    t_in = fresh()
+    inside = jax.jit(lambda x: x + t_in.z0 * t_in.force_scale)(jnp.zeros(1))
+    t_out = fresh()
+    outside = np.asarray(t_out.z0) * t_out.force_scale
+    np.testing.assert_allclose(np.asarray(inside), outside, rtol=1e-12)
+    assert t_in.haptic_threshold == pytest.approx(t_out.haptic_threshold, rel=1e-12)
