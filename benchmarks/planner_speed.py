@@ -31,7 +31,7 @@ import sys
 import jax
 
 import hapticrrt_jax as h
-from hapticrrt_jax import _planner
+from hapticrrt_jax import _xla
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 
@@ -50,7 +50,7 @@ def load(name):
 
 def timed(task, nodes, batch, reps, seed0=0):
     """Compile once, then ``reps`` runs; returns (compile_s, [run_s], last result)."""
-    _planner._COMPILED.clear()
+    _xla._COMPILED.clear()
     first = h.plan(task, key=jax.random.key(seed0), max_nodes=nodes, batch=batch, stop_at_goal=False)
     runs = []
     last = first
@@ -99,7 +99,7 @@ def main(argv=None):
     out["solve"] = {}
     for name in [t for t in a.solve.split(",") if t]:
         task = load(name)
-        _planner._COMPILED.clear()
+        _xla._COMPILED.clear()
         runs = []
         for seed in range(a.seeds):
             r = h.plan(task, key=jax.random.key(seed), max_nodes=a.budget)

@@ -13,7 +13,7 @@ import jax
 import jax.numpy as jnp
 import jax.scipy.linalg as jsl
 
-from ._derivatives import Local, Potential3, split_hessian
+from ._derivatives import Potential3
 
 
 def _residual(W3: Potential3, z, u, params):
@@ -60,31 +60,3 @@ def newton_project(W3: Potential3, z, u, params, *, iters: int, halvings: int = 
     g, r = _residual(W3, z, u, params)
     z, _, r = jax.lax.fori_loop(0, iters, step, (z, g, r))
     return z, r
-
-
-def newton_project_local(W3: Potential3, z, u, params, *, iters: int, halvings: int = 6):
-    """:func:`newton_project`, plus every derivative of ``W`` at the result, from one derivative kernel.
-
-    Returns ``(z, residual, Local)``. Every pass of one loop evaluates
-    :func:`~hapticrrt_jax._derivatives.split_hessian` (``W`` and all its first
-    and second derivatives); passes ``0 .. iters - 1`` take :func:`newton_project`'s
-    step on its ``Wzz`` block, and pass ``iters`` keeps ``z`` and its
-    derivatives. A separate z-Hessian for the steps and a full Hessian after
-    them were two copies of the potential's second-derivative graph: ~4 s of
-    XLA compilation each on the clip's potential (2-core CPU).
-    """
-
-    def step(i, carry):
-        z, g, r, _ = carry
-        loc = split_hessian(W3, z, u, params)
-        dz = jsl.solve(loc.Wzz, g, assume_a="sym")  # split_hessian's blocks are exactly symmetric
-
-        # the last pass only evaluates: its step is never taken
-        zb, gb, rb = _halved_step(W3, z, u, params, dz, g, r, halvings, (r == 0.0) | (i == iters))
-        return zb, gb, rb, loc
-
-    g, r = _residual(W3, z, u, params)
-    shapes = jax.eval_shape(split_hessian, W3, z, u, params)
-    loc0 = Local(*(jnp.zeros(x.shape, x.dtype) for x in shapes))
-    z, _, r, loc = jax.lax.fori_loop(0, iters + 1, step, (z, g, r, loc0))
-    return z, r, loc

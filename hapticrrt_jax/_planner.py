@@ -26,7 +26,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import _derivatives as _d
 from . import _task
 from . import _xla
 from ._extend import ExtendConfig, ExtendParams, Status, extend
@@ -702,10 +701,6 @@ def _grow(W3, predicate, batch, cfg: ExtendConfig, has_goal, bz, state: LoopStat
 
 
 TRACE_COUNT = {"init": 0, "grow": 0}
-# the package's compiled programs and XLA options live in _xla; these names stay for callers
-_compile = _xla.compile_lowered
-_compiled = _xla.compiled
-_COMPILED = _xla._COMPILED
 
 
 def _as_key(key):
@@ -807,9 +802,9 @@ def plan(task: Task, *, key, max_nodes: int | None = None, batch: int | None = N
     static = (task.W3, predicate, capacity, s.batch, cfg, has_goal, tuple(bz.tolist()), s.lanes, dynamic,
               greedy_lanes)
     W0, logdet0 = jnp.asarray(task.W_start), jnp.asarray(task.logdet_start)
-    init_c, c1 = _compiled("init", static, init_fn, task.z0, task.u0, W0, logdet0, pp, key)
+    init_c, c1 = _xla.compiled("init", static, init_fn, task.z0, task.u0, W0, logdet0, pp, key)
     target = jnp.asarray(max_nodes, jnp.int32)
-    grow_c, c2 = _compiled(
+    grow_c, c2 = _xla.compiled(
         "grow", static, grow_fn, None, target, task.params, pp,
         abstract_args=lambda: (jax.eval_shape(init_fn, task.z0, task.u0, W0, logdet0, pp, key),
                                target, task.params, pp))

@@ -18,9 +18,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._equilibrium import newton_project
 from ._extend import ExtendConfig, ExtendParams, Status, extend
-from ._planner import DEFAULTS, _compiled, _force_limit
+from ._planner import DEFAULTS, _force_limit
+from ._xla import compiled as _compiled
 from ._task import MANIFOLD_TOL, Task, newton_steps
 
 
@@ -56,11 +56,11 @@ class RolloutResult:
     compile_s: float = 0.0
 
 
-def _rollout_fn(W3, cfg, z0, u_path, params, eta, log_lambda, rtol, atol, iters, skip_idle=True,
+def _rollout_fn(W3, cfg, z0, u_path, params, eta, log_lambda, rtol, atol, skip_idle=True,
                 stall_rejections=math.inf):
+    """The rollout program; ``z0`` is on the manifold at ``u_path[0]`` already (callers project it
+    outside, so the program holds one copy of the potential's Hessian, the extension's)."""
     u_path = jnp.asarray(u_path)
-    if iters:  # 0: z0 is on the manifold at u_path[0] already (no second Hessian in the program)
-        z0, _ = newton_project(W3, z0, u_path[0], params, iters=iters)
     seg = u_path[1:] - u_path[:-1]
     lengths = jnp.linalg.norm(seg, axis=1)
     inf = jnp.full(u_path.shape[1], jnp.inf)
@@ -137,16 +137,15 @@ def rollout(task: Task, u_path, z0=None, *, eta: float | None = None, lam: float
     if not (z0 is task.z0 and np.array_equal(u_path[0], np.asarray(task.u0))):  # the start is projected
         z_p, _, _, _, r = newton_steps(task.W3, z0, jnp.asarray(u_path[0]), task.params, task.newton_iters)
         z0 = jnp.asarray(z_p) if np.all(np.isfinite(z_p)) else jnp.full_like(z0, jnp.nan)
-    iters = 0
 
     def fn(z0, u_path, params, eta, log_lambda, rtol, atol):
-        return _rollout_fn(task.W3, cfg, z0, u_path, params, eta, log_lambda, rtol, atol, iters)
+        return _rollout_fn(task.W3, cfg, z0, u_path, params, eta, log_lambda, rtol, atol)
 
     M = u_path.shape[0]
     m_pad = max(8, 1 << (M - 1).bit_length())
     padded = np.concatenate([u_path, np.repeat(u_path[-1:], m_pad - M, axis=0)], axis=0)
     args = (z0, jnp.asarray(padded), task.params, eta, log_lambda, rtol, atol)
-    compiled, compile_s = _compiled("rollout", (task.W3, cfg, iters), fn, *args)
+    compiled, compile_s = _compiled("rollout", (task.W3, cfg), fn, *args)
     z_all, forces, Ws, phi, status, lost, z_end, u_end = jax.device_get(compiled(*args))
     z_all, forces, Ws = z_all[:M], forces[:M], Ws[:M]
     phi, status = phi[:M - 1], status[:M - 1]

@@ -545,7 +545,7 @@ def _local(W3, z, u, params, compiled=True):
     return jax.device_get((loc, logdet, G))
 
 
-def newton_steps(W3, z0, u, params, iters: int, compiled: bool = True):
+def newton_steps(W3, z0, u, params, iters: int, compiled: bool = True, at_z0=None):
     """Project ``z0`` onto ``Wz(., u) = 0``: ``(z, Local, log det Wzz, G, max|Wz|)`` at the result.
 
     Newton's method, each step solved with an LU factor of ``Wzz`` (so it converges
@@ -554,10 +554,10 @@ def newton_steps(W3, z0, u, params, iters: int, compiled: bool = True):
     at ``iters`` steps, at a zero residual, or where no scale lowers it. Each
     evaluation is one call of a compiled derivative kernel (:func:`_local`): a
     Python loop of small calls, so that no compiled program holds a second copy of
-    the potential's derivatives for it.
+    the potential's derivatives for it. ``at_z0``: :func:`_local`'s result at ``z0``, if known.
     """
     z = np.asarray(z0, dtype=np.float64)
-    loc, logdet, G = _local(W3, z, u, params, compiled)
+    loc, logdet, G = _local(W3, z, u, params, compiled) if at_z0 is None else at_z0
     r = _residual(loc.Wz)
     for _ in range(int(iters)):
         if r == 0.0:
@@ -583,11 +583,11 @@ def newton_steps(W3, z0, u, params, iters: int, compiled: bool = True):
 def _start_check(W3, z0, u0, u_low, u_high, params, newton_iters, haptic_threshold, force_scale,
                  compiled: bool = True) -> dict:
     """The start check of :meth:`Task.check` (the projection: :func:`newton_steps`); returns its results."""
-    loc0, _, _ = _local(W3, z0, u0, params, compiled)
-    W_given = float(loc0.W)
+    start = _local(W3, z0, u0, params, compiled)
+    W_given = float(start[0].W)
     if not math.isfinite(W_given):
         raise ValueError(f"W is not finite at the start (W(z0, u0) = {W_given})")
-    z, loc, logdet, G, r = newton_steps(W3, z0, u0, params, newton_iters, compiled)
+    z, loc, logdet, G, r = newton_steps(W3, z0, u0, params, newton_iters, compiled, at_z0=start)
     if force_scale is None:
         fs = float(np.linalg.norm(np.asarray(loc.Wzu)) * np.linalg.norm(np.asarray(u_high - u_low)))
         if not (fs > 0 and math.isfinite(fs)):

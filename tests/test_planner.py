@@ -438,14 +438,14 @@ def test_cpu_compiler_options_apply_and_unknown_ones_are_dropped(monkeypatch):
     low = jax.jit(lambda x: jnp.sin(x) * 2.0).lower(jnp.asarray(0.5))
     monkeypatch.setattr(_xla, "CPU_COMPILER_OPTIONS",
                         dict(_xla.CPU_COMPILER_OPTIONS, xla_no_such_option_for_this_test=True))
-    out = _planner._compile(low)(jnp.asarray(0.5))
+    out = _xla.compile_lowered(low)(jnp.asarray(0.5))
     assert float(out) == pytest.approx(2.0 * np.sin(0.5), rel=1e-15)
     # the package's own options are known to this jaxlib (else their measured effect is gone)
     assert rejected == {"xla_no_such_option_for_this_test"}
     # another error (a value of the wrong type) is not mistaken for an unknown option
     monkeypatch.setattr(_xla, "CPU_COMPILER_OPTIONS", {"xla_cpu_use_fusion_emitters": "maybe"})
     with pytest.raises(Exception, match="not a valid bool"):
-        _planner._compile(low)
+        _xla.compile_lowered(low)
 
 
 # --- the force limit ---------------------------------------------------------------------------

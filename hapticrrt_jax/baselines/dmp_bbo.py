@@ -55,7 +55,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from .. import _planner
+from .. import _planner, _xla
 from .._extend import ExtendConfig
 from .._rollout import _rollout_fn, vertex_forces_within
 from .._task import Task
@@ -228,9 +228,6 @@ def _optimize(task: Task, keys, *, single, samples: int = 16, max_updates: int =
     n_w = K_u * n_basis
     D = n_w + (K_u if learn_goal else 0)
     ecfg = ExtendConfig(max_steps=4 * s.max_steps, polish_iters=s.polish_iters, solver=s.solver)
-    # every rollout starts at (task.z0, task.u0), the task's projected start: no projection
-    # (and no second copy of the potential's Hessian) in the program
-    iters = 0
     goal = task.goal
     d_start = float(goal.distance(task.z0, task.u0))
     if not d_start > 0:
@@ -251,9 +248,10 @@ def _optimize(task: Task, keys, *, single, samples: int = 16, max_updates: int =
         return jnp.clip(u, lo, hi), viol
 
     def evaluate(theta, z0, params, c, skip_idle=False):
+        # z0 is the task's projected start and every DMP path starts at task.u0: on the manifold
         u, viol = path_of(theta)
         z_all, forces, Ws, phi, status, lost, z_end, u_end = _rollout_fn(
-            task.W3, ecfg, z0, u, params, c["eta"], c["log_lambda"], c["rtol"], c["atol"], iters,
+            task.W3, ecfg, z0, u, params, c["eta"], c["log_lambda"], c["rtol"], c["atol"],
             skip_idle=skip_idle,   # False under vmap: a cond would run both branches
             stall_rejections=c["stall_rejections"])
         hd = jnp.sum(phi)
@@ -301,15 +299,15 @@ def _optimize(task: Task, keys, *, single, samples: int = 16, max_updates: int =
     # Everything baked into the program as a constant is part of the key; the
     # goal by its bounds (not its id, which a later object may reuse).
     goal_key = (tuple(goal.z_low), tuple(goal.z_high), tuple(goal.u_low), tuple(goal.u_high), goal.predicate)
-    static = (task.W3, cfg, ecfg, iters, samples, max_updates, D, learn_goal, weighting, covariance, h,
+    static = (task.W3, cfg, ecfg, samples, max_updates, D, learn_goal, weighting, covariance, h,
               decay, float(sigma), window, optimizer, lanes, tuple(lo), tuple(hi), tuple(np.asarray(g0)),
               tuple(np.asarray(u0)), goal_key, d_start)
     if single:
         args = (keys[0], task.z0, task.params, consts)
-        compiled, compile_s = _planner._compiled("dmp_bbo", static, run, *args)
+        compiled, compile_s = _xla.compiled("dmp_bbo", static, run, *args)
     else:
         args = (jnp.stack(keys), task.z0, task.params, consts)
-        compiled, compile_s = _planner._compiled("dmp_bbo_batch", static,
+        compiled, compile_s = _xla.compiled("dmp_bbo_batch", static,
                                                  jax.vmap(run, in_axes=(0, None, None, None)), *args)
     t0 = time.perf_counter()
     out = jax.block_until_ready(compiled(*args))
