@@ -148,6 +148,8 @@ class ExtendResult(NamedTuple):
     residual: jax.Array   # () max |Wz| at the new node
     num_steps: jax.Array  # () ODE steps taken (accepted + rejected)
     force: jax.Array      # (K,) control force -Wu at the new node
+    J: jax.Array | None = None  # (N, K) sensitivity dz*/du = -Wzz^-1 Wzu at the new node
+    #                             (ExtendConfig.sensitivity only; else None)
 
 
 class ExtendConfig(NamedTuple):
@@ -155,12 +157,15 @@ class ExtendConfig(NamedTuple):
 
     ``max_steps`` most ODE steps (accepted and rejected) of one extension;
     ``polish_iters`` guarded Newton steps of the polish; ``solver`` the
-    Runge-Kutta pair, one of :data:`SOLVERS`.
+    Runge-Kutta pair, one of :data:`SOLVERS`; ``sensitivity``: also return
+    the new node's ``dz*/du`` (:attr:`ExtendResult.J`; the goal steering's
+    input), from the same evaluation as its ``W`` and ``log det Wzz``.
     """
 
     max_steps: int = 64
     polish_iters: int = 2
     solver: str = "dopri5"
+    sensitivity: bool = False
 
 
 class _Tableau(NamedTuple):
@@ -231,6 +236,7 @@ class _Eval(NamedTuple):
     Wz: jax.Array
     Wu: jax.Array
     finite_z: jax.Array
+    J: jax.Array | None = None  # (N, K) dz*/du, with ExtendConfig.sensitivity
 
 
 def _finite_local(loc) -> jax.Array:
@@ -392,7 +398,9 @@ def extend(W3, params, z0, u0, d, ep: ExtendParams, cfg: ExtendConfig = ExtendCo
         logdet = _la.logdet_from_cholesky(L, pd, _d._LOGDET_NOT_PD)
         # only what the transition reads: the carried Hessian blocks would be copied every stage
         finite_z = jnp.all(jnp.isfinite(loc.Wz)) & jnp.all(jnp.isfinite(loc.Wzz))
-        return _Eval(W=loc.W, Wz=loc.Wz, Wu=loc.Wu, finite_z=finite_z), f, sol[:, 1], logdet
+        # dz*/du: a separate solve, so that the ODE's own arithmetic is the same with or without it
+        J = -_la.cho_solve(L, loc.Wzu) if cfg.sensitivity else None
+        return _Eval(W=loc.W, Wz=loc.Wz, Wu=loc.Wu, finite_z=finite_z, J=J), f, sol[:, 1], logdet
 
     def put(c, mask, **kw):
         def sel(new, old):
@@ -547,6 +555,8 @@ def extend(W3, params, z0, u0, d, ep: ExtendParams, cfg: ExtendConfig = ExtendCo
                 t_at=jnp.where(finite_t & c["ok"], c["t_end"], c["t_back"]))
         take = m_pol & ((i == 1) | ((i > 1) & (r_t < c["res"]) & jnp.all(jnp.isfinite(zq)) & finite_t))
         c = put(c, take, z_pol=zq, W_pol=loc.W, Wu_pol=loc.Wu, nt_pol=newton, ld_pol=logdet, res=r_t)
+        if cfg.sensitivity:
+            c = put(c, take, J_pol=loc.J)
         c = put(c, m_pol, alpha=jnp.where(take | (i < 1), 1.0, 0.5 * c["alpha"]), pi=i + 1)
         more = (c["pi"] < n_polish) | ((c["pi"] < n_polish + POLISH_EXTRA) & (c["res"] > ep.res_tol))
 
@@ -570,6 +580,8 @@ def extend(W3, params, z0, u0, d, ep: ExtendParams, cfg: ExtendConfig = ExtendCo
         res=jnp.asarray(jnp.inf, dt), t_at=zero, alpha=jnp.ones((), dt), ahead=jnp.asarray(True),
         t_ahead=zero, t_back=zero,
     )
+    if cfg.sensitivity:
+        c["J_pol"] = jnp.zeros((n, u0.shape[0]), dt)
     # a zero-length extension (the start on the box's edge, heading out) is only polished
     c = put(c, ~nonzero, mode=_POLISH, **polish_setup(zero, y_init, jnp.asarray(False), jnp.asarray(True)))
     # Batch-wide: under vmap the loop runs while any lane is not done. A done lane passes through
@@ -593,4 +605,5 @@ def extend(W3, params, z0, u0, d, ep: ExtendParams, cfg: ExtendConfig = ExtendCo
     return ExtendResult(
         z=c["z_pol"], u=u0 + t_end * d, phi=y_end[n], length=t_end, status=status, dead_end=dead,
         W=c["W_pol"], logdet=logdet, residual=c["res"], num_steps=c["nsteps"], force=-c["Wu_pol"],
+        J=c["J_pol"] if cfg.sensitivity else None,
     )

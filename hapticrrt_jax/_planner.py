@@ -26,6 +26,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from . import _linalg as _la
 from . import _task
 from . import _xla
 from ._extend import ExtendConfig, ExtendParams, Status, extend
@@ -57,6 +58,8 @@ DEFAULTS = dict(
     stall_rejections=math.inf,  # inf: an extension stalled against a fold runs until max_steps
     phi_tol=0.0,           # 0: an extension's phi is held to atol, like z
     domain_radius=math.inf,  # inf: every node's sampling domain is unbounded (the paper's RRT)
+    goal_steer=0.1,        # probability a lane is steered towards the goal through dz*/du (0: the paper)
+    connect=64,            # most chained extensions of one steered lane per iteration
 )
 
 
@@ -207,6 +210,8 @@ class Settings:
     phi_tol: float = 0.0
     domain_radius: float = math.inf
     z_dims: tuple = ()
+    goal_steer: float = 0.0
+    connect: int = 64
 
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)
@@ -282,6 +287,8 @@ def resolve_settings(task: Task, max_nodes: int, **overrides) -> Settings:
         phi_tol=float(given.get("phi_tol", DEFAULTS["phi_tol"])),
         domain_radius=float(given.get("domain_radius", DEFAULTS["domain_radius"])),
         z_dims=_z_dims(given.get("z_dims"), task),
+        goal_steer=float(given.get("goal_steer", DEFAULTS["goal_steer"] if task.goal is not None else 0.0)),
+        connect=int(given.get("connect", DEFAULTS["connect"])),
     )
     for name in ("epsilon", "max_length", "lam", "energy_scale", "rtol", "atol"):
         v = getattr(s, name)
@@ -311,6 +318,12 @@ def resolve_settings(task: Task, max_nodes: int, **overrides) -> Settings:
         raise ValueError(f"domain_radius must be positive (inf: no dynamic domain), got {s.domain_radius}")
     if s.lanes not in ("vmap", "map"):
         raise ValueError(f"lanes must be 'vmap' or 'map', got {s.lanes!r}")
+    if not (0.0 <= s.goal_steer <= 1.0):
+        raise ValueError(f"goal_steer must be in [0, 1], got {s.goal_steer}")
+    if s.goal_steer > 0 and task.goal is None:
+        raise ValueError("goal_steer needs a task with a goal")
+    if s.connect < 1:
+        raise ValueError(f"connect must be at least 1, got {s.connect}")
     return s
 
 
@@ -334,6 +347,8 @@ class PlanParams(NamedTuple):
     max_iterations: jax.Array
     max_nodes: jax.Array
     domain_radius2: jax.Array
+    goal_steer: jax.Array
+    connect: jax.Array
 
 
 def _plan_params(task: Task, s: Settings, stop_at_goal: bool, max_nodes: int | None = None) -> PlanParams:
@@ -356,6 +371,7 @@ def _plan_params(task: Task, s: Settings, stop_at_goal: bool, max_nodes: int | N
         max_iterations=jnp.asarray(s.max_iterations, jnp.int32),
         max_nodes=jnp.asarray(np.iinfo(np.int32).max if max_nodes is None else max_nodes, jnp.int32),
         domain_radius2=f(s.domain_radius ** 2),
+        goal_steer=f(s.goal_steer), connect=jnp.asarray(s.connect, jnp.int32),
     )
 
 
@@ -396,6 +412,12 @@ class LoopState(NamedTuple):
     z_lo: jax.Array   # bounding box of the nodes' branch coordinates (for z_weight)
     z_hi: jax.Array
     radius2: jax.Array  # (C,) squared dynamic-domain radius of each node (inf: unbounded)
+    # goal steering only (None in a program without it):
+    J: Any = None        # (C, N, K) each node's sensitivity dz*/du
+    # (C,) squared goal distance of each node a steer may start from (inf: a dead end, a node
+    # that started a steer already, or no node): kept row by row, so that choosing the steered
+    # nodes costs no pass over every row's coordinates
+    steer_d2: Any = None
 
 
 _NEAREST_BLOCK = 256
@@ -535,9 +557,69 @@ def _nearest_goal(pp: PlanParams, z, u, expandable, n=None, active=True):
     return idx
 
 
-def _init_state(predicate, capacity, z0, u0, W0, logdet, pp: PlanParams, key, has_goal, bz):
+#: Relative Levenberg damping of the steering's least squares: singular values of the scaled
+#: Jacobian below ~1e-2 of its largest contribute nothing (a coordinate the controls barely move).
+STEER_DAMPING = 1e-4
+
+#: A steered extension's control travel is at most this multiple of the first-order distance
+#: to the goal's target: a little past it, so that a one-sided bound is crossed, not met.
+STEER_OVERSHOOT = 1.1
+
+
+def goal_sq_distance(z, u, z_low, z_high, u_low, u_high):
+    """Squared :meth:`~hapticrrt_jax.Goal.distance` (half-width units; the predicate ignored)."""
+    return _task.box_sq_distance(z, z_low, z_high) + _task.box_sq_distance(u, u_low, u_high)
+
+
+def steer_step(J, z, u, z_low, z_high, u_low, u_high, width):
+    """The control step that moves a node into the goal box to first order (least norm, damped).
+
+    With ``x = (z, u)`` and the goal box ``[lo, hi]`` over it, every coordinate
+    outside its box asks for the change ``e_i`` to its target: the box's centre
+    where both bounds are finite, else its one finite bound. To first order
+    ``dz = J du`` and ``du = du``, so the step solves
+
+        min |diag(s) (A du - e)|^2 + mu |du / width|^2,   A = [J; I],
+
+    over the coordinates outside their box only (those inside, or unbounded,
+    are left free), each scaled by ``s_i`` = 1 / its half-width (1 for a
+    one-sided bound: :func:`goal_sq_distance`'s units), the controls measured
+    in units of the control box's ``width``. ``mu`` is :data:`STEER_DAMPING`
+    times the trace of the scaled normal matrix: a goal coordinate that the
+    controls cannot move at first order (a contact not yet made: its row of
+    ``J`` is zero) contributes nothing, and where no coordinate outside the
+    box can be moved the step is zero.
+
+    Arguments: ``J (N, K)`` the node's ``dz*/du``; ``z (N,)``, ``u (K,)`` the node;
+    goal bounds ``(N,)`` / ``(K,)`` (``+-inf``: unbounded); ``width (K,)``.
+    Returns ``du (K,)`` in units of ``u`` (zeros where nothing can be steered).
+    """
+    K = u.shape[0]
+    x = jnp.concatenate([z, u])
+    lo = jnp.concatenate([z_low, u_low])
+    hi = jnp.concatenate([z_high, u_high])
+    f_lo, f_hi = jnp.isfinite(lo), jnp.isfinite(hi)
+    lo0, hi0 = jnp.where(f_lo, lo, 0.0), jnp.where(f_hi, hi, 0.0)
+    both = f_lo & f_hi
+    target = jnp.where(both, 0.5 * (lo0 + hi0), jnp.where(f_lo, lo0, hi0))
+    outside = (f_lo & (x < lo0)) | (f_hi & (x > hi0))
+    half = jnp.where(both & (hi0 > lo0), 0.5 * (hi0 - lo0), 1.0)
+    w_row = jnp.where(outside, 1.0 / half, 0.0)
+    A = jnp.concatenate([J, jnp.eye(K, dtype=J.dtype)], axis=0) * width[None, :] * w_row[:, None]
+    b = jnp.where(outside, target - x, 0.0) * w_row
+    AtA = A.T @ A
+    mu = STEER_DAMPING * jnp.trace(AtA) + jnp.finfo(J.dtype).tiny
+    # the project's unrolled Cholesky (a LAPACK call per lane costs more than the whole step)
+    L, _ = _la.cholesky(AtA + mu * jnp.eye(K, dtype=J.dtype))
+    v = _la.cho_solve(L, A.T @ b)
+    du = v * width
+    return jnp.where(jnp.all(jnp.isfinite(du)), du, 0.0)
+
+
+def _init_state(predicate, capacity, z0, u0, W0, logdet, pp: PlanParams, key, has_goal, bz, J0=None):
     """The tree holding the root ``(z0, u0)``; ``W0``, ``logdet``: ``W`` and ``log det Wzz`` there (the
-    task's start check has them: no derivative of ``W`` in this program)."""
+    task's start check has them: no derivative of ``W`` in this program); ``J0``: ``dz*/du`` there,
+    for a program with goal steering (else None)."""
     N, K = z0.shape[0], u0.shape[0]
     tree = Tree.empty(capacity, N, K)
     goal0 = _in_goal(pp, predicate, z0, u0) if has_goal else jnp.asarray(False)
@@ -548,7 +630,10 @@ def _init_state(predicate, capacity, z0, u0, W0, logdet, pp: PlanParams, key, ha
         status=jnp.full((1,), -1, jnp.int32), goal=goal0[None])
     return LoopState(tree=tree, key=key, iterations=jnp.asarray(0, jnp.int32),
                      extensions=jnp.asarray(0, jnp.int32), W_min=W0, z_lo=z0[bz], z_hi=z0[bz],
-                     radius2=jnp.full((capacity,), jnp.inf, jnp.float64))
+                     radius2=jnp.full((capacity,), jnp.inf, jnp.float64),
+                     J=None if J0 is None else jnp.zeros((capacity,) + J0.shape, jnp.float64).at[0].set(J0),
+                     steer_d2=None if J0 is None else jnp.full((capacity,), jnp.inf).at[0].set(
+                         goal_sq_distance(z0, u0, pp.goal_z_low, pp.goal_z_high, pp.goal_u_low, pp.goal_u_high)))
 
 
 def _lanes(fn, lanes: str):
@@ -558,17 +643,41 @@ def _lanes(fn, lanes: str):
     return lambda *xs: jax.lax.map(lambda a: fn(*a), xs)
 
 
-def _lanes_active(fn, lanes: str):
+def _lanes_active(fn, lanes: str, chunk: int | None = None):
     """``fn`` over a leading batch axis where only some lanes are wanted: ``(active (B,), *xs)``.
 
     ``"map"``: the active lanes one after another (a loop with a traced trip
     count: an idle lane costs nothing), each exactly as alone; an idle lane's
     result is zeros. ``"vmap"``: every lane is computed (the caller masks the
-    idle ones).
+    idle ones); with ``chunk``, the active lanes in vectorised groups of
+    ``chunk`` lanes, one group after another (a traced number of groups; the
+    last group's spare places hold idle lanes, computed and dropped: an idle
+    lane's result is zeros).
     """
-    if lanes == "vmap":
+    if lanes == "vmap" and chunk is None:
         every = _lanes(fn, lanes)
         return lambda active, *xs: every(*xs)
+    if lanes == "vmap":
+        group = jax.vmap(fn)
+
+        def run_chunks(active, *xs):
+            B = active.shape[0]
+            n_groups = -(-B // chunk)
+            order = jnp.argsort(~active, stable=True)  # the active lanes first
+            order = jnp.concatenate([order, order[: n_groups * chunk - B]])  # whole groups
+            shapes = jax.eval_shape(group, *(x[:chunk] for x in xs))
+            out0 = jax.tree.map(lambda x: jnp.zeros((B,) + x.shape[1:], x.dtype), shapes)
+
+            n_active = jnp.sum(active)
+
+            def one(i, out):
+                sel = jax.lax.dynamic_slice_in_dim(order, i * chunk, chunk)
+                # the group's idle (or repeated) lanes are computed, their results dropped
+                dest = jnp.where(i * chunk + jnp.arange(chunk) < n_active, sel, B)
+                res = group(*(x[sel] for x in xs))
+                return jax.tree.map(lambda o, v: o.at[dest].set(v, mode="drop"), out, res)
+            return jax.lax.fori_loop(0, (n_active + chunk - 1) // chunk, one, out0)
+        return run_chunks
 
     fn_j = jax.jit(fn)  # traced once: eval_shape's trace is reused by the loop body
 
@@ -584,20 +693,38 @@ def _lanes_active(fn, lanes: str):
     return run
 
 
+#: Lanes per vectorised group of a steered program's extensions (``lanes = "vmap"``).
+STEER_CHUNK = 1
+
+# A lane's part in a round of a steered iteration.
+_IDLE, _STEER, _RANDOM = 0, 1, 2
+
+
 def _grow(W3, predicate, batch, cfg: ExtendConfig, has_goal, bz, state: LoopState, target_n, params,
-          pp: PlanParams, lanes: str = "vmap", dynamic_domain: bool = False, greedy_lanes: bool = True) -> LoopState:
+          pp: PlanParams, lanes: str = "vmap", dynamic_domain: bool = False, greedy_lanes: bool = True,
+          steering: bool = False) -> LoopState:
     capacity = state.tree.capacity
     K = state.tree.u.shape[1]
     idx = jnp.arange(capacity)
 
-    def ext_one(z, u, d):
-        return extend(W3, params, z, u, d, pp.ext, cfg)
+    goal_box = (pp.goal_z_low, pp.goal_z_high, pp.goal_u_low, pp.goal_u_high)
+    if steering:
+        # each lane its own travel limit (a steered one stops near the goal); idle lanes get 0
+        def ext_one(z, u, d, L):
+            return extend(W3, params, z, u, d, pp.ext._replace(max_length=L), cfg)
 
-    if dynamic_domain:
-        ext = _lanes_active(ext_one, lanes)
-    else:  # every lane active: the plain program
-        ext_all = _lanes(ext_one, lanes)
-        ext = lambda active, *xs: ext_all(*xs)  # noqa: E731
+        # vmap: the lanes in groups of STEER_CHUNK, so that a round of a few steered lanes costs
+        # a few lanes, not the batch's
+        ext = _lanes_active(ext_one, lanes, STEER_CHUNK if lanes == "vmap" and batch > STEER_CHUNK else None)
+    else:
+        def ext_one(z, u, d):
+            return extend(W3, params, z, u, d, pp.ext, cfg)
+
+        if dynamic_domain:
+            ext = _lanes_active(ext_one, lanes)
+        else:  # every lane active: the plain program
+            ext_all = _lanes(ext_one, lanes)
+            ext = lambda active, *xs: ext_all(*xs)  # noqa: E731
 
     def expandable(tree):
         return (idx < tree.n) & ~tree.dead_end
@@ -668,8 +795,19 @@ def _grow(W3, predicate, batch, cfg: ExtendConfig, has_goal, bz, state: LoopStat
         rnd = jax.random.normal(k_d, (batch, K), dtype=jnp.float64)
         rnd = rnd / jnp.linalg.norm(rnd, axis=1, keepdims=True)
         d = jnp.where(norm > 0, step / jnp.where(norm > 0, norm, 1.0), rnd)
+        st = st._replace(key=key, iterations=st.iterations + 1)
+        if steering:
+            return steer_rounds(st, near, d, active, jax.random.fold_in(k_d, 3))
 
         r = ext(active, z_near, u_near, d)
+        st, *_ = settle(st, near, r, active, active)
+        return st
+
+    def settle(st: LoopState, near, r, active, domain):
+        """Insert the lanes' extensions from the nodes ``near``; ``domain``: the lanes whose failures bound
+        their start node's dynamic domain. Returns the state, each lane's new row (or the capacity where
+        none) and whether it is in the goal."""
+        t = st.tree
         # Force limit: a node where the robot would push harder than allowed is a dead end.
         over = jnp.any(jnp.abs(r.force) > pp.force_limit, axis=1) & ~r.dead_end
         r = r._replace(dead_end=r.dead_end | over,
@@ -687,15 +825,89 @@ def _grow(W3, predicate, batch, cfg: ExtendConfig, has_goal, bz, state: LoopStat
         radius2 = st.radius2
         if dynamic_domain:
             # an extension that ended in a dead end or did not move bounds its start node's domain
-            failed = active & (r.dead_end | ~moved)
+            failed = domain & (r.dead_end | ~moved)
             radius2 = radius2.at[near].min(jnp.where(failed, pp.domain_radius2, jnp.inf))
         W_min = jnp.minimum(st.W_min, jnp.min(jnp.where(moved, r.W, jnp.inf)))
         zb = r.z[:, bz]
         z_lo = jnp.minimum(st.z_lo, jnp.min(jnp.where(moved[:, None], zb, jnp.inf), axis=0))
         z_hi = jnp.maximum(st.z_hi, jnp.max(jnp.where(moved[:, None], zb, -jnp.inf), axis=0))
-        return LoopState(tree=tree, key=key, iterations=st.iterations + 1,
-                         extensions=st.extensions + jnp.sum(active).astype(jnp.int32), W_min=W_min,
-                         z_lo=z_lo, z_hi=z_hi, radius2=radius2)
+        st = st._replace(tree=tree, extensions=st.extensions + jnp.sum(active).astype(jnp.int32),
+                         W_min=W_min, z_lo=z_lo, z_hi=z_hi, radius2=radius2)
+        # the rows insert() gave the moved lanes (the capacity for the others and those dropped)
+        pos = t.n + jnp.cumsum(moved.astype(jnp.int32)) - 1
+        row = jnp.where(moved & (pos < jnp.minimum(pp.max_nodes, capacity)), pos, capacity)
+        if steering:
+            d2 = jax.vmap(lambda z, u: goal_sq_distance(z, u, *goal_box))(r.z, r.u)
+            st = st._replace(J=st.J.at[row].set(r.J, mode="drop"),
+                             steer_d2=st.steer_d2.at[row].set(jnp.where(r.dead_end, jnp.inf, d2), mode="drop"))
+            return st, row, in_goal, r.dead_end, d2
+        return st, row, in_goal, r.dead_end, None
+
+    def steer_rounds(st: LoopState, near, d, active, k_s):
+        """One iteration with goal steering: rounds of extensions, the steered lanes first.
+
+        A lane is steered with probability ``goal_steer``; the steered lanes start at the
+        expandable nodes nearest the goal (:func:`goal_sq_distance`) that never started a
+        steered extension, one node each (a steer from a node is deterministic), and head
+        along :func:`steer_step`, for at most ``STEER_OVERSHOOT`` times its length. A steer
+        that got nearer the goal without a dead end continues from its new node in the next
+        round, up to ``connect`` extensions; one that did not (or found no direction: zero
+        ``steer_step``) falls back to its lane's random target. The random lanes run in one
+        round after the last steered one, so that where steering reaches the goal they cost
+        nothing.
+        """
+        g = goal_box
+        width = pp.ext.u_high - pp.ext.u_low
+        lane = jax.random.uniform(k_s, (batch,)) < pp.goal_steer
+
+        def pick(j, c):
+            # the j-th steered lane takes the nearest node left (ties: the lowest index)
+            steer_d2, cur, ok = c
+            i = jnp.argmin(steer_d2).astype(jnp.int32)
+            good = jnp.isfinite(steer_d2[i])
+            ln = order[j]
+            return (jnp.where(good, steer_d2.at[i].set(jnp.inf), steer_d2),
+                    cur.at[ln].set(jnp.where(good, i, cur[ln])), ok.at[ln].set(good))
+
+        order = jnp.argsort(~lane, stable=True)  # the steered lanes first
+        steer_d2, cur, ok = jax.lax.fori_loop(0, jnp.sum(lane), pick,
+                                              (st.steer_d2, near.astype(jnp.int32), jnp.zeros((batch,), bool)))
+        fallback = jnp.where(active, _RANDOM, _IDLE)
+        mode = jnp.where(ok, _STEER, fallback).astype(jnp.int32)
+        st = st._replace(steer_d2=steer_d2)
+
+        def round_(carry):
+            st, mode, cur, count = carry
+            t = st.tree
+            z_c, u_c = t.z[cur], t.u[cur]
+            du = jax.vmap(lambda J, z, u: steer_step(J, z, u, *g, width))(st.J[cur], z_c, u_c)
+            nd = jnp.linalg.norm(du, axis=1)
+            mode = jnp.where((mode == _STEER) & ~(nd > 0), fallback, mode)
+            is_s = mode == _STEER
+            run = jnp.where(jnp.any(is_s), is_s, mode == _RANDOM)  # the steered lanes first
+            start = jnp.where(is_s, cur, near)
+            dd = jnp.where(is_s[:, None], du / jnp.where(nd > 0, nd, 1.0)[:, None], d)
+            L = jnp.where(is_s, jnp.minimum(pp.ext.max_length, STEER_OVERSHOOT * nd), pp.ext.max_length)
+            r = ext(run, t.z[start], t.u[start], dd, jnp.where(run, L, 0.0))
+            st, row, in_goal, dead, d_new = settle(st, start, r, run, run & ~is_s)
+            d_old = jax.vmap(lambda z, u: goal_sq_distance(z, u, *g))(z_c, u_c)
+            inserted = row < capacity
+            # (the lanes' own flags: a read of the tree just written would copy it every round)
+            progress = is_s & inserted & ~dead & (d_new < d_old)
+            cont = progress & (count + 1 < pp.connect)
+            # a node a chain goes on from has started its steer
+            st = st._replace(steer_d2=st.steer_d2.at[jnp.where(cont, row, capacity)].set(jnp.inf, mode="drop"))
+            mode = jnp.where(is_s, jnp.where(cont, _STEER, jnp.where(progress, _IDLE, fallback)),
+                             jnp.where(run, _IDLE, mode))
+            # an iteration is whole whatever the loop's target_n (the tree is the same grown in
+            # chunks): it stops at the budget, or at the goal
+            stop = (st.tree.n >= pp.max_nodes) | (pp.stop_at_goal & jnp.any(in_goal))
+            mode = jnp.where(stop, _IDLE, mode).astype(jnp.int32)
+            return st, mode, jnp.where(cont, row, cur).astype(jnp.int32), count + is_s
+
+        st, *_ = jax.lax.while_loop(lambda c: jnp.any(c[1] != _IDLE), round_,
+                                    (st, mode, cur, jnp.zeros((batch,), jnp.int32)))
+        return st
 
     return jax.lax.while_loop(cond, body, state)
 
@@ -731,7 +943,8 @@ def plan(task: Task, *, key, max_nodes: int | None = None, batch: int | None = N
          atol: float | None = None, solver: str | None = None,
          max_steps: int | None = None, max_iterations: int | None = None, lanes: str | None = None,
          stall_rejections: float | None = None, phi_tol: float | None = None,
-         domain_radius: float | None = None, z_dims=None, stop_at_goal: bool = True,
+         domain_radius: float | None = None, z_dims=None, goal_steer: float | None = None,
+         connect: int | None = None, stop_at_goal: bool = True,
          progress: Callable[[int, int], Any] | None = None, progress_chunks: int = 20):
     """Grow a HapticRRT tree on ``task``'s equilibrium manifold.
 
@@ -747,7 +960,7 @@ def plan(task: Task, *, key, max_nodes: int | None = None, batch: int | None = N
         :data:`DEFAULT_MAX_NODES` (1000).
     batch, epsilon, eta, lam, beta, sigma, max_length, goal_bias, energy_scale, z_weight, goal_connect,
     force_limit, rtol, atol, solver, max_steps, max_iterations, lanes, stall_rejections, phi_tol, domain_radius,
-    z_dims :
+    z_dims, goal_steer, connect :
         Planner settings; see :class:`Settings` for meanings, units and the
         defaults (``hapticrrt_jax._planner.DEFAULTS``). ``None`` means: the
         task's ``options`` if it has the setting, else the default.
@@ -774,26 +987,29 @@ def plan(task: Task, *, key, max_nodes: int | None = None, batch: int | None = N
                          force_limit=force_limit, rtol=rtol, atol=atol, solver=solver,
                          max_steps=max_steps, max_iterations=max_iterations, lanes=lanes,
                          stall_rejections=stall_rejections, phi_tol=phi_tol, domain_radius=domain_radius,
-                         z_dims=z_dims)
+                         z_dims=z_dims, goal_steer=goal_steer, connect=connect)
     if math.log(s.lam) >= task.logdet_start:
         raise ValueError(f"the start lies on the haptic obstacle for lam={s.lam:g} "
                          "(det Wzz(start) <= lam)")
     key = _as_key(key)
     pp = _plan_params(task, s, stop_at_goal, max_nodes)
-    cfg = ExtendConfig(max_steps=s.max_steps, polish_iters=s.polish_iters, solver=s.solver)
+    # goal steering is compiled only where goal_steer > 0 (its value and connect are traced);
+    # its extensions also return each new node's dz*/du
+    steering = s.goal_steer > 0
+    cfg = ExtendConfig(max_steps=s.max_steps, polish_iters=s.polish_iters, solver=s.solver, sensitivity=steering)
     predicate = task.goal.predicate if task.goal is not None else None
     has_goal = task.goal is not None
     capacity = tree_capacity(max_nodes)
     bz = np.asarray(s.z_dims, dtype=np.int32)
 
-    def init_fn(z0, u0, W0, logdet0, pp, key):
+    def init_fn(z0, u0, W0, logdet0, J0, pp, key):
         TRACE_COUNT["init"] += 1
-        return _init_state(predicate, capacity, z0, u0, W0, logdet0, pp, key, has_goal, bz)
+        return _init_state(predicate, capacity, z0, u0, W0, logdet0, pp, key, has_goal, bz, J0)
 
     def grow_fn(state, target_n, params, pp):
         TRACE_COUNT["grow"] += 1
         return _grow(task.W3, predicate, s.batch, cfg, has_goal, bz, state, target_n, params, pp, s.lanes,
-                     dynamic, greedy_lanes)
+                     dynamic, greedy_lanes, steering)
 
     dynamic = math.isfinite(s.domain_radius)
     # greedy lanes are compiled only where goal_connect > 0 (at 0 there are none: the same tree,
@@ -802,14 +1018,15 @@ def plan(task: Task, *, key, max_nodes: int | None = None, batch: int | None = N
     static = (task.W3, predicate, capacity, s.batch, cfg, has_goal, tuple(bz.tolist()), s.lanes, dynamic,
               greedy_lanes)
     W0, logdet0 = jnp.asarray(task.W_start), jnp.asarray(task.logdet_start)
-    init_c, c1 = _xla.compiled("init", static, init_fn, task.z0, task.u0, W0, logdet0, pp, key)
+    J0 = jnp.asarray(task.J_start) if steering else None
+    init_c, c1 = _xla.compiled("init", static, init_fn, task.z0, task.u0, W0, logdet0, J0, pp, key)
     target = jnp.asarray(max_nodes, jnp.int32)
     grow_c, c2 = _xla.compiled(
         "grow", static, grow_fn, None, target, task.params, pp,
-        abstract_args=lambda: (jax.eval_shape(init_fn, task.z0, task.u0, W0, logdet0, pp, key),
+        abstract_args=lambda: (jax.eval_shape(init_fn, task.z0, task.u0, W0, logdet0, J0, pp, key),
                                target, task.params, pp))
     t0 = time.perf_counter()
-    state = init_c(task.z0, task.u0, W0, logdet0, pp, key)
+    state = init_c(task.z0, task.u0, W0, logdet0, J0, pp, key)
     if progress is None:
         state = grow_c(state, target, task.params, pp)
         jax.block_until_ready(state)

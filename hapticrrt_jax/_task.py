@@ -440,6 +440,11 @@ class Task:
         """``(K, K)`` haptic matrix at the projected start."""
         return self.check()._start["G"]
 
+    @property
+    def J_start(self) -> np.ndarray:
+        """``(N, K)`` sensitivity ``dz*/du = -Wzz^-1 Wzu`` of the equilibrium at the projected start."""
+        return self.check()._start["J"]
+
     # -- derived copies -------------------------------------------------------
     def replace(self, **changes) -> "Task":
         """A new, re-validated Task with some constructor arguments changed.
@@ -618,5 +623,6 @@ def _start_check(W3, z0, u0, u_low, u_high, params, newton_iters, haptic_thresho
         raise ValueError(
             f"the start is not stable: det Wzz = {math.exp(logdet):.3g} <= haptic_threshold "
             f"lambda = {haptic_threshold:.3g} (the start lies on the haptic obstacle)")
+    J = -np.linalg.solve(np.asarray(loc.Wzz), np.asarray(loc.Wzu))
     return dict(z0=jnp.asarray(z), haptic_threshold=haptic_threshold, force_scale=force_scale,
-                W=float(loc.W), logdet=logdet, G=np.asarray(G))
+                W=float(loc.W), logdet=logdet, G=np.asarray(G), J=J)

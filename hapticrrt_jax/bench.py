@@ -78,19 +78,26 @@ def _executed(task, control_path) -> dict:
             "final_error": None if not math.isfinite(ex.final_error) else float(ex.final_error)}
 
 
-def _planned(task, seed: int, budget: int):
+def _planned(task, seed: int, budget: int, **settings):
     """One HapticRRT plan and the fields of its record that do not depend on how its path is judged."""
     import jax
 
     from . import plan
 
-    r = plan(task, key=jax.random.key(int(seed)), max_nodes=budget)
+    r = plan(task, key=jax.random.key(int(seed)), max_nodes=budget, **settings)
     return r, {"planned_goal": bool(r.goal_reached), "run_s": float(r.run_s), "compile_s": float(r.compile_s),
                "nodes": int(r.n), "rollouts": None}
 
 
 def run_hapticrrt(task, seed: int, *, budget: int = 5000, **_) -> dict:
     r, out = _planned(task, seed, budget)
+    out.update(_executed(task, r.control_path if r.goal_reached else None))
+    return out
+
+
+def run_hapticrrt_paper(task, seed: int, *, budget: int = 5000, **_) -> dict:
+    """HapticRRT as the paper has it: no goal steering (``goal_steer = 0``), the task's other settings."""
+    r, out = _planned(task, seed, budget, goal_steer=0.0)
     out.update(_executed(task, r.control_path if r.goal_reached else None))
     return out
 
@@ -193,7 +200,8 @@ def run_dmp_bbo_batched(task, seeds, *, demo=None, dmp_sigma=None, **_) -> list[
     return out
 
 
-METHODS: dict[str, Callable] = {"hapticrrt": run_hapticrrt, "hapticrrt-shortcut": run_hapticrrt_shortcut,
+METHODS: dict[str, Callable] = {"hapticrrt": run_hapticrrt, "hapticrrt-paper": run_hapticrrt_paper,
+                                "hapticrrt-shortcut": run_hapticrrt_shortcut,
                                 "atlas-rrt": run_atlas, "dmp-bbo": run_dmp_bbo,
                                 "dmp-bbo-batched": run_dmp_bbo_batched, "dmp-bbo-demo": run_dmp_bbo_demo,
                                 "dmp-bbo-demo-batched": run_dmp_bbo_demo_batched}

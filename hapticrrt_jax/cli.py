@@ -65,7 +65,7 @@ def _cmd_plan(args) -> int:
 
     task = load_task(args.task, args.variant)
     overrides = {k: getattr(args, k) for k in ("batch", "lanes", "epsilon", "max_length", "z_weight", "goal_connect",
-                                             "force_limit")
+                                             "force_limit", "goal_steer", "connect")
                  if getattr(args, k) is not None}
     # a progress bar only on a terminal: its chunked calls cost short plans several times their run time
     progress = None if args.no_progress or not sys.stderr.isatty() else _Progress(f"planning {task.name}")
@@ -317,6 +317,13 @@ def _positive_float(text: str) -> float:
     return v
 
 
+def _fraction(text: str) -> float:
+    v = float(text)
+    if not (0.0 <= v <= 1.0):
+        raise argparse.ArgumentTypeError(f"must be in [0, 1], got {text}")
+    return v
+
+
 def _add_cache_options(parser) -> None:
     parser.add_argument("--cache-dir", default=None,
                         help="folder of the persistent compilation cache (default: $HAPTICRRT_CACHE_DIR, "
@@ -361,6 +368,11 @@ def build_parser() -> argparse.ArgumentParser:
     pp.add_argument("--goal-connect", type=float, default=None,
                     help="probability of a greedy extension from the node nearest the goal towards the goal's "
                          "controls (default: the task's setting, else 0)")
+    pp.add_argument("--goal-steer", type=_fraction, default=None,
+                    help="probability that a lane is steered towards the goal through the manifold's "
+                         "sensitivity dz*/du (default: the task's setting, else 0.1; 0: the paper's planner)")
+    pp.add_argument("--connect", type=_positive_int, default=None,
+                    help="most chained extensions of one steered lane per iteration (default 64)")
     pp.add_argument("--force-limit", type=_force_limit_arg, default=None, metavar="F[,F...]",
                     help="largest control force |dW/du| per control coordinate, one value or one per "
                          "coordinate (default: the task's setting, else none); nodes beyond it are dead ends")

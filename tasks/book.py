@@ -400,7 +400,7 @@ def make_task(name="book", u_theta_max=0.9, **overrides):
                          u=[0.0, c, 0.0], u_tol=[0.01, 0.01, 0.1]),
         params=jp,
         name=name,
-        options={"epsilon": 2.0, "max_length": 0.27, "force_limit": [15.0, 15.0, 1.2], "z_weight": 8.0, "batch": 8,
+        options={"epsilon": 2.0, "goal_steer": 0.0, "max_length": 0.27, "force_limit": [15.0, 15.0, 1.2], "z_weight": 8.0, "batch": 8,
                  "lanes": "map", "max_nodes": 5000, "stall_rejections": 16,
                  "phi_tol": 1e-5, "domain_radius": 0.1, "z_dims": [0, 1, 2, 3, 6]},
         z_names=["book zx (m)", "book zy (m)", "book ztheta (rad)",

@@ -320,7 +320,7 @@ def make_task(name="clip", **overrides):
         name=name,
         options={"epsilon": 1.25, "max_length": 0.015, "energy_scale": 0.02, "batch": 2, "goal_connect": 0.1,
                  "lanes": "map", "max_nodes": 5000, "stall_rejections": 8, "phi_tol": 1e-5,
-                 "domain_radius": 0.1,
+                 "domain_radius": 0.1, "goal_steer": 0.0,
                  # DMP-BBO's cost weights are 50-100 x epsilon: keep them where the baseline was tuned
                  "dmp_bbo": {"epsilon": 0.5}},
         z_names=["jaw angle z_theta (rad)", "left finger z_ly (m)", "object front z_rx (m)",

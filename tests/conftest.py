@@ -83,7 +83,8 @@ def coupled_task():
 
 @pytest.fixture(scope="session")
 def pendulum_tree(pendulum_task):
-    return h.plan(pendulum_task, key=jax.random.key(0), max_nodes=400, stop_at_goal=False)
+    # the paper's planner (goal_steer = 0): the tests on this tree are about its growth
+    return h.plan(pendulum_task, key=jax.random.key(0), max_nodes=400, stop_at_goal=False, goal_steer=0.0)
 
 
 @pytest.fixture(scope="session")

@@ -109,7 +109,9 @@ def test_builtin_tasks_listed():
 
 def test_branches_and_plot_on_a_saved_tree(tmp_path, capsys):
     tree = tmp_path / "tree.npz"
-    assert main(["plan", "pendulum", "--nodes", "400", "--full", "--out", str(tree), "--no-progress"]) == 0
+    # the paper's planner (--goal-steer 0), whose 400-node tree stays on one turn of the pendulum
+    assert main(["plan", "pendulum", "--nodes", "400", "--full", "--goal-steer", "0", "--out", str(tree),
+                 "--no-progress"]) == 0
     capsys.readouterr()
     r = h.load(tree)
     assert r.config["source"] == {"task": "pendulum", "variant": None}

@@ -17,7 +17,8 @@ def push_plans():
     out = {}
     for v in ("light", "heavy"):
         task = h.load_task("pendulum_push", v)
-        out[v] = (task, h.plan(task, key=jax.random.key(0), max_nodes=1500))
+        # the paper's planner: with goal steering the goal is reached before any fold is met
+        out[v] = (task, h.plan(task, key=jax.random.key(0), max_nodes=1500, goal_steer=0.0))
     return out
 
 

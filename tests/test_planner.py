@@ -178,7 +178,9 @@ def _mixed_lanes(task, r, max_steps):
     from hapticrrt_jax._extend import ExtendConfig, extend
     s = r.config["settings"]
     pp = _planner._plan_params(task, _planner.Settings(**{**s, "sigma": tuple(map(tuple, s["sigma"]))}), False)
-    one = lambda z, u, d: extend(task.W3, None, z, u, d, pp.ext, ExtendConfig(max_steps=max_steps))  # noqa: E731
+    # with the sensitivity dz*/du (goal steering's): its J must be the lane's own too
+    cfg = ExtendConfig(max_steps=max_steps, sensitivity=True)
+    one = lambda z, u, d: extend(task.W3, None, z, u, d, pp.ext, cfg)  # noqa: E731
     idx = np.concatenate([np.flatnonzero(r.status == k)[:3]
                           for k in (S.REACHED_EPSILON, S.HAPTIC_OBSTACLE, S.MAX_LENGTH)])
     p = r.parent[idx]
@@ -392,7 +394,7 @@ def test_goal_connect_extends_the_node_nearest_the_goal_towards_the_goal_control
     control heads for the goal's controls."""
     goal = h.Goal(z_low=[-np.inf], z_high=[-0.8], u_low=[1.0, -0.1], u_high=[np.inf, 0.1])
     t = cusp_task.replace(goal=goal)
-    r = h.plan(t, key=jax.random.key(3), max_nodes=120, batch=1, stop_at_goal=False, goal_connect=1.0)
+    r = h.plan(t, key=jax.random.key(3), max_nodes=120, batch=1, stop_at_goal=False, goal_connect=1.0, goal_steer=0.0)
     assert r.config["settings"]["goal_connect"] == 1.0 and r.n == 120
     _check_tree_invariants(t, r)
     d_z = np.maximum(r.z[:, 0] - (-0.8), 0.0)  # the goal's z side: z <= -0.8, one-sided (units of z)
@@ -412,14 +414,15 @@ def test_goal_connect_extends_the_node_nearest_the_goal_towards_the_goal_control
     far = r.u[p, 0] < 0.9
     assert far.sum() > 10 and np.all(du[far, 0] > 0)
     assert np.all(np.abs(du[far, 1]) < np.abs(du[far, 0]) + np.abs(r.u[p][far, 1]))
+    # (goal steering off throughout: the greedy lanes alone)
     # goal_connect = 0 (the default) leaves the paper's planner untouched; its program holds no
     # greedy lanes (a smaller program), and one that does, at a probability no draw meets, grows
     # the same tree (to the last bits: XLA fuses the two programs differently); any other value is
     # traced (the same program as 1.0)
-    r0 = h.plan(t, key=jax.random.key(3), max_nodes=120, batch=1, stop_at_goal=False)
+    r0 = h.plan(t, key=jax.random.key(3), max_nodes=120, batch=1, stop_at_goal=False, goal_steer=0.0)
     assert r0.config["settings"]["goal_connect"] == 0.0
     assert not np.all(r0.parent[1:] == r0.parent[1]) and not np.array_equal(r0.parent, r.parent)
-    r_tiny = h.plan(t, key=jax.random.key(3), max_nodes=120, batch=1, stop_at_goal=False, goal_connect=1e-300)
+    r_tiny = h.plan(t, key=jax.random.key(3), max_nodes=120, batch=1, stop_at_goal=False, goal_connect=1e-300, goal_steer=0.0)
     assert r_tiny.compile_s == 0.0
     np.testing.assert_array_equal(r_tiny.parent, r0.parent)
     np.testing.assert_allclose(r_tiny.u, r0.u, rtol=0, atol=1e-12)
@@ -545,6 +548,24 @@ def test_active_lanes_run_each_lane_as_alone_and_leave_idle_lanes_zero(fold_task
             got = np.asarray(getattr(out, f))[i]
             want = np.asarray(getattr(alone, f)) if active[i] else np.zeros_like(got)
             np.testing.assert_array_equal(got, want)
+
+
+def test_active_lanes_in_vectorised_groups_match_each_lane_alone(fold_task, fold_map_tree):
+    """``lanes="vmap"`` with ``chunk`` (goal steering's extensions): the active lanes in groups of two,
+    each lane's result its own (to rounding), idle lanes zero, a lane repeated to fill the last group
+    written once."""
+    one, z, u, d = _mixed_lanes(fold_task, fold_map_tree, 2)
+    active = jnp.asarray(np.arange(len(d)) % 4 != 1)
+    out = jax.jit(_planner._lanes_active(one, "vmap", chunk=2))(active, z, u, d)
+    single = jax.jit(one)
+    for i in range(len(d)):
+        alone = single(z[i], u[i], d[i])
+        for f in alone._fields:
+            got = np.asarray(getattr(out, f))[i]
+            if active[i]:
+                np.testing.assert_allclose(got, np.asarray(getattr(alone, f)), rtol=1e-9, atol=1e-12)
+            else:
+                np.testing.assert_array_equal(got, np.zeros_like(got))
 
 
 def test_domain_radius_validation(fold_task):
