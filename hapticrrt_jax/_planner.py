@@ -1021,8 +1021,9 @@ def plan(task: Task, *, key, max_nodes: int | None = None, batch: int | None = N
     J0 = jnp.asarray(task.J_start) if steering else None
     init_c, c1 = _xla.compiled("init", static, init_fn, task.z0, task.u0, W0, logdet0, J0, pp, key)
     target = jnp.asarray(max_nodes, jnp.int32)
+    # the loop state is donated: its tree's buffers are grown in place, not copied in per call
     grow_c, c2 = _xla.compiled(
-        "grow", static, grow_fn, None, target, task.params, pp,
+        "grow", static, grow_fn, None, target, task.params, pp, donate_argnums=(0,),
         abstract_args=lambda: (jax.eval_shape(init_fn, task.z0, task.u0, W0, logdet0, J0, pp, key),
                                target, task.params, pp))
     t0 = time.perf_counter()

@@ -53,21 +53,23 @@ def _abstract(tree):
                           for x in leaves)
 
 
-def compiled(kind, static, fn, *args, abstract_args=None):
+def compiled(kind, static, fn, *args, abstract_args=None, donate_argnums=()):
     """AOT-compile ``fn`` for ``args`` once per ``(kind, static)`` and argument shapes.
 
     Returns ``(compiled, seconds spent compiling now)``: 0 when the program was
     compiled before in this process. ``abstract_args``, a thunk, supplies
-    shape-only stand-ins for arguments not computed yet.
+    shape-only stand-ins for arguments not computed yet. ``donate_argnums``: as
+    :func:`jax.jit`'s (the caller must not use a donated argument again; XLA
+    then updates its buffers in place instead of copying them in).
     """
-    k = (kind, static, _abstract(args))
+    k = (kind, static, _abstract(args), tuple(donate_argnums))
     hit = _COMPILED.get(k)
     if hit is not None:
         return hit, 0.0
     t = time.perf_counter()
     if abstract_args is not None:
         args = abstract_args()
-    out = compile_lowered(jax.jit(fn).lower(*args))
+    out = compile_lowered(jax.jit(fn, donate_argnums=donate_argnums).lower(*args))
     dt = time.perf_counter() - t
     _COMPILED[k] = out
     return out, dt
