@@ -9,9 +9,10 @@ B in {1, 8, 32, 128} (a 1024-node plan at each B; compilation excluded).
         [--solve pendulum_push,pendulum_push:heavy,clip,clip:clothespin3,... --seeds 10 --budget 5000]
 
 ``--solve``: time to the goal (``stop_at_goal``) for each task[:variant] over
-``--seeds`` seeds within ``--budget`` nodes: successes, median (min-max) run
-time of the successful runs, nodes used; compile time apart. ``--tasks ""``
-skips the speed section.
+``--seeds`` seeds from ``--seed0`` within ``--budget`` nodes: successes, median
+(min-max) run time of the successful runs, nodes used; compile time apart;
+once per value of ``--goal-steer`` (e.g. ``task,0``: the task's settings, then
+the paper's planner, in the same run). ``--tasks ""`` skips the speed section.
 
 Targets (issue 2, this 2-core CPU, float64): pendulum 100 nodes <= 2 ms,
 10,000 nodes <= 0.3 s, >= 50,000 nodes/s at B = 32; synthetic9 >= 3,000
@@ -74,6 +75,10 @@ def main(argv=None):
     p.add_argument("--solve", default="", help="task[:variant],... timed to the goal over seeds")
     p.add_argument("--seeds", type=int, default=10)
     p.add_argument("--budget", type=int, default=5000, help="node budget of each --solve run")
+    p.add_argument("--seed0", type=int, default=0, help="first seed of the --solve runs")
+    p.add_argument("--goal-steer", default="task",
+                   help="comma-separated goal_steer values of the --solve runs, each in the same run "
+                        "('task': the task's setting, else the default; 0: the paper's planner)")
     a = p.parse_args(argv)
     out = {"machine": {"cpus": os.cpu_count(), "platform": platform.platform(), "jax": jax.__version__,
                        "backend": jax.default_backend()}, "tasks": {}}
@@ -97,23 +102,28 @@ def main(argv=None):
                   f"compile {c:5.2f} s")
         out["tasks"][name] = rec
     out["solve"] = {}
+    steer_values = [v for v in a.goal_steer.split(",") if v]
     for name in [t for t in a.solve.split(",") if t]:
         task = load(name)
-        _xla._COMPILED.clear()
-        runs = []
-        for seed in range(a.seeds):
-            r = h.plan(task, key=jax.random.key(seed), max_nodes=a.budget)
-            runs.append({"seed": seed, "goal_reached": r.goal_reached, "run_s": r.run_s,
-                         "compile_s": r.compile_s, "nodes": r.n, "haptic_distance": r.haptic_distance})
-        ok = [x for x in runs if x["goal_reached"]]
-        comp = runs[0]["compile_s"]
-        line = f"solve {name:24s} {len(ok):2d}/{a.seeds} within {a.budget} nodes  compile {comp:6.1f} s"
-        if ok:
-            line += (f"   run {fmt([x['run_s'] for x in ok], 1.0, 's')}   nodes median "
-                     f"{statistics.median([x['nodes'] for x in ok]):.0f} "
-                     f"(max {max(x['nodes'] for x in ok)})")
-        print(line, flush=True)
-        out["solve"][name] = runs
+        for sv in steer_values:
+            kw = {} if sv == "task" else {"goal_steer": float(sv)}
+            _xla._COMPILED.clear()
+            runs = []
+            for seed in range(a.seed0, a.seed0 + a.seeds):
+                r = h.plan(task, key=jax.random.key(seed), max_nodes=a.budget, **kw)
+                runs.append({"seed": seed, "goal_reached": r.goal_reached, "run_s": r.run_s,
+                             "compile_s": r.compile_s, "nodes": r.n, "haptic_distance": r.haptic_distance,
+                             "goal_steer": r.config["settings"]["goal_steer"]})
+            ok = [x for x in runs if x["goal_reached"]]
+            comp = runs[0]["compile_s"]
+            label = f"{name} (goal_steer {runs[0]['goal_steer']:g})"
+            line = f"solve {label:40s} {len(ok):2d}/{a.seeds} within {a.budget} nodes  compile {comp:6.1f} s"
+            if ok:
+                line += (f"   run {fmt([x['run_s'] for x in ok], 1e3, 'ms')}   nodes median "
+                         f"{statistics.median([x['nodes'] for x in ok]):.0f} "
+                         f"(max {max(x['nodes'] for x in ok)})")
+            print(line, flush=True)
+            out["solve"][label] = runs
     if a.json:
         with open(a.json, "w") as f:
             json.dump(out, f, indent=1)

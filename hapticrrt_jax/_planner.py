@@ -185,6 +185,21 @@ class Settings:
     same 833 nodes and path).
     ``solver``: the extension's Runge-Kutta pair, ``"dopri5"`` (the default) or
     ``"bosh3"`` (:data:`hapticrrt_jax._extend.SOLVERS`).
+    ``goal_steer``: probability that a lane of an iteration is steered towards
+    the goal (0.1 by default where the task's goal bounds a coordinate; 0 is
+    the paper's planner, its program without steering). The steered lanes start at the
+    expandable nodes nearest the goal (:func:`goal_sq_distance`), one node
+    each, a node at most once, and extend along :func:`steer_step`, the
+    damped least-norm control step that moves the node into the goal box to
+    first order through its ``dz*/du``, for at most ``min(max_length,
+    STEER_OVERSHOOT |du|)``; the extension's stops are the same. A steer that
+    ended nearer the goal, not in a dead end, goes on from its new node
+    (``connect``); one that did not, or found no direction (no goal
+    coordinate outside its bounds that the controls move at first order),
+    takes its lane's random target. Traced, except that 0 compiles the
+    program without steering (a change from or to 0 recompiles).
+    ``connect``: most extensions of one steered lane's chain per iteration
+    (traced).
     """
 
     epsilon: float
@@ -225,6 +240,12 @@ def _z_dims(value, task: Task) -> tuple:
     if value is None:
         value = task.branch_z if task.branch_z is not None else range(task.N)
     return tuple(_task.z_indices("z_dims", value, task.N))
+
+
+def _goal_is_bounded(task: Task) -> bool:
+    """Whether the task's goal bounds some coordinate (a predicate alone gives steering no direction)."""
+    g = task.goal
+    return g is not None and bool(np.any(np.isfinite(np.concatenate([g.z_low, g.z_high, g.u_low, g.u_high]))))
 
 
 def _force_limit(value, K: int) -> tuple:
@@ -287,7 +308,7 @@ def resolve_settings(task: Task, max_nodes: int, **overrides) -> Settings:
         phi_tol=float(given.get("phi_tol", DEFAULTS["phi_tol"])),
         domain_radius=float(given.get("domain_radius", DEFAULTS["domain_radius"])),
         z_dims=_z_dims(given.get("z_dims"), task),
-        goal_steer=float(given.get("goal_steer", DEFAULTS["goal_steer"] if task.goal is not None else 0.0)),
+        goal_steer=float(given.get("goal_steer", DEFAULTS["goal_steer"] if _goal_is_bounded(task) else 0.0)),
         connect=int(given.get("connect", DEFAULTS["connect"])),
     )
     for name in ("epsilon", "max_length", "lam", "energy_scale", "rtol", "atol"):

@@ -410,8 +410,8 @@ def build_parser() -> argparse.ArgumentParser:
     pb = sub.add_parser("bench", help="batch benchmark of planners over tasks, seeds and masses")
     pb.add_argument("--tasks", required=True, help="comma-separated task[:variant] names")
     pb.add_argument("--methods", default="hapticrrt",
-                    help="comma-separated: hapticrrt, hapticrrt-shortcut (its path shortened by random "
-                         "shortcuts, hapticrrt_jax.shortcut), atlas-rrt, dmp-bbo, dmp-bbo-batched (all seeds as one "
+                    help="comma-separated: hapticrrt, hapticrrt-paper (no goal steering), hapticrrt-shortcut (its "
+                         "path shortened by random shortcuts, hapticrrt_jax.shortcut), atlas-rrt, dmp-bbo, dmp-bbo-batched (all seeds as one "
                          "vmap), dmp-bbo-demo and dmp-bbo-demo-batched (from a DMP fitted to --dmp-demo)")
     pb.add_argument("--seeds", type=_positive_int, default=10, help="number of seeds (default 10)")
     pb.add_argument("--seed0", type=int, default=0, help="first seed (default 0)")

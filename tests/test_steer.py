@@ -157,5 +157,19 @@ def test_steering_settings_are_validated_and_saved(pendulum_task):
     with pytest.raises(ValueError, match="goal_steer needs a task with a goal"):
         h.plan(no_goal, key=0, max_nodes=10, goal_steer=0.5)
     assert h.plan(no_goal, key=0, max_nodes=10).config["settings"]["goal_steer"] == 0.0
+    # a goal that bounds nothing (a predicate alone) gives steering no direction: off by default
+    only_predicate = pendulum_task.replace(goal=lambda z, u: z[0] > 0.5)
+    assert h.plan(only_predicate, key=0, max_nodes=10).config["settings"]["goal_steer"] == 0.0
+    assert h.plan(pendulum_task, key=0, max_nodes=10).config["settings"]["goal_steer"] == 0.1
     r = h.plan(pendulum_task, key=0, max_nodes=30, goal_steer=0.3, connect=5)
     assert r.config["settings"]["goal_steer"] == 0.3 and r.config["settings"]["connect"] == 5
+
+
+def test_connect_bounds_the_chain_of_one_iteration(pendulum_task):
+    """One lane, always steered: the tree is one chain towards the goal, ``connect`` edges per iteration
+    (the chain's last node starts the next iteration's steer)."""
+    for c in (1, 4, 64):
+        r = h.plan(pendulum_task, key=0, batch=1, goal_steer=1.0, connect=c)
+        assert r.goal_reached
+        np.testing.assert_array_equal(r.parent[1:], np.arange(r.n - 1))
+        assert r.iterations == -(-(r.n - 1) // c)
