@@ -163,6 +163,9 @@ def test_steering_settings_are_validated_and_saved(pendulum_task):
     assert h.plan(pendulum_task, key=0, max_nodes=10).config["settings"]["goal_steer"] == 0.1
     r = h.plan(pendulum_task, key=0, max_nodes=30, goal_steer=0.3, connect=5)
     assert r.config["settings"]["goal_steer"] == 0.3 and r.config["settings"]["connect"] == 5
+    # both traced: another fraction or chain length runs the same compiled program
+    r2 = h.plan(pendulum_task, key=0, max_nodes=30, goal_steer=0.7, connect=9)
+    assert r2.compile_s == 0.0 and r2.config["settings"]["connect"] == 9
 
 
 def test_connect_bounds_the_chain_of_one_iteration(pendulum_task):
