@@ -13,6 +13,12 @@ from ._derivatives import control_forces_along
 from ._extend import Status
 
 
+#: What :meth:`PlanResult.save` writes: these arrays, and the scalars below as one JSON "meta" entry.
+_SAVED_ARRAYS = ("z", "u", "W", "logdet", "parent", "dead_end", "phi", "cost", "length", "status", "goal", "path",
+                 "control_path", "object_path", "forces")
+_SAVED_META = ("goal_reached", "haptic_distance", "compile_s", "run_s", "iterations", "extensions")
+
+
 @dataclasses.dataclass
 class PlanResult:
     """What :func:`plan` returns. Arrays are numpy, trimmed to the ``n`` nodes grown.
@@ -122,11 +128,8 @@ class PlanResult:
         path = os.fspath(path)
         folder = os.path.dirname(os.path.abspath(path))
         os.makedirs(folder, exist_ok=True)
-        payload = {f: getattr(self, f) for f in
-                   ("z", "u", "W", "logdet", "parent", "dead_end", "phi", "cost", "length", "status",
-                    "goal", "path", "control_path", "object_path", "forces")}
-        meta = {f: getattr(self, f) for f in
-                ("goal_reached", "haptic_distance", "compile_s", "run_s", "iterations", "extensions")}
+        payload = {f: getattr(self, f) for f in _SAVED_ARRAYS}
+        meta = {f: getattr(self, f) for f in _SAVED_META}
         payload["config"] = np.asarray(json.dumps(self.config))
         payload["meta"] = np.asarray(json.dumps(meta))
         fd, tmp = tempfile.mkstemp(dir=folder, suffix=".npz.tmp")
@@ -141,11 +144,29 @@ class PlanResult:
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> "PlanResult":
-        """Read a file written by :meth:`save`."""
-        with np.load(os.fspath(path), allow_pickle=False) as f:
-            data = {k: f[k] for k in f.files}
-        config = json.loads(str(data.pop("config")))
-        meta = json.loads(str(data.pop("meta")))
+        """Read a file written by :meth:`save`.
+
+        Raises ``FileNotFoundError`` for a missing file and ``ValueError``,
+        naming the file, for one that is truncated, damaged or not a tree
+        saved by this package.
+        """
+        path = os.fspath(path)
+        try:
+            with np.load(path, allow_pickle=False) as f:
+                data = {k: f[k] for k in f.files}
+        except FileNotFoundError:
+            raise
+        except Exception as exc:  # zipfile.BadZipFile, EOFError, ValueError, OSError: not a readable .npz
+            raise ValueError(f"{path}: not a readable .npz file (truncated or damaged?): "
+                             f"{type(exc).__name__}: {exc}") from None
+        missing = sorted(({"config", "meta"} | set(_SAVED_ARRAYS)) - set(data))
+        if missing:
+            raise ValueError(f"{path}: not a tree saved by hapticrrt_jax (no {', '.join(missing)})")
+        try:
+            config = json.loads(str(data.pop("config")))
+            meta = json.loads(str(data.pop("meta")))
+        except json.JSONDecodeError as exc:
+            raise ValueError(f"{path}: a damaged tree file (its config does not parse: {exc})") from None
         meta["haptic_distance"] = float("nan") if meta["haptic_distance"] is None else meta["haptic_distance"]
         return cls(**data, **meta, config=config)
 

@@ -9,8 +9,11 @@ time to its own final answer with compilation excluded (``compile_s``
 apart; AtlasRRT's chart setup is ``setup_s``).
 
 Results are appended to a JSON Lines file one object per run as it
-finishes (flushed), so an interrupted benchmark loses nothing, and
-``resume=True`` skips the runs already in the file.
+finishes (flushed and synced), so an interrupted benchmark loses nothing, and
+``resume=True`` skips the runs already in the file (a torn last line, from a
+kill mid-write, is cut off and its run repeated; any other unreadable line is
+an error). The file is locked (``flock``) for the whole run: a second bench
+on it is refused.
 
 Command line: ``hapticrrt bench --tasks pendulum_impedance --methods hapticrrt,atlas-rrt
 --masses 0.1,0.5 --seeds 10 --json out.jsonl [--resume] [--plot out.png]``
@@ -222,21 +225,62 @@ def _key(rec) -> tuple:
             None if mass is None else round(float(mass), 12))
 
 
+def _scan_jsonl(path) -> tuple[list[dict], int]:
+    """The records of a JSON Lines file and the byte length of its complete part.
+
+    A write interrupted by a kill leaves at most one torn line, the last one,
+    without its newline: it is left out (and the length ends before it). Any
+    other line that is not one JSON object is an error naming the file and
+    the line: a file written by something else, or damaged.
+    """
+    out: list = []
+    good = 0
+    with open(path, "rb") as fh:
+        data = fh.read()
+    lines = data.split(b"\n")
+    for i, raw in enumerate(lines):
+        last = i == len(lines) - 1   # the text after the last newline (empty for a whole file)
+        if not raw.strip():
+            if not last:
+                good += len(raw) + 1
+            continue
+        try:
+            rec = json.loads(raw.decode("utf-8"))
+            if not isinstance(rec, dict):
+                raise ValueError("not a JSON object")
+        except (UnicodeDecodeError, ValueError) as exc:
+            if last:
+                break   # a torn last record: the run it belongs to is not done
+            raise ValueError(f"{path}, line {i + 1}: not a benchmark record ({exc}); only a torn last "
+                             "line is skipped") from None
+        if last:
+            break       # a whole record without its newline is torn too (its write did not finish)
+        out.append(rec)
+        good += len(raw) + 1
+    return out, good
+
+
 def read_jsonl(path) -> list[dict]:
-    """The records of a JSON Lines file (a torn last line, from an interrupted write, is skipped)."""
-    out = []
+    """The records of a JSON Lines file (:func:`_scan_jsonl`: a torn last line is left out, any other
+    unreadable line raises ``ValueError`` naming the file and line)."""
     if path is None or not os.path.exists(path):
-        return out
-    with open(path) as fh:
-        for line in fh:
-            line = line.strip()
-            if not line:
-                continue
-            try:
-                out.append(json.loads(line))
-            except json.JSONDecodeError:
-                continue
-    return out
+        return []
+    return _scan_jsonl(path)[0]
+
+
+def _lock(fh, path) -> None:
+    """An exclusive lock on the open records file for the whole run: a second bench on the same file is
+    refused (two appending processes would interleave records and resume each other's runs)."""
+    try:
+        import fcntl
+    except ImportError:  # not POSIX: no lock
+        return
+    try:
+        fcntl.flock(fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        fh.close()
+        raise RuntimeError(f"{path} is being written by another hapticrrt bench (locked); wait for it, "
+                           "or choose another file") from None
 
 
 def run(tasks, methods, seeds, *, masses=None, json_path=None, resume: bool = False, progress=None,
@@ -278,7 +322,25 @@ def run(tasks, methods, seeds, *, masses=None, json_path=None, resume: bool = Fa
         for task, name, _ in loaded:
             if "m" not in (task.params or {}):
                 raise ValueError(f"--masses needs a task with a mass parameter 'm'; {name!r} has none")
-    old = read_jsonl(json_path) if resume else []
+    fh = None
+    if json_path is not None:
+        fh = open(json_path, "a+b")
+        _lock(fh, json_path)
+    try:
+        old: list = []
+        if resume:
+            old, good = _scan_jsonl(json_path)
+            if good < os.path.getsize(json_path):
+                fh.truncate(good)   # the torn last record goes; its run is run again
+        return _run_jobs(loaded, tasks, methods, seeds, masses, old, fh, progress, budget, atlas_time, demos,
+                         demo_label, dmp_sigma)
+    finally:
+        if fh is not None:
+            fh.close()   # and unlocked
+
+
+def _run_jobs(loaded, tasks, methods, seeds, masses, old, fh, progress, budget, atlas_time, demos, demo_label,
+              dmp_sigma) -> list[dict]:
     done = {_key(r) for r in old}
     jobs = []
     for spec, (task, name, variant) in zip(tasks, loaded):
@@ -298,47 +360,43 @@ def run(tasks, methods, seeds, *, masses=None, json_path=None, resume: bool = Fa
         else:
             grouped.append([t, spec, name, variant, mass, method, [seed] if method in BATCHED else seed])
     records = list(old)
-    fh = open(json_path, "a") if json_path is not None else None
     n_done = 0
-    try:
-        for t, spec, name, variant, mass, method, seed in grouped:
-            seeds_here = seed if method in BATCHED else [seed]
-            uses_demo = method in NEEDS_DEMO
-            base = [{"task": name, "variant": variant, "method": method, "seed": sd,
-                     "mass": None if mass is None else float(mass)} for sd in seeds_here]
-            if uses_demo:
-                for rec in base:
-                    rec["demo"] = demo_label[spec]
-            if method.startswith("dmp-bbo"):
-                for rec in base:
-                    rec["dmp_sigma"] = None if dmp_sigma is None else float(dmp_sigma)
-            kw = dict(budget=budget, atlas_time=atlas_time, demo=demos.get(spec) if uses_demo else None,
-                      dmp_sigma=dmp_sigma)
-            t0 = time.perf_counter()
-            try:
-                if method in BATCHED:
-                    results = METHODS[method](t, seeds_here, **kw)
-                else:
-                    results = [METHODS[method](t, seed, **kw)]
-            except Exception as exc:  # noqa: BLE001 - a failed run is a record, not a crash
-                results = [{"goal_reached": False, "planned_goal": False, "run_s": None, "compile_s": None,
-                            "haptic_distance": None, "final_error": None, "nodes": None, "rollouts": None,
-                            "error": f"{type(exc).__name__}: {exc}"} for _ in seeds_here]
-            wall = (time.perf_counter() - t0) / len(seeds_here)
-            for rec, res in zip(base, results):
-                rec.update(res)
-                rec["wall_s"] = wall
-                records.append(rec)
-                if fh is not None:
-                    fh.write(json.dumps(rec) + "\n")
-                    fh.flush()
-                    os.fsync(fh.fileno())
-                n_done += 1
-                if progress is not None:
-                    progress(n_done, len(jobs))
-    finally:
-        if fh is not None:
-            fh.close()
+    for t, spec, name, variant, mass, method, seed in grouped:
+        seeds_here = seed if method in BATCHED else [seed]
+        uses_demo = method in NEEDS_DEMO
+        base = [{"task": name, "variant": variant, "method": method, "seed": sd,
+                 "mass": None if mass is None else float(mass)} for sd in seeds_here]
+        if uses_demo:
+            for rec in base:
+                rec["demo"] = demo_label[spec]
+        if method.startswith("dmp-bbo"):
+            for rec in base:
+                rec["dmp_sigma"] = None if dmp_sigma is None else float(dmp_sigma)
+        kw = dict(budget=budget, atlas_time=atlas_time, demo=demos.get(spec) if uses_demo else None,
+                  dmp_sigma=dmp_sigma)
+        t0 = time.perf_counter()
+        try:
+            if method in BATCHED:
+                results = METHODS[method](t, seeds_here, **kw)
+            else:
+                results = [METHODS[method](t, seed, **kw)]
+        except Exception as exc:  # noqa: BLE001 - a failed run is a record, not a crash
+            results = [{"goal_reached": False, "planned_goal": False, "run_s": None, "compile_s": None,
+                        "haptic_distance": None, "final_error": None, "nodes": None, "rollouts": None,
+                        "error": f"{type(exc).__name__}: {exc}"} for _ in seeds_here]
+        wall = (time.perf_counter() - t0) / len(seeds_here)
+        for rec, res in zip(base, results):
+            rec.update(res)
+            rec["wall_s"] = wall
+            records.append(rec)
+            if fh is not None:
+                # one write per record, flushed and synced: a kill leaves at most a torn last line
+                fh.write((json.dumps(rec) + "\n").encode("utf-8"))
+                fh.flush()
+                os.fsync(fh.fileno())
+            n_done += 1
+            if progress is not None:
+                progress(n_done, len(jobs))
     return records
 
 

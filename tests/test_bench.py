@@ -230,3 +230,99 @@ def test_dmp_sigma_reaches_every_dmp_bbo_run_and_is_recorded(tmp_path, monkeypat
     assert seen[-1] == 0.07
     with pytest.raises(SystemExit):
         main(["optimize", "pendulum", "--sigma", "-1"])
+
+
+# --- faults: torn writes, kills, damaged files, two writers ----------------------------------------
+
+def _fake(task, seed, **_):
+    return {"goal_reached": True, "planned_goal": True, "run_s": 0.001, "compile_s": 0.0,
+            "haptic_distance": float(seed), "final_error": 0.0, "nodes": 1, "rollouts": None}
+
+
+def test_a_damaged_line_other_than_the_last_is_an_error_naming_file_and_line(tmp_path):
+    f = tmp_path / "x.jsonl"
+    good = json.dumps({"task": "t", "method": "m", "seed": 0})
+    f.write_text(good + "\n" + "not json\n" + good + "\n")
+    with pytest.raises(ValueError, match=r"x\.jsonl, line 2: not a benchmark record"):
+        bench.read_jsonl(str(f))
+    f.write_text(good + "\n[1, 2]\n")          # JSON, but not a record
+    with pytest.raises(ValueError, match="line 2"):
+        bench.read_jsonl(str(f))
+    f.write_text(good + "\n" + good)           # a whole record without its newline: torn, left out
+    assert len(bench.read_jsonl(str(f))) == 1
+
+
+def test_resume_after_a_kill_at_any_byte_keeps_one_record_per_run(tmp_path, monkeypatch):
+    """A kill can stop the records file at any byte: resumed from each of 24 cut points (inside records,
+    at their newlines, at the start), the file ends with exactly one record per run, in a strict read."""
+    monkeypatch.setitem(bench.METHODS, "fake", _fake)
+    full = tmp_path / "full.jsonl"
+    bench.run(["pendulum"], ["fake"], 6, json_path=str(full))
+    data = full.read_bytes()
+    newlines = [i for i, b in enumerate(data) if b == 10]
+    cuts = sorted({0, 1, len(data) - 1, len(data)} | {n for n in newlines} | {n + 1 for n in newlines}
+                  | {n - 7 for n in newlines} | {newlines[2] + 20})
+    assert len(cuts) >= 20
+    for cut in cuts:
+        f = tmp_path / f"cut{cut}.jsonl"
+        f.write_bytes(data[:cut])
+        bench.run(["pendulum"], ["fake"], 6, json_path=str(f), resume=True)
+        recs = bench.read_jsonl(str(f))
+        assert sorted(r["seed"] for r in recs) == list(range(6)), cut
+        assert f.read_bytes().endswith(b"\n")
+
+
+def test_a_second_writer_on_the_same_file_is_refused(tmp_path, monkeypatch):
+    fcntl = pytest.importorskip("fcntl")
+    monkeypatch.setitem(bench.METHODS, "fake", _fake)
+    f = tmp_path / "runs.jsonl"
+    bench.run(["pendulum"], ["fake"], 2, json_path=str(f))
+    with open(f, "ab") as other:                 # another bench holding the file
+        fcntl.flock(other.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        with pytest.raises(RuntimeError, match="being written by another hapticrrt bench"):
+            bench.run(["pendulum"], ["fake"], 4, json_path=str(f), resume=True)
+    bench.run(["pendulum"], ["fake"], 4, json_path=str(f), resume=True)   # released: it goes on
+    assert sorted(r["seed"] for r in bench.read_jsonl(str(f))) == [0, 1, 2, 3]
+
+
+_KILLED_BENCH = """
+import sys, time
+from hapticrrt_jax import bench
+def slow(task, seed, **_):
+    time.sleep(0.01)
+    return {"goal_reached": True, "planned_goal": True, "run_s": 0.01, "compile_s": 0.0,
+            "haptic_distance": float(seed), "final_error": 0.0, "nodes": 1, "rollouts": None}
+bench.METHODS["slow"] = slow
+import os
+bench.run(["pendulum"], ["slow"], 120, json_path=sys.argv[1], resume=os.path.exists(sys.argv[1]))
+"""
+
+
+def test_bench_killed_with_sigkill_ten_times_then_resumed_loses_and_repeats_nothing(tmp_path):
+    import os
+    import random
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    script = tmp_path / "b.py"
+    script.write_text(_KILLED_BENCH)
+    f = tmp_path / "runs.jsonl"
+    rng = random.Random(0)
+    kills = 0
+    for _ in range(10):
+        p = subprocess.Popen([sys.executable, str(script), str(f)])
+        # once records are being written, kill at a random moment
+        t_end = time.time() + 60
+        while time.time() < t_end and (not f.exists() or f.stat().st_size == 0) and p.poll() is None:
+            time.sleep(0.005)
+        time.sleep(rng.uniform(0.0, 0.15))
+        if p.poll() is None:
+            os.kill(p.pid, signal.SIGKILL)
+            kills += 1
+        p.wait()
+    subprocess.run([sys.executable, str(script), str(f)], check=True)
+    recs = bench.read_jsonl(str(f))
+    assert kills >= 8
+    assert sorted(r["seed"] for r in recs) == list(range(120))

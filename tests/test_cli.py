@@ -177,3 +177,23 @@ def test_plan_force_limit_option(tmp_path, capsys):
         with pytest.raises(SystemExit):
             main(["plan", "pendulum", "--force-limit", bad])
         assert "force" in capsys.readouterr().err
+
+
+def test_damaged_foreign_and_missing_tree_files_are_one_line_errors(tmp_path, capsys):
+    import numpy as np
+
+    tree = tmp_path / "tree.npz"
+    assert main(["plan", "pendulum", "--nodes", "30", "--out", str(tree), "--no-progress"]) == 0
+    capsys.readouterr()
+    data = tree.read_bytes()
+    truncated, foreign, missing = tmp_path / "cut.npz", tmp_path / "foreign.npz", tmp_path / "none.npz"
+    truncated.write_bytes(data[: len(data) // 2])
+    np.savez(foreign, x=np.zeros(3))
+    for f, what in ((truncated, "not a readable .npz"), (foreign, "not a tree saved by hapticrrt_jax"),
+                    (missing, "none.npz")):
+        for cmd in (["branches", str(f)], ["plot", str(f), "--out", str(tmp_path / "p.png")]):
+            assert main(cmd) != 0
+            err = capsys.readouterr().err.strip().splitlines()
+            assert len(err) == 1 and err[0].startswith("hapticrrt: error:") and what in err[0], (cmd, err)
+    with pytest.raises(ValueError, match="not a tree saved"):
+        h.load(foreign)
