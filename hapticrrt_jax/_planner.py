@@ -186,8 +186,9 @@ class Settings:
     ``solver``: the extension's Runge-Kutta pair, ``"dopri5"`` (the default) or
     ``"bosh3"`` (:data:`hapticrrt_jax._extend.SOLVERS`).
     ``goal_steer``: probability that a lane of an iteration is steered towards
-    the goal (0.1 by default where the task's goal bounds a coordinate; 0 is
-    the paper's planner, its program without steering). The steered lanes start at the
+    the goal (0.1 by default where the task's goal bounds a coordinate and
+    the plan stops at the goal; for a whole tree, ``stop_at_goal=False``, 0;
+    0 is the paper's planner, its program without steering). The steered lanes start at the
     expandable nodes nearest the goal (:func:`goal_sq_distance`), one node
     each, a node at most once, and extend along :func:`steer_step`, the
     damped least-norm control step that moves the node into the goal box to
@@ -255,8 +256,12 @@ def _force_limit(value, K: int) -> tuple:
     return tuple(float(x) for x in np.broadcast_to(f, (K,)))
 
 
-def resolve_settings(task: Task, max_nodes: int, **overrides) -> Settings:
-    """Fill in every setting: explicit overrides, then ``task.options``, then defaults."""
+def resolve_settings(task: Task, max_nodes: int, *, stop_at_goal: bool = True, **overrides) -> Settings:
+    """Fill in every setting: explicit overrides, then ``task.options``, then defaults.
+
+    ``stop_at_goal=False`` (a whole tree, grown for its coverage) makes the
+    default ``goal_steer`` 0: steering draws the tree towards the goal.
+    """
     # the budget is plan()'s; "dmp_bbo" holds the task's defaults for the DMP-BBO baseline
     given = {k: v for k, v in task.options.items() if k not in ("max_nodes", "dmp_bbo")}
     given.update({k: v for k, v in overrides.items() if v is not None})
@@ -308,7 +313,8 @@ def resolve_settings(task: Task, max_nodes: int, **overrides) -> Settings:
         phi_tol=float(given.get("phi_tol", DEFAULTS["phi_tol"])),
         domain_radius=float(given.get("domain_radius", DEFAULTS["domain_radius"])),
         z_dims=_z_dims(given.get("z_dims"), task),
-        goal_steer=float(given.get("goal_steer", DEFAULTS["goal_steer"] if _goal_is_bounded(task) else 0.0)),
+        goal_steer=float(given.get("goal_steer", DEFAULTS["goal_steer"]
+                                   if stop_at_goal and _goal_is_bounded(task) else 0.0)),
         connect=int(given.get("connect", DEFAULTS["connect"])),
     )
     for name in ("epsilon", "max_length", "lam", "energy_scale", "rtol", "atol"):
@@ -952,6 +958,12 @@ def _as_key(key):
     raise ValueError("key must be jax.random.key(seed), a legacy PRNGKey, or an int seed")
 
 
+#: Seconds between the calls of :func:`plan`'s ``progress`` (when ``progress_chunks`` is None): each
+#: chunk is one call of the compiled loop, so that a progress bar costs ~one call per this period.
+PROGRESS_PERIOD = 0.1
+
+_any_goal = jax.jit(jnp.any)
+
 #: Node budget of :func:`plan` for a task whose ``options`` give no ``max_nodes``.
 DEFAULT_MAX_NODES = 1000
 
@@ -966,7 +978,7 @@ def plan(task: Task, *, key, max_nodes: int | None = None, batch: int | None = N
          stall_rejections: float | None = None, phi_tol: float | None = None,
          domain_radius: float | None = None, z_dims=None, goal_steer: float | None = None,
          connect: int | None = None, stop_at_goal: bool = True,
-         progress: Callable[[int, int], Any] | None = None, progress_chunks: int = 20):
+         progress: Callable[[int, int], Any] | None = None, progress_chunks: int | None = None):
     """Grow a HapticRRT tree on ``task``'s equilibrium manifold.
 
     Parameters
@@ -986,8 +998,14 @@ def plan(task: Task, *, key, max_nodes: int | None = None, batch: int | None = N
         defaults (``hapticrrt_jax._planner.DEFAULTS``). ``None`` means: the
         task's ``options`` if it has the setting, else the default.
     progress : callable(n_nodes, max_nodes) or None
-        Called between chunks of growth (the loop then runs in
-        ``progress_chunks`` compiled calls; the tree is identical).
+        Called before growth and between chunks of it (each chunk one call
+        of the compiled loop; the tree is identical to one grown in a single
+        call).
+    progress_chunks : int or None
+        ``None`` (default): chunks sized from the growth rate seen so far, about
+        :data:`PROGRESS_PERIOD` (0.1 s) each, so that reporting costs a few
+        calls per second of planning. An int: that many chunks of equal node
+        targets (an anytime curve's resolution; short plans pay ~0.5 ms per chunk).
 
     Returns
     -------
@@ -1002,7 +1020,8 @@ def plan(task: Task, *, key, max_nodes: int | None = None, batch: int | None = N
     max_nodes = int(max_nodes)
     if max_nodes < 1:
         raise ValueError(f"max_nodes must be at least 1, got {max_nodes}")
-    s = resolve_settings(task, max_nodes, batch=batch, epsilon=epsilon, eta=eta, lam=lam, beta=beta,
+    s = resolve_settings(task, max_nodes, stop_at_goal=stop_at_goal, batch=batch, epsilon=epsilon, eta=eta,
+                         lam=lam, beta=beta,
                          sigma=sigma, max_length=max_length, goal_bias=goal_bias,
                          energy_scale=energy_scale, z_weight=z_weight, goal_connect=goal_connect,
                          force_limit=force_limit, rtol=rtol, atol=atol, solver=solver,
@@ -1053,18 +1072,29 @@ def plan(task: Task, *, key, max_nodes: int | None = None, batch: int | None = N
         state = grow_c(state, target, task.params, pp)
         jax.block_until_ready(state)
     else:
-        chunks = max(1, int(progress_chunks))
+        # Growth in chunks, the same tree (an iteration is never split). A chunk ends at a node
+        # target; the loop stopped short of it only at the goal, with no expandable node or at
+        # the iteration cap. Only the node count and the goal flag come back to the host per chunk.
+        fixed = progress_chunks is not None
+        chunks = max(1, int(progress_chunks)) if fixed else 0
         progress(1, max_nodes)
-        for i in range(1, chunks + 1):
-            tgt = jnp.asarray(max(1, round(max_nodes * i / chunks)), jnp.int32)
-            state = grow_c(state, tgt, task.params, pp)
-            tree = jax.device_get(state.tree)  # host copies: no eager device ops per chunk
-            n_now = int(tree.n)
+        i, n_now = 1, 1
+        tgt = max(1, round(max_nodes / chunks)) if fixed else min(max_nodes, 1 + s.batch)
+        while True:
+            t_chunk = time.perf_counter()
+            state = grow_c(state, jnp.asarray(tgt, jnp.int32), task.params, pp)
+            n_before, n_now = n_now, int(state.tree.n)
             progress(n_now, max_nodes)
-            if stop_at_goal and has_goal and tree.goal[:n_now].any():
+            if n_now >= max_nodes or n_now < tgt or (fixed and i >= chunks):
                 break
-            if not (~tree.dead_end[:n_now]).any() or int(state.iterations) >= s.max_iterations:
+            if stop_at_goal and has_goal and bool(_any_goal(state.tree.goal)):
                 break
+            i += 1
+            if fixed:
+                tgt = max(1, round(max_nodes * i / chunks))
+            else:  # the next chunk sized to take about PROGRESS_PERIOD at the rate just seen
+                rate = (n_now - n_before) / max(time.perf_counter() - t_chunk, 1e-9)
+                tgt = min(max_nodes, n_now + max(s.batch, int(rate * PROGRESS_PERIOD)))
     t_run = time.perf_counter() - t0
     return PlanResult.from_state(task, s, state, compile_s=c1 + c2, run_s=t_run,
                                  stop_at_goal=stop_at_goal, max_nodes=max_nodes)

@@ -100,12 +100,16 @@ def test_determinism_and_key_dependence(fold_task, fold_tree):
         np.testing.assert_array_equal(getattr(again, f), getattr(fold_tree, f))
     other = h.plan(fold_task, key=jax.random.key(2), max_nodes=400, stop_at_goal=False)
     assert not np.array_equal(other.u, fold_tree.u)
-    # the progress (chunked) mode grows the identical tree
-    seen = []
-    chunked = h.plan(fold_task, key=jax.random.key(1), max_nodes=400, stop_at_goal=False,
-                     progress=lambda n, c: seen.append(n))
-    np.testing.assert_array_equal(chunked.u, fold_tree.u)
-    assert seen[-1] == 400 and seen == sorted(seen)
+    # the progress (chunked) mode grows the identical tree: chunks sized by time, or a fixed number
+    for chunks in (None, 7, 60):
+        seen = []
+        chunked = h.plan(fold_task, key=jax.random.key(1), max_nodes=400, stop_at_goal=False,
+                         progress=lambda n, c: seen.append(n), progress_chunks=chunks)
+        for f in ("u", "parent", "phi"):
+            np.testing.assert_array_equal(getattr(chunked, f), getattr(fold_tree, f))
+        assert seen[0] == 1 and seen[-1] == 400 and seen == sorted(seen)
+        if chunks is not None:
+            assert 2 <= len(seen) <= chunks + 1
 
 
 def test_no_recompilation_on_second_call(fold_task, fold_tree):

@@ -161,6 +161,9 @@ def test_steering_settings_are_validated_and_saved(pendulum_task):
     only_predicate = pendulum_task.replace(goal=lambda z, u: z[0] > 0.5)
     assert h.plan(only_predicate, key=0, max_nodes=10).config["settings"]["goal_steer"] == 0.0
     assert h.plan(pendulum_task, key=0, max_nodes=10).config["settings"]["goal_steer"] == 0.1
+    # a whole tree (grown for its coverage) is not steered unless asked
+    full = h.plan(pendulum_task, key=0, max_nodes=10, stop_at_goal=False)
+    assert full.config["settings"]["goal_steer"] == 0.0
     r = h.plan(pendulum_task, key=0, max_nodes=30, goal_steer=0.3, connect=5)
     assert r.config["settings"]["goal_steer"] == 0.3 and r.config["settings"]["connect"] == 5
     # both traced: another fraction or chain length runs the same compiled program
@@ -176,3 +179,13 @@ def test_connect_bounds_the_chain_of_one_iteration(pendulum_task):
         assert r.goal_reached
         np.testing.assert_array_equal(r.parent[1:], np.arange(r.n - 1))
         assert r.iterations == -(-(r.n - 1) // c)
+
+
+def test_progress_chunks_stop_at_the_goal_with_the_same_tree(pendulum_task):
+    """A steered plan that reaches the goal in its first iteration, grown in chunks: the same tree."""
+    plain = h.plan(pendulum_task, key=3)
+    for chunks in (None, 40):
+        seen = []
+        r = h.plan(pendulum_task, key=3, progress=lambda n, c: seen.append(n), progress_chunks=chunks)
+        np.testing.assert_array_equal(r.u, plain.u)
+        assert r.goal_reached and seen[-1] == r.n
