@@ -188,6 +188,19 @@ def clip_trees(clip_task):
 # 2-core CPU: the clip trees 220, the book 156, the notebooks 190, the contact bricks 246, the
 # planner 147, DMP-BBO 132, the benchmark 113, AtlasRRT 92); the rest keep their files' order.
 # A serial run (no ``-n``) runs them in this order too.
+# hypothesis (tests/test_properties.py): "ci", the default, few derandomized examples (the same every
+# run); "thorough" (pytest --hypothesis-profile=thorough) many, random
+try:
+    from hypothesis import HealthCheck, settings as _hyp_settings
+except ImportError:  # the property tests skip themselves
+    pass
+else:
+    _hyp_settings.register_profile("ci", max_examples=6, deadline=None, derandomize=True,
+                                   suppress_health_check=[HealthCheck.too_slow])
+    _hyp_settings.register_profile("thorough", max_examples=200, deadline=None,
+                                   suppress_health_check=[HealthCheck.too_slow])
+    _hyp_settings.load_profile("ci")
+
 XDIST_GROUPS = {"test_branches": "clip_trees"}
 XDIST_FIRST = ("clip_trees", "test_book", "test_notebooks", "test_contact", "test_planner", "test_dmp_bbo",
                "test_bench", "test_atlas")
