@@ -20,6 +20,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+import warnings
 from typing import Any, Callable, NamedTuple
 
 import jax
@@ -1096,5 +1097,12 @@ def plan(task: Task, *, key, max_nodes: int | None = None, batch: int | None = N
                 rate = (n_now - n_before) / max(time.perf_counter() - t_chunk, 1e-9)
                 tgt = min(max_nodes, n_now + max(s.batch, int(rate * PROGRESS_PERIOD)))
     t_run = time.perf_counter() - t0
-    return PlanResult.from_state(task, s, state, compile_s=c1 + c2, run_s=t_run,
-                                 stop_at_goal=stop_at_goal, max_nodes=max_nodes)
+    result = PlanResult.from_state(task, s, state, compile_s=c1 + c2, run_s=t_run,
+                                   stop_at_goal=stop_at_goal, max_nodes=max_nodes)
+    if result.n == 1 and result.extensions > 0 and max_nodes > 1:
+        warnings.warn(
+            f"plan({task.name}): none of {result.extensions} extensions from the start moved, the tree is "
+            f"the root alone. The start may sit on a fold (log det Wzz = {task.logdet_start:.3g} there; "
+            f"epsilon = {s.epsilon:.3g} was derived from its haptic matrix), or the settings stop every "
+            "extension at once", RuntimeWarning, stacklevel=2)
+    return result

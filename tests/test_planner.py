@@ -628,3 +628,15 @@ def test_the_node_budget_defaults_to_the_tasks_max_nodes_option(fold_task):
     assert "max_nodes" not in _planner.resolve_settings(t, 300).to_dict()  # a budget, not a setting
     with pytest.raises(ValueError, match="max_nodes"):
         h.plan(fold_task.replace(options={"max_nodes": 0}), key=0)
+
+
+def test_a_start_no_extension_leaves_is_a_warning():
+    """A start on the cusp point itself (Wzz ~ 1e-150: it passes the start check, which is relative to the
+    start): every extension fails, and plan says so instead of returning the bare root in silence."""
+    def W(z, u):
+        return jnp.sum(z**4 / 4 + 1e-150 * z**2 / 2) - z[0] * u[0] + 0.05 * jnp.sum(u**2)
+
+    t = h.Task(W, z0=jnp.zeros(1), u0=jnp.zeros(1), u_low=-jnp.ones(1), u_high=jnp.ones(1), name="cusp-point")
+    with pytest.warns(RuntimeWarning, match="none of .* extensions from the start moved"):
+        r = h.plan(t, key=0, max_nodes=50, stop_at_goal=False)
+    assert r.n == 1
