@@ -671,41 +671,17 @@ def _lanes(fn, lanes: str):
     return lambda *xs: jax.lax.map(lambda a: fn(*a), xs)
 
 
-def _lanes_active(fn, lanes: str, chunk: int | None = None):
+def _lanes_active(fn, lanes: str):
     """``fn`` over a leading batch axis where only some lanes are wanted: ``(active (B,), *xs)``.
 
     ``"map"``: the active lanes one after another (a loop with a traced trip
     count: an idle lane costs nothing), each exactly as alone; an idle lane's
     result is zeros. ``"vmap"``: every lane is computed (the caller masks the
-    idle ones); with ``chunk``, the active lanes in vectorised groups of
-    ``chunk`` lanes, one group after another (a traced number of groups; the
-    last group's spare places hold idle lanes, computed and dropped: an idle
-    lane's result is zeros).
+    idle ones).
     """
-    if lanes == "vmap" and chunk is None:
+    if lanes == "vmap":
         every = _lanes(fn, lanes)
         return lambda active, *xs: every(*xs)
-    if lanes == "vmap":
-        group = jax.vmap(fn)
-
-        def run_chunks(active, *xs):
-            B = active.shape[0]
-            n_groups = -(-B // chunk)
-            order = jnp.argsort(~active, stable=True)  # the active lanes first
-            order = jnp.concatenate([order, order[: n_groups * chunk - B]])  # whole groups
-            shapes = jax.eval_shape(group, *(x[:chunk] for x in xs))
-            out0 = jax.tree.map(lambda x: jnp.zeros((B,) + x.shape[1:], x.dtype), shapes)
-
-            n_active = jnp.sum(active)
-
-            def one(i, out):
-                sel = jax.lax.dynamic_slice_in_dim(order, i * chunk, chunk)
-                # the group's idle (or repeated) lanes are computed, their results dropped
-                dest = jnp.where(i * chunk + jnp.arange(chunk) < n_active, sel, B)
-                res = group(*(x[sel] for x in xs))
-                return jax.tree.map(lambda o, v: o.at[dest].set(v, mode="drop"), out, res)
-            return jax.lax.fori_loop(0, (n_active + chunk - 1) // chunk, one, out0)
-        return run_chunks
 
     fn_j = jax.jit(fn)  # traced once: eval_shape's trace is reused by the loop body
 
@@ -720,9 +696,6 @@ def _lanes_active(fn, lanes: str, chunk: int | None = None):
         return jax.lax.fori_loop(0, jnp.sum(active), one, out0)
     return run
 
-
-#: Lanes per vectorised group of a steered program's extensions (``lanes = "vmap"``).
-STEER_CHUNK = 1
 
 # A lane's part in a round of a steered iteration.
 _IDLE, _STEER, _RANDOM = 0, 1, 2
@@ -741,9 +714,9 @@ def _grow(W3, predicate, batch, cfg: ExtendConfig, has_goal, bz, state: LoopStat
         def ext_one(z, u, d, L):
             return extend(W3, params, z, u, d, pp.ext._replace(max_length=L), cfg)
 
-        # vmap: the lanes in groups of STEER_CHUNK, so that a round of a few steered lanes costs
-        # a few lanes, not the batch's
-        ext = _lanes_active(ext_one, lanes, STEER_CHUNK if lanes == "vmap" and batch > STEER_CHUNK else None)
+        # one lane after another whatever ``lanes`` says: a round of one steered lane then costs one
+        # lane, not the batch's vectorised solve (pendulum to the goal: 2.2 ms against 7.3 ms)
+        ext = _lanes_active(ext_one, "map")
     else:
         def ext_one(z, u, d):
             return extend(W3, params, z, u, d, pp.ext, cfg)
@@ -890,22 +863,24 @@ def _grow(W3, predicate, batch, cfg: ExtendConfig, has_goal, bz, state: LoopStat
 
         def pick(j, c):
             # the j-th steered lane takes the nearest node left (ties: the lowest index)
-            steer_d2, cur, ok = c
+            steer_d2, cur, d_cur, ok = c
             i = jnp.argmin(steer_d2).astype(jnp.int32)
             good = jnp.isfinite(steer_d2[i])
             ln = order[j]
             return (jnp.where(good, steer_d2.at[i].set(jnp.inf), steer_d2),
-                    cur.at[ln].set(jnp.where(good, i, cur[ln])), ok.at[ln].set(good))
+                    cur.at[ln].set(jnp.where(good, i, cur[ln])), d_cur.at[ln].set(steer_d2[i]),
+                    ok.at[ln].set(good))
 
         order = jnp.argsort(~lane, stable=True)  # the steered lanes first
-        steer_d2, cur, ok = jax.lax.fori_loop(0, jnp.sum(lane), pick,
-                                              (st.steer_d2, near.astype(jnp.int32), jnp.zeros((batch,), bool)))
+        steer_d2, cur, d_cur, ok = jax.lax.fori_loop(
+            0, jnp.sum(lane), pick,
+            (st.steer_d2, near.astype(jnp.int32), jnp.full((batch,), jnp.inf), jnp.zeros((batch,), bool)))
         fallback = jnp.where(active, _RANDOM, _IDLE)
         mode = jnp.where(ok, _STEER, fallback).astype(jnp.int32)
         st = st._replace(steer_d2=steer_d2)
 
         def round_(carry):
-            st, mode, cur, count = carry
+            st, mode, cur, d_cur, count = carry
             t = st.tree
             z_c, u_c = t.z[cur], t.u[cur]
             du = jax.vmap(lambda J, z, u: steer_step(J, z, u, *g, width))(st.J[cur], z_c, u_c)
@@ -918,10 +893,9 @@ def _grow(W3, predicate, batch, cfg: ExtendConfig, has_goal, bz, state: LoopStat
             L = jnp.where(is_s, jnp.minimum(pp.ext.max_length, STEER_OVERSHOOT * nd), pp.ext.max_length)
             r = ext(run, t.z[start], t.u[start], dd, jnp.where(run, L, 0.0))
             st, row, in_goal, dead, d_new = settle(st, start, r, run, run & ~is_s)
-            d_old = jax.vmap(lambda z, u: goal_sq_distance(z, u, *g))(z_c, u_c)
             inserted = row < capacity
             # (the lanes' own flags: a read of the tree just written would copy it every round)
-            progress = is_s & inserted & ~dead & (d_new < d_old)
+            progress = is_s & inserted & ~dead & (d_new < d_cur)
             cont = progress & (count + 1 < pp.connect)
             # a node a chain goes on from has started its steer
             st = st._replace(steer_d2=st.steer_d2.at[jnp.where(cont, row, capacity)].set(jnp.inf, mode="drop"))
@@ -931,10 +905,11 @@ def _grow(W3, predicate, batch, cfg: ExtendConfig, has_goal, bz, state: LoopStat
             # chunks): it stops at the budget, or at the goal
             stop = (st.tree.n >= pp.max_nodes) | (pp.stop_at_goal & jnp.any(in_goal))
             mode = jnp.where(stop, _IDLE, mode).astype(jnp.int32)
-            return st, mode, jnp.where(cont, row, cur).astype(jnp.int32), count + is_s
+            return (st, mode, jnp.where(cont, row, cur).astype(jnp.int32), jnp.where(cont, d_new, d_cur),
+                    count + is_s)
 
         st, *_ = jax.lax.while_loop(lambda c: jnp.any(c[1] != _IDLE), round_,
-                                    (st, mode, cur, jnp.zeros((batch,), jnp.int32)))
+                                    (st, mode, cur, d_cur, jnp.zeros((batch,), jnp.int32)))
         return st
 
     return jax.lax.while_loop(cond, body, state)

@@ -554,24 +554,6 @@ def test_active_lanes_run_each_lane_as_alone_and_leave_idle_lanes_zero(fold_task
             np.testing.assert_array_equal(got, want)
 
 
-def test_active_lanes_in_vectorised_groups_match_each_lane_alone(fold_task, fold_map_tree):
-    """``lanes="vmap"`` with ``chunk`` (goal steering's extensions): the active lanes in groups of two,
-    each lane's result its own (to rounding), idle lanes zero, a lane repeated to fill the last group
-    written once."""
-    one, z, u, d = _mixed_lanes(fold_task, fold_map_tree, 2)
-    active = jnp.asarray(np.arange(len(d)) % 4 != 1)
-    out = jax.jit(_planner._lanes_active(one, "vmap", chunk=2))(active, z, u, d)
-    single = jax.jit(one)
-    for i in range(len(d)):
-        alone = single(z[i], u[i], d[i])
-        for f in alone._fields:
-            got = np.asarray(getattr(out, f))[i]
-            if active[i]:
-                np.testing.assert_allclose(got, np.asarray(getattr(alone, f)), rtol=1e-9, atol=1e-12)
-            else:
-                np.testing.assert_array_equal(got, np.zeros_like(got))
-
-
 def test_domain_radius_validation(fold_task):
     for bad in (0.0, -1.0, float("nan")):
         with pytest.raises(ValueError, match="domain_radius"):
