@@ -29,8 +29,9 @@ The solve ends, in this order of precedence, with one :class:`Status`:
 
 * ``REACHED_EPSILON`` - ``phi`` reached ``epsilon`` (root-found: the node lands on it);
 * ``HAPTIC_OBSTACLE`` - ``det Wzz`` fell to ``lambda`` (root-found on
-  ``log det Wzz - log lambda``); the node returned is the last stable state, on
-  the obstacle's boundary, and is a dead end;
+  ``log det Wzz - log lambda``); the node returned is the last stable state
+  before the fold, ``det Wzz = lambda`` to :data:`OBSTACLE_SLACK`, and is a
+  dead end;
 * ``LEFT_BOX`` - the control reached the boundary of the control box;
 * ``MAX_LENGTH`` - the control travelled ``max_length`` without ``phi`` reaching
   ``epsilon`` (where ``G`` is small, e.g. out of contact);
@@ -44,6 +45,18 @@ The solve ends, in this order of precedence, with one :class:`Status`:
 
 ``FORCE_LIMIT`` is never returned by :func:`extend`: the planner gives it to a
 node whose control force exceeds its ``force_limit`` (a dead end).
+
+**What the returned state guarantees**, whatever the status: ``max |Wz| <=
+res_tol`` and ``Wzz`` positive definite with ``log det Wzz > log lambda -
+OBSTACLE_SLACK``. Where the polish of the end state cannot reach that (near a
+fold Newton's method is drawn towards the unstable branch, and after an
+obstacle event, a failed solve or a fall back each polish step must keep
+``det Wzz`` above lambda), the polish starts again from the start of the last
+accepted step (fall back 1: for ``HAPTIC_OBSTACLE`` a state a step before the
+fold, ``det Wzz`` above lambda), then from the start node itself (fall back 2:
+a zero-length extension, which the planner does not insert). The status is
+that of the solve either way. A node that meets the guarantee but not the
+planner's own tests (``det Wzz <= lambda``, an obstacle) is a dead end.
 
 After the solve ``z`` is polished at the final control by a few guarded Newton
 steps (``polish_iters``; a step that does not lower ``max_i |Wz_i|`` is
@@ -129,6 +142,11 @@ class ExtendParams(NamedTuple):
 #: node's residual is above ``res_tol`` (a drift of the ODE of ~1e-5 of the
 #: state needs up to 8 in all to reach 1e-16).
 POLISH_EXTRA = 6
+
+#: How far below ``log lambda`` a stored node's ``log det Wzz`` may be (a relative 1e-6 of
+#: ``det Wzz``): the event is root-found on the look-ahead's one-Newton-step estimate, so the
+#: equilibrium at the event's control lies at lambda to about that, on either side.
+OBSTACLE_SLACK = 1e-6
 
 #: Most secant steps of the event's root finder (it converges in 3-10).
 ROOT_MAX_ITERS = 64
@@ -378,7 +396,7 @@ def extend(W3, params, z0, u0, d, ep: ExtendParams, cfg: ExtendConfig = ExtendCo
     n_polish = cfg.polish_iters + 2
     zero = jnp.zeros((), dt)
     # every path through the machine ends: a bound on its evaluations, for safety only
-    cap = (S + 1) * cfg.max_steps + 2 * (ROOT_MAX_ITERS + 1) + n_polish + POLISH_EXTRA + 4
+    cap = (S + 1) * cfg.max_steps + 2 * (ROOT_MAX_ITERS + 1) + 3 * (n_polish + POLISH_EXTRA) + 4
 
     def phi_margin(phi):
         return (ep.epsilon - phi) / ep.epsilon if use_epsilon else jnp.asarray(jnp.inf, dt)
@@ -414,6 +432,7 @@ def extend(W3, params, z0, u0, d, ep: ExtendParams, cfg: ExtendConfig = ExtendCo
         margin = 1e-12 + 1e-12 * t_end  # the root finder's bracket
         return dict(t_end=t_end, y_end=y_end, ev_phi=ev_phi, ev_obs=ev_obs, ok=ok,
                     pi=jnp.where(ev_obs | ~ok, 0, 1),  # pass 0 only after an obstacle event or a failed solve
+                    guard=ev_obs | ~ok, fb=jnp.int32(0),
                     z_pol=y_end[:n], nt_pol=jnp.zeros_like(z0), res=jnp.inf, t_at=t_end, alpha=1.0,
                     t_ahead=t_end + 2.0 * margin + 1e-9 * t1s,
                     t_back=jnp.maximum(t_end - 4.0 * margin - 1e-9 * t1s, 0.0))
@@ -505,7 +524,8 @@ def extend(W3, params, z0, u0, d, ep: ExtendParams, cfg: ExtendConfig = ExtendCo
         fail = rejected & ((nsteps >= cfg.max_steps) | (stalls >= ep.stall_rejections))
         c = put(c, m_stage, k=k, j=j + 1)
         c = put(c, step_over, nsteps=nsteps, stalls=stalls, tn=tn_next)
-        c = put(c, accepted, coef=_dense_coeffs(tab, y0, y1_safe, k), ta=t0, tb=tn, t=t_next, y=y1_safe, m1=logdet)
+        c = put(c, accepted, coef=_dense_coeffs(tab, y0, y1_safe, k), ta=t0, tb=tn, t=t_next, y=y1_safe, m1=logdet,
+                y_a=y0)
         c = put(c, accepted | m_init, f0=f)
 
         # -- an accepted step's end (from its last stage, or its look-ahead): an event, or on
@@ -553,12 +573,28 @@ def extend(W3, params, z0, u0, d, ep: ExtendParams, cfg: ExtendConfig = ExtendCo
         r_t = _residual(loc.Wz)
         c = put(c, m_pol & (i == 0), ahead=finite_t,
                 t_at=jnp.where(finite_t & c["ok"], c["t_end"], c["t_back"]))
-        take = m_pol & ((i == 1) | ((i > 1) & (r_t < c["res"]) & jnp.all(jnp.isfinite(zq)) & finite_t))
+        # after an obstacle event, a failed solve or a fall back, a step must also keep the state
+        # stable (det Wzz above lambda): Newton's method near a fold is drawn to the unstable branch
+        stable_t = logdet > lam - OBSTACLE_SLACK
+        take = m_pol & ((i == 1) | ((i > 1) & (r_t < c["res"]) & jnp.all(jnp.isfinite(zq)) & finite_t
+                                    & (stable_t | ~c["guard"])))
         c = put(c, take, z_pol=zq, W_pol=loc.W, Wu_pol=loc.Wu, nt_pol=newton, ld_pol=logdet, res=r_t)
         if cfg.sensitivity:
             c = put(c, take, J_pol=loc.J)
         c = put(c, m_pol, alpha=jnp.where(take | (i < 1), 1.0, 0.5 * c["alpha"]), pi=i + 1)
         more = (c["pi"] < n_polish) | ((c["pi"] < n_polish + POLISH_EXTRA) & (c["res"] > ep.res_tol))
+        # the start node (fall back 2) is on the manifold already: one evaluation, no Newton step
+        more = more & (c["fb"] < 2)
+        # A polished state off the manifold or past lambda is not stored: the polish starts again
+        # from the start of the last accepted step (fall back 1), then from the extension's start
+        # node itself (fall back 2, on the manifold and stable as every node the planner extends).
+        trusted = (c["res"] <= ep.res_tol) & (c["ld_pol"] > lam - OBSTACLE_SLACK)
+        again = m_pol & ~more & ~trusted & (c["fb"] < 2)
+        fb_t = jnp.where(c["fb"] == 0, c["ta"], zero)
+        fb_y = jnp.where(c["fb"] == 0, c["y_a"], y_init)
+        c = put(c, again, pi=1, guard=True, fb=c["fb"] + 1, t_at=fb_t, y_end=fb_y, z_pol=fb_y[:n],
+                nt_pol=jnp.zeros_like(z0), res=jnp.inf, alpha=1.0)
+        more = more | again
 
         new_mode = jnp.select(
             [m_pol, finish, to_look, secant, start, m_stage],
@@ -570,7 +606,7 @@ def extend(W3, params, z0, u0, d, ep: ExtendParams, cfg: ExtendConfig = ExtendCo
     y_init = jnp.concatenate([z0, jnp.zeros((1,), dt)])
     c = dict(
         mode=jnp.int32(_INIT), iters=jnp.int32(0), j=jnp.int32(1),
-        t=zero, tn=t1s / 8.0, y=y_init, k=jnp.zeros((S, n + 1), dt), f0=jnp.zeros((n + 1,), dt),
+        t=zero, tn=t1s / 8.0, y=y_init, y_a=y_init, k=jnp.zeros((S, n + 1), dt), f0=jnp.zeros((n + 1,), dt),
         m=zero, m1=zero, g=jnp.ones((), dt), nsteps=jnp.int32(0), stalls=zero,
         coef=jnp.zeros((5, n + 1), dt), ta=zero, tb=zero, rc=zero,
         br=bracket(zero, zero, zero, zero),
@@ -578,7 +614,7 @@ def extend(W3, params, z0, u0, d, ep: ExtendParams, cfg: ExtendConfig = ExtendCo
         t_end=zero, y_end=y_init, ev_phi=jnp.asarray(False), ev_obs=jnp.asarray(False), ok=jnp.asarray(True),
         pi=jnp.int32(0), z_pol=z0, nt_pol=jnp.zeros_like(z0), W_pol=zero, Wu_pol=jnp.zeros_like(u0), ld_pol=zero,
         res=jnp.asarray(jnp.inf, dt), t_at=zero, alpha=jnp.ones((), dt), ahead=jnp.asarray(True),
-        t_ahead=zero, t_back=zero,
+        t_ahead=zero, t_back=zero, guard=jnp.asarray(False), fb=jnp.int32(0),
     )
     if cfg.sensitivity:
         c["J_pol"] = jnp.zeros((n, u0.shape[0]), dt)

@@ -18,6 +18,7 @@ import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
 import hapticrrt_jax as h  # noqa: E402
+from hapticrrt_jax._extend import OBSTACLE_SLACK  # noqa: E402
 from hapticrrt_jax.tasks import pendulum as pendulum_module  # noqa: E402
 
 LAMBDA_FOLD = 0.002  # haptic threshold used with the fold potential
@@ -97,11 +98,13 @@ def coupled_tree(coupled_task):
     return h.plan(coupled_task, key=jax.random.key(2), max_nodes=400, stop_at_goal=False)
 
 
-def check_tree_invariants(task, r, dead_end_tol=1e-8):
-    """Shapes, dtypes, parents, every node on the manifold and stable or a dead end, costs.
+def check_tree_invariants(task, r):
+    """Shapes, dtypes, parents, costs, and what every node's stored state guarantees.
 
-    ``dead_end_tol``: the |Wz| criterion (relative to ``task.force_scale``) for
-    dead ends; live nodes always meet 1e-8.
+    Every node, whatever its status, is on the manifold (``max |Wz| <= 1e-8
+    force_scale``) with ``Wzz`` positive definite; a live node has ``det Wzz >
+    lambda``, a dead end at least ``lambda (1 - OBSTACLE_SLACK)`` (a haptic
+    obstacle's node is at lambda, the last stable state before the fold).
     """
     n = r.n
     assert r.z.shape == (n, task.N) and r.u.shape == (n, task.K)
@@ -111,15 +114,22 @@ def check_tree_invariants(task, r, dead_end_tol=1e-8):
     assert r.phi[0] == 0.0 and np.all(r.phi >= 0)
     assert np.all(np.isfinite(r.z)) and np.all(np.isfinite(r.W))
     assert np.all(r.u >= np.asarray(task.u_low) - 1e-12) and np.all(r.u <= np.asarray(task.u_high) + 1e-12)
-    # every node on the manifold, and stable or flagged as a dead end (one jitted program: op by op,
-    # the clip's 3000 nodes took 17 s, jitted 5 s with its compile)
-    Wz, stable = jax.jit(lambda z, u: (
+    lam = r.config["settings"]["lam"]
+    lam_dead = lam * np.exp(-OBSTACLE_SLACK)
+    # one jitted program: op by op, the clip's 3000 nodes took 17 s, jitted 5 s with its compile
+    Wz, stable, stable_dead = jax.jit(lambda z, u: (
         jnp.max(jnp.abs(jax.vmap(lambda z, u: jax.grad(task.W3)(z, u, task.params))(z, u)), axis=1),
-        jax.vmap(lambda z, u: h.is_stable(task, z, u))(z, u)))(r.z, r.u)
-    Wz, stable = np.asarray(Wz), np.asarray(stable)
-    assert Wz[~r.dead_end].max() <= 1e-8 * task.force_scale
-    assert Wz.max() <= dead_end_tol * task.force_scale
+        jax.vmap(lambda z, u: h.is_stable(task, z, u, lam))(z, u),
+        jax.vmap(lambda z, u: h.is_stable(task, z, u, lam_dead))(z, u)))(r.z, r.u)
+    Wz, stable, stable_dead = np.asarray(Wz), np.asarray(stable), np.asarray(stable_dead)
+    assert Wz.max() <= 1e-8 * task.force_scale, f"{(Wz > 1e-8 * task.force_scale).sum()} nodes off the manifold"
     assert np.all(stable | r.dead_end)
+    bad = ~stable_dead
+    assert not bad.any(), f"nodes {np.flatnonzero(bad)[:10]} (status {r.status[bad][:10]}) past lambda"
+    # the stored log det is the node's own
+    ld = np.asarray(jax.jit(jax.vmap(lambda z, u: jnp.linalg.slogdet(jax.hessian(task.W3)(z, u, task.params))[1]))(
+        r.z, r.u))
+    np.testing.assert_allclose(r.logdet, ld, rtol=0, atol=1e-7)
     # the cost is the sum of phi along the tree
     np.testing.assert_allclose(r.cost[1:], r.cost[r.parent[1:]] + r.phi[1:], rtol=1e-12)
 
@@ -141,6 +151,54 @@ def cusp_wedge(u0):
 
 
 LAMBDA_CUSP = 0.01
+
+
+def beam(z, u):
+    """A buckled beam with a sprung sensor mass (N=2, K=2).
+
+    ``z0`` the beam's mid-span deflection, ``z1`` a mass on a spring (stiffness
+    ``BEAM_K2``) to the beam and one (``BEAM_K3``) to a point that moves with the
+    lateral load; ``u0`` the axial compression, ``u1`` the lateral load. Eliminating
+    ``z1 = (K2 z0 + K3 C u1) / (K2 + K3)`` leaves the cusp ``z0^3 - a z0 - b = 0``
+    with :func:`beam_ab`; ``det Wzz = (K2 + K3) (3 z0^2 - a)``: two stable sheets
+    (``z0 > 0`` and ``z0 < 0``) coexist where ``|b| < 2 (a / 3)^1.5``.
+    """
+    return (0.5 * (1.0 - u[0]) * z[0] ** 2 + 0.25 * z[0] ** 4 - u[1] * z[0]
+            + 0.5 * BEAM_K2 * (z[1] - z[0]) ** 2 + 0.5 * BEAM_K3 * (z[1] - BEAM_C * u[1]) ** 2)
+
+
+BEAM_K2, BEAM_K3, BEAM_C = 2.0, 1.0, 0.5
+
+
+def beam_ab(u):
+    """The beam's cusp coordinates ``(a, b)`` at controls ``u (..., 2)``."""
+    ke = BEAM_K2 * BEAM_K3 / (BEAM_K2 + BEAM_K3)
+    return u[..., 0] - 1.0 - ke, u[..., 1] * (1.0 + ke * BEAM_C)
+
+
+def magnet(z, u):
+    """An easy-axis bar on a torsion spring: W = (z - u0)^2 / 2 - u1 cos^2(3 z) (N=1, K=2).
+
+    ``u0`` the spring's set angle, ``u1`` the strength of the field that holds the
+    bar along its easy axes (every pi/3). Equilibria ``u0 = z + 3 u1 sin 6z``;
+    ``Wzz = 1 + 18 u1 cos 6z``: for ``u1 > 1/18`` bands of ``z`` round the unstable
+    angles ``pi/6 + k pi/3`` are unstable, and the stable sheets are the bands round
+    ``k pi/3`` (:func:`magnet_sheet`), which coexist over a range of ``u0``.
+    """
+    return 0.5 * (z[0] - u[0]) ** 2 - u[1] * jnp.cos(3.0 * z[0]) ** 2
+
+
+def magnet_sheet(z0):
+    """The stable sheet (band ``k``, round ``k pi/3``) of angles ``z0``."""
+    return np.round(np.asarray(z0) / (np.pi / 3)).astype(int)
+
+
+def magnet_equilibria(u0, u1, zs=np.linspace(-2.0, 3.0, 50001)):
+    """The sheets with a stable equilibrium at the control ``(u0, u1)`` (closed form, on a fine grid of z)."""
+    f = zs - u0 + 3.0 * u1 * np.sin(6.0 * zs)
+    stable = 1.0 + 18.0 * u1 * np.cos(6.0 * zs) > 0
+    roots = np.flatnonzero((np.sign(f[:-1]) != np.sign(f[1:])) & stable[:-1])
+    return set(magnet_sheet(zs[roots]).tolist())
 
 
 @pytest.fixture(scope="session")
@@ -216,3 +274,31 @@ def pytest_collection_modifyitems(config, items):
             item.add_marker(pytest.mark.xdist_group(group(item)))
     rank = {g: k for k, g in enumerate(XDIST_FIRST)}
     items.sort(key=lambda item: rank.get(group(item), len(rank)))   # stable: files keep their order
+
+
+@pytest.fixture(scope="session")
+def beam_task():
+    return h.Task(beam, z0=jnp.array([0.0, 0.0]), u0=jnp.array([0.5, 0.0]), u_low=jnp.array([0.0, -0.6]),
+                  u_high=jnp.array([3.5, 0.6]), haptic_threshold=0.02, name="beam")
+
+
+@pytest.fixture(scope="session")
+def magnet_task():
+    # epsilon 0.1: the default (0.01 here) grows 1500 nodes that never leave the first sheet
+    return h.Task(magnet, z0=jnp.array([0.0]), u0=jnp.array([0.0, 0.02]), u_low=jnp.array([-0.4, 0.0]),
+                  u_high=jnp.array([1.5, 0.3]), haptic_threshold=0.02, name="magnet", options={"epsilon": 0.1})
+
+
+@pytest.fixture(scope="session")
+def closed_form_trees(request):
+    """``closed_form_trees(which)``: the 1500-node trees of seeds 0-9 on the cusp, beam or magnet task
+    (built once per session and worker; the tests that use them share an ``xdist_group``)."""
+    cache = {}
+
+    def get(which):
+        if which not in cache:
+            task = request.getfixturevalue(f"{which}_task")
+            cache[which] = [h.plan(task, key=jax.random.key(s), max_nodes=1500, stop_at_goal=False)
+                            for s in range(10)]
+        return cache[which]
+    return get

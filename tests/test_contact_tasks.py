@@ -26,10 +26,7 @@ def push_plans():
 def test_pendulum_push_reaches_the_goal_on_the_manifold(push_plans, variant):
     task, r = push_plans[variant]
     assert r.goal_reached
-    # a few dead ends stop within 1e-6 (not 1e-8) force_scale of the manifold (measured:
-    # up to 4.4e-7): there det Wzz is at the threshold and the guarded Newton polish
-    # cannot improve; live nodes meet 1e-8
-    check_tree_invariants(task, r, dead_end_tol=1e-6)
+    check_tree_invariants(task, r)  # every node, dead ends too, on the manifold to 1e-8 force_scale
     theta_end = r.object_path[-1, 0]
     assert abs(theta_end - np.pi / 4) <= 0.05
     # contact only: the finger must stay on the rod while lifting it, so the
@@ -66,6 +63,24 @@ def _path(*vertices, n=6):
     for a, b in zip(vertices[:-1], vertices[1:]):
         pts += _lin(a, b, n)[1:]
     return np.array(pts)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["pendulum", "pendulum_impedance", "book"])
+def test_every_node_of_a_built_in_tree_keeps_its_status_guarantee(name):
+    """The paper's planner's whole tree (no goal stop, 600 nodes): every node, live or dead, on the
+    manifold with Wzz positive definite, a haptic obstacle's at lambda (conftest.check_tree_invariants).
+    pendulum_push and clip are checked on their fixtures' trees above and below."""
+    task = h.load_task(name)
+    r = h.plan(task, key=jax.random.key(0), max_nodes=600, stop_at_goal=False, goal_steer=0.0)
+    assert r.n == 600
+    check_tree_invariants(task, r)
+    # a haptic obstacle's node is at lambda, or (where the polish there cannot reach the manifold
+    # without passing lambda) the extension's previous accepted state, further from the fold;
+    # measured with 1000 nodes: pendulum_push 349 of 356 at lambda, pendulum_impedance 330 of 408
+    obstacle = r.status == S.HAPTIC_OBSTACLE
+    at_lambda = np.abs(r.logdet - np.log(r.config["settings"]["lam"])) <= 1e-5
+    assert obstacle.sum() == 0 or np.mean(at_lambda[obstacle]) >= 0.7
 
 
 @pytest.fixture(scope="module")
@@ -116,7 +131,7 @@ def test_clip_plan_on_the_manifold_and_reaches_the_goal(clip_task, clip_plan):
     # live nodes meet 1e-8 force_scale; dead ends where the solver ran out of steps at a
     # sharp contact transition stop up to ~6e-6 force_scale off the manifold (measured on
     # this seed; the guarded Newton polish cannot reduce their residual) — a known gap
-    check_tree_invariants(clip_task, r, dead_end_tol=1e-5)
+    check_tree_invariants(clip_task, r)
     z_end = r.object_path[-1]
     assert z_end[2] <= -float(clip_task.params["depth"])
 

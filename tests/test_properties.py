@@ -76,7 +76,7 @@ def test_random_potentials_grow_trustworthy_trees(pot, seed):
     r = h.plan(t, key=seed, max_nodes=120, batch=8, stop_at_goal=False)
     assert r.n > 1
     # live nodes on the manifold and stable, dead ends flagged, costs add up
-    check_tree_invariants(t, r, dead_end_tol=1e-4)
+    check_tree_invariants(t, r)
     S = h.Status
     dead_status = np.isin(r.status, [S.HAPTIC_OBSTACLE, S.NONFINITE, S.SOLVER_LIMIT, S.FORCE_LIMIT])
     assert np.all(r.dead_end[dead_status])                    # every dead-end status is a dead end

@@ -145,7 +145,7 @@ def test_steered_contact_task_nodes_are_trustworthy():
     t = h.load_task("pendulum_push")
     r = h.plan(t, key=0, goal_steer=0.25, connect=64)
     assert r.goal_reached
-    check_tree_invariants(t, r, dead_end_tol=1e-4)
+    check_tree_invariants(t, r)
 
 
 def test_steering_settings_are_validated_and_saved(pendulum_task):
