@@ -68,7 +68,12 @@ class Branches:
     ``labels (n,)`` int: the branch of every node, ``0 .. len(branches) - 1``,
     or ``-1`` for a node left in a group smaller than ``min_size`` that could
     not be joined to a branch (too few nodes to tell; see :func:`branches`).
-    ``branches``: the :class:`Branch` list, ordered by their first node
+    ``core (n,)`` bool: the nodes with a jump partner, i.e. where another
+    branch was seen at nearly the same control; their label is the sheet they
+    lie on. The other nodes carry the label of the core nearest along the
+    manifold: where one sheet joins two coexisting ones (round a cusp), where
+    it is split between them is not physical and moves with the tree's
+    sampling. ``branches``: the :class:`Branch` list, ordered by their first node
     (the branch holding the root is 0). ``jumps (B, B)`` int: number of
     neighbour pairs that are *jumps* between branch ``a`` and ``b``: nodes at
     nearly the same control in clearly different states; a positive entry
@@ -78,6 +83,7 @@ class Branches:
     """
 
     labels: np.ndarray
+    core: np.ndarray
     branches: list
     jumps: np.ndarray
     pairs: np.ndarray
@@ -181,6 +187,101 @@ class _Components:
         return True
 
 
+def _sheet_groups(n, us, zs, e_i, e_j, p_i, p_j, is_jump, is_link, min_size):
+    """Each node's group (a representative node index) and the core mask: steps 3-6 of :func:`branches`."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components, dijkstra
+
+    comp = _Components(n)
+    for a, b in zip(p_i[is_jump], p_j[is_jump]):
+        comp.forbid_pair(int(a), int(b))
+    l_i = np.concatenate([e_i, p_i[is_link]])
+    l_j = np.concatenate([e_j, p_j[is_link]])
+    l_w = np.hypot(np.linalg.norm(us[l_j] - us[l_i], axis=1), np.linalg.norm(zs[l_j] - zs[l_i], axis=1))
+    # step 3: the sheets where they coexist. A node with a jump partner is a core node; core nodes
+    # linked to each other form the cores, merged in increasing |dz| (never across a jump).
+    core = np.zeros(n, bool)
+    core[p_i[is_jump]] = True
+    core[p_j[is_jump]] = True
+    both = core[l_i] & core[l_j]
+    l_dz = np.linalg.norm(zs[l_j] - zs[l_i], axis=1)
+    for k in np.flatnonzero(both)[np.argsort(l_dz[both], kind="stable")]:
+        comp.try_union(int(l_i[k]), int(l_j[k]))
+    # step 4: every other node joins the core nearest along the links (geodesic in normalised (u, z))
+    graph = coo_matrix((np.maximum(l_w, 1e-300), (l_i, l_j)), shape=(n, n)).tocsr()
+    roots = np.full(n, -1, np.int64)
+    seeds = np.flatnonzero(core)
+    if seeds.size:
+        dist, _, src = dijkstra(graph, directed=False, indices=seeds, min_only=True, return_predecessors=True)
+        reached = np.isfinite(dist)
+        roots[reached] = [comp.find(int(q)) for q in src[reached]]
+    # nodes no core reaches (no jump at all, or a part of the tree linked to none): their own groups
+    rest = roots < 0
+    if rest.any():
+        sub = graph[rest][:, rest]
+        _, cc = connected_components(sub, directed=False)
+        idx = np.flatnonzero(rest)
+        first = {}
+        for node, c in zip(idx, cc):
+            first.setdefault(int(c), int(node))
+        roots[idx] = [first[int(c)] for c in cc]
+    # step 5: merge groups that hold no jump between them, those with most common enemies first
+    # (two pieces of one sheet, both coexisting with the same other sheet), then those that only
+    # border each other along links (pieces of one sheet, or sheets that never coexist)
+    ids, roots = np.unique(roots, return_inverse=True)
+    G = ids.size
+    J = np.zeros((G, G), np.int64)
+    ja, jb = roots[p_i[is_jump]], roots[p_j[is_jump]]
+    np.add.at(J, (ja, jb), 1)
+    np.add.at(J, (jb, ja), 1)
+    L = np.zeros((G, G), np.int64)
+    la, lb = roots[l_i], roots[l_j]
+    np.add.at(L, (la, lb), 1)
+    np.add.at(L, (lb, la), 1)
+    alive = np.ones(G, bool)
+    while True:
+        E = (J > 0).astype(np.int64)
+        common = E @ E.T
+        ok = (J == 0) & alive[:, None] & alive[None, :] & ~np.eye(G, dtype=bool) & ((common > 0) | (L > 0))
+        if not ok.any():
+            break
+        # lexicographic (common enemies, shared links), then the lowest indices: deterministic
+        score = np.where(ok, common * (L.max() + 1) + L, -1)
+        a, b = np.unravel_index(int(np.argmax(score)), score.shape)
+        J[a] += J[b]
+        J[:, a] += J[:, b]
+        L[a] += L[b]
+        L[:, a] += L[:, b]
+        J[b] = J[:, b] = L[b] = L[:, b] = 0
+        J[a, a] = L[a, a] = 0
+        alive[b] = False
+        roots[roots == b] = a
+    # step 6: a group smaller than min_size joins the group it shares most links with, if no jump forbids it
+    comp = _Components(n)
+    for a, b in zip(p_i[is_jump], p_j[is_jump]):
+        comp.forbid_pair(int(a), int(b))
+    for g in np.unique(roots):
+        members = np.flatnonzero(roots == g)
+        for q in members[1:]:
+            comp.try_union(int(members[0]), int(q))
+    roots = np.array([comp.find(i) for i in range(n)])
+    ids, counts = np.unique(roots, return_counts=True)
+    size = dict(zip(ids.tolist(), counts.tolist()))
+    for r in sorted((r for r in size if size[r] < min_size), key=lambda r: (size[r], r)):
+        members = roots == r
+        touch = members[l_i] ^ members[l_j]
+        other = np.where(members[l_i[touch]], l_j[touch], l_i[touch])
+        cand, votes = np.unique(roots[other], return_counts=True)
+        for c in cand[np.lexsort((cand, -votes))]:
+            if size.get(int(c), 0) >= min_size and comp.try_union(int(r), int(c)):
+                merged = size.pop(r) + size.pop(int(c))
+                new = comp.find(int(r))
+                roots[members | (roots == int(c))] = new
+                size[new] = merged
+                break
+    return roots, core
+
+
 def branches(tree, *, neighbours: int = 10, jump: float = 0.1, slope_quantile: float = 0.99,
              slope_factor: float = 3.0, max_slope: float | None = None,
              min_size: int | None = None, z_dims=None) -> Branches:
@@ -201,25 +302,41 @@ def branches(tree, *, neighbours: int = 10, jump: float = 0.1, slope_quantile: f
     1. *Continuity bound.* Every tree edge is one continuous extension through
        stable equilibria, so the edges show how steep a branch can be:
        ``max_slope = slope_factor * quantile(|dz| / |du| over the edges,
-       slope_quantile)`` (or the ``max_slope`` given).
+       slope_quantile)`` (or the ``max_slope`` given). Edges into dead ends
+       are left out: they end where the sheet is steepest (at a fold).
     2. *Neighbour pairs.* Each node is paired with its ``neighbours`` nearest
        nodes in control. A pair is a **jump** when the state differs by more
        than ``jump`` (norm of the normalised ``dz``) and by more than
-       ``max_slope * |du|``: no branch seen in the tree is that steep, so the
-       two nodes are distinct equilibria at (nearly) the same control. A pair
-       is a **link** when ``|dz| <= max_slope * |du|``; tree edges are links.
-    3. *Constrained single linkage.* Links are merged in increasing ``|dz|``
-       into groups, and a merge is refused when it would put the two ends of
-       a jump into one group. Where the manifold has one sheet (away from the
-       folds) the nodes join whichever sheet links to them first; where it
-       has several, each sheet is its own group.
-    4. Groups smaller than ``min_size`` (default ``max(3, n // 200)``) are
+       ``max_slope * |du|`` and ``slope_factor`` times the steepest live tree
+       edge at either node or its neighbours (so that one sheet turning over
+       steeply near a cusp point is not taken for two): the two nodes are
+       distinct equilibria at (nearly) the same control. A pair is a
+       **link** when ``|dz| <= max_slope * |du|`` and ``|dz| <= jump`` (where
+       the nodes are sparse, two sheets can be within the slope bound of each
+       other); tree edges are links.
+    3. *Cores.* The nodes with a jump partner (:attr:`Branches.core`), joined
+       along the links between them in increasing ``|dz|``, never across a jump.
+    4. *The rest.* Every other node takes the core nearest to it along the
+       links (shortest path, length ``|(du, dz)|``).
+    5. *Merging.* Groups with no jump between them merge, first those that
+       share most other groups they jump to (two patches of one sheet that
+       both coexist with a second sheet), then those that border each other
+       along links (patches of one sheet, or sheets that never coexist).
+    6. Groups smaller than ``min_size`` (default ``max(3, n // 200)``) are
        joined to the linked group they share most links with, if no jump
        forbids it; otherwise their nodes get label ``-1``.
 
-    Two branches thus differ where they coexist (``Branches.jumps > 0``); how
-    the single-sheet region between them is split is a by-product of the merge
-    order, not a physical boundary. Deterministic: no randomness.
+    On potentials whose sheets are known in closed form (``tests/test_branches.py``:
+    the cusp, a buckled beam with a sprung mass, an easy-axis bar on a
+    torsion spring; seeds 0-9, 1500 nodes) this gives two branches on every
+    seed and each node inside the bistable region the label of its sheet.
+    Two branches thus differ where they coexist (``Branches.jumps > 0``). How
+    a single-sheet region between them is split is not physical: it is where
+    their cores are equally far along the manifold, and moves with the
+    tree's sampling (on those potentials, 85-99 % of the nodes where two
+    seeds' trees overlap carry corresponding labels; inside the bistable
+    region all). A node's label is its sheet's for sure where it is a core
+    node (``Branches.core``). Deterministic: no randomness.
     """
     z = np.asarray(_get(tree, "z"), np.float64)
     u = np.asarray(_get(tree, "u"), np.float64)
@@ -253,12 +370,15 @@ def branches(tree, *, neighbours: int = 10, jump: float = 0.1, slope_quantile: f
     us, zs = u / _scale(u), zd / _scale(zd)
     child = np.flatnonzero(parent >= 0) if parent is not None else np.zeros(0, np.int64)
     e_i, e_j = (parent[child], child) if child.size else (np.zeros(0, np.int64),) * 2
+    du_e = np.linalg.norm(us[e_j] - us[e_i], axis=1)
+    dz_e = np.linalg.norm(zs[e_j] - zs[e_i], axis=1)
+    # an edge into a dead end reaches the steepest part of its sheet (det Wzz = lambda at a fold):
+    # the slopes are the live edges'
+    live_e = ~dead[e_j]
     if max_slope is None:
         if child.size == 0:
             raise ValueError("without tree edges (parent), give max_slope")
-        du_e = np.linalg.norm(us[e_j] - us[e_i], axis=1)
-        dz_e = np.linalg.norm(zs[e_j] - zs[e_i], axis=1)
-        ok = du_e > 0
+        ok = (du_e > 0) & (live_e | ~live_e.any())
         slopes = dz_e[ok] / du_e[ok]
         max_slope = slope_factor * float(np.quantile(slopes, slope_quantile)) if slopes.size else math.inf
     max_slope = float(max_slope)
@@ -266,35 +386,25 @@ def branches(tree, *, neighbours: int = 10, jump: float = 0.1, slope_quantile: f
     p_i, p_j = _knn_pairs(us, neighbours)
     du = np.linalg.norm(us[p_j] - us[p_i], axis=1)
     dz = np.linalg.norm(zs[p_j] - zs[p_i], axis=1)
-    is_jump = (dz > jump) & (dz > max_slope * du)
-    is_link = dz <= max_slope * du
+    # A sheet can be steeper locally than max_slope (near a cusp point, where it turns over): a jump
+    # must also be steeper than slope_factor times the steepest tree edge at either end or at any of
+    # their neighbours, so that one steep sheet is not taken for two.
+    local = np.zeros(n)
+    if child.size:
+        e_slope = np.where((du_e > 0) & live_e, dz_e / np.where(du_e > 0, du_e, 1.0), 0.0)
+        np.maximum.at(local, e_i, e_slope)
+        np.maximum.at(local, e_j, e_slope)
+        near = local.copy()
+        np.maximum.at(near, p_i, local[p_j])
+        np.maximum.at(near, p_j, local[p_i])
+        local = near
+    steep = np.maximum(max_slope, slope_factor * np.maximum(local[p_i], local[p_j]))
+    is_jump = (dz > jump) & (dz > steep * du)
+    is_link = (dz <= max_slope * du) & (dz <= jump)
 
-    comp = _Components(n)
-    for a, b in zip(p_i[is_jump], p_j[is_jump]):
-        comp.forbid_pair(int(a), int(b))
-    l_i = np.concatenate([e_i, p_i[is_link]])
-    l_j = np.concatenate([e_j, p_j[is_link]])
-    l_dz = np.linalg.norm(zs[l_j] - zs[l_i], axis=1)
-    order = np.argsort(l_dz, kind="stable")
-    for k in order:
-        comp.try_union(int(l_i[k]), int(l_j[k]))
-
-    roots = np.array([comp.find(i) for i in range(n)])
+    roots, core = _sheet_groups(n, us, zs, e_i, e_j, p_i, p_j, is_jump, is_link, min_size)
     ids, counts = np.unique(roots, return_counts=True)
     size = dict(zip(ids.tolist(), counts.tolist()))
-    # small groups: join the group they share most links with, if allowed
-    for r in sorted((r for r in size if size[r] < min_size), key=lambda r: (size[r], r)):
-        members = roots == r
-        touch = members[l_i] ^ members[l_j]
-        other = np.where(members[l_i[touch]], l_j[touch], l_i[touch])
-        cand, votes = np.unique(roots[other], return_counts=True)
-        for c in cand[np.lexsort((cand, -votes))]:
-            if size.get(int(c), 0) >= min_size and comp.try_union(int(r), int(c)):
-                merged = size.pop(r) + size.pop(int(c))
-                new = comp.find(int(r))
-                roots[members | (roots == int(c))] = new
-                size[new] = merged
-                break
 
     labels = np.full(n, -1, np.int64)
     big = sorted((r for r in size if size[r] >= min_size), key=lambda r: int(np.flatnonzero(roots == r)[0]))
@@ -317,7 +427,7 @@ def branches(tree, *, neighbours: int = 10, jump: float = 0.1, slope_quantile: f
     jumps = jumps + jumps.T
     settings = dict(neighbours=neighbours, jump=jump, slope_quantile=slope_quantile,
                     slope_factor=slope_factor, min_size=min_size, z_dims=z_dims)
-    return Branches(labels=labels, branches=out, jumps=jumps, pairs=np.stack([p_i, p_j], 1),
+    return Branches(labels=labels, core=core, branches=out, jumps=jumps, pairs=np.stack([p_i, p_j], 1),
                     pair_jump=is_jump, u=u, max_slope=max_slope, settings=settings)
 
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import hapticrrt_jax as h
-from conftest import LAMBDA_CUSP, cusp_wedge
+from conftest import LAMBDA_CUSP, beam_ab, cusp_wedge, magnet_equilibria, magnet_sheet
 
 
 # --- the cusp: two sheets over a wedge, one sheet elsewhere ---------------------------------
@@ -57,12 +57,85 @@ def test_cusp_labels_stable_across_seeds(cusp_trees):
     assert found[0] == found[1] == (2, True, True)
 
 
+# --- three potentials with closed-form sheets, over seeds ------------------------------------
+
+def _cusp_sheets(r, margin=0.6):
+    """(sheet of each node, whether its control is inside the bistable region by a margin)."""
+    return (r.z[:, 0] > 0).astype(int), _in_wedge(r, margin)
+
+
+def _beam_sheets(r, margin=0.6):
+    a, b = beam_ab(r.u)
+    return (r.z[:, 0] > 0).astype(int), (a > 0.3) & (np.abs(b) < margin * cusp_wedge(a))
+
+
+def _magnet_sheets(r):
+    # bistable by a margin: both sheets exist over +-0.05 in u0 round the node's control
+    both = np.array([all(len(magnet_equilibria(u0 + d, u1)) >= 2 for d in (-0.05, 0.0, 0.05))
+                     for u0, u1 in r.u])
+    return magnet_sheet(r.z[:, 0]), both
+
+
+def _agreement(xa, la, xb, lb, radius=0.02):
+    """Over the nodes of tree b within ``radius`` of a node of tree a (normalised (u, z)): the fraction
+    whose label is the transferred label of that nearest node, under the best relabelling of a's."""
+    from itertools import permutations
+    from scipy.spatial import cKDTree
+
+    d, nn = cKDTree(xa).query(xb)
+    near = d < radius
+    ta, tb = la[nn[near]], lb[near]
+    keep = (ta >= 0) & (tb >= 0)
+    ta, tb = ta[keep], tb[keep]
+    k = int(max(ta.max(initial=0), tb.max(initial=0))) + 1
+    return max(np.mean(np.asarray(p)[ta] == tb) for p in permutations(range(k))), int(near.sum())
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("which", [pytest.param(w, marks=pytest.mark.xdist_group(w)) for w in ("cusp", "beam", "magnet")])
+def test_branch_labels_are_the_closed_form_sheets_on_every_seed(which, request, closed_form_trees):
+    """Seeds 0-9, 1500 nodes each: two branches on every seed; inside the bistable region (by a margin)
+    every node carries its sheet's label; where two seeds' trees overlap, their labels correspond.
+
+    Measured (this code): every seed two branches, no node in the bistable region on the wrong
+    label; label agreement over the overlap of two trees (all 90 ordered pairs) at worst 0.85
+    (beam), 0.89 (cusp), 0.99 (magnet), the difference in the single-sheet region round the cusp
+    point, whose split between the branches is not physical (``Branches.core``).
+    """
+    sheets = {"cusp": _cusp_sheets, "beam": _beam_sheets, "magnet": _magnet_sheets}[which]
+    trees = closed_form_trees(which)
+    labels, points = [], []
+    for r in trees:
+        b = h.branches(r)
+        assert len(b) == 2 and b.jumps[0, 1] > 0
+        assert b.core.shape == (r.n,) and b.core.dtype == bool and b.core.any()
+        sheet, bistable = sheets(r)
+        inside = bistable & (b.labels >= 0)
+        # a bijection between sheets and labels on these nodes
+        pairs = set(zip(sheet[inside].tolist(), b.labels[inside].tolist()))
+        assert len({s for s, _ in pairs}) == len(pairs) == len({lab for _, lab in pairs}), pairs
+        # every jump joins two branches (none inside one)
+        p = b.pairs[b.pair_jump]
+        assert np.all(b.labels[p[:, 0]] != b.labels[p[:, 1]])
+        labels.append(b.labels)
+        points.append(np.concatenate([r.u, r.z], 1))
+    scale = np.ptp(np.concatenate(points), axis=0)
+    worst = 1.0
+    for i in range(10):
+        for j in range(10):
+            if i != j:
+                agree, overlap = _agreement(points[i] / scale, labels[i], points[j] / scale, labels[j])
+                assert overlap > 500
+                worst = min(worst, agree)
+    assert worst >= 0.8
+
+
 def test_branches_is_deterministic_and_checks_input(cusp_trees):
     r = cusp_trees[0]
     a, b = h.branches(r), h.branches(r)
     np.testing.assert_array_equal(a.labels, b.labels)
     # the same data as a plain dict gives the same labels
-    c = h.branches({"z": r.z, "u": r.u, "parent": r.parent, "W": r.W})
+    c = h.branches({"z": r.z, "u": r.u, "parent": r.parent, "W": r.W, "dead_end": r.dead_end})
     np.testing.assert_array_equal(a.labels, c.labels)
     with pytest.raises(ValueError, match="same n"):
         h.branches({"z": r.z[:5], "u": r.u, "parent": r.parent})
@@ -111,8 +184,12 @@ def test_branches_for_three_controls_and_two_states():
     wedge = (r.u[:, 0] > 0.5) & (np.abs(r.u[:, 1]) < 0.5 * cusp_wedge(r.u[:, 0]))
     up, lo = wedge & (r.z[:, 0] > 0.3), wedge & (r.z[:, 0] < -0.3)
     assert up.sum() and lo.sum()
-    assert len(np.unique(b.labels[up])) == 1 and len(np.unique(b.labels[lo])) == 1
-    assert b.labels[up][0] != b.labels[lo][0]
+    # the core nodes of each sheet carry one label, a different one per sheet
+    (l_up,), (l_lo,) = np.unique(b.labels[up & b.core]), np.unique(b.labels[lo & b.core])
+    assert l_up != l_lo
+    # the others nearly all: measured 2 of 60 upper-sheet nodes near the cusp point whose nearest
+    # core along the manifold is on the lower sheet (they are reached round the cusp point)
+    assert np.mean(b.labels[up] == l_up) >= 0.9 and np.mean(b.labels[lo] == l_lo) >= 0.9
     assert b[0].u_min.shape == (3,) and b[0].z_min.shape == (2,)
 
 
