@@ -95,11 +95,7 @@ class Settings:
     ``branch_z`` (the coordinates that tell its branches apart), else all of
     ``z``. The book sets its book pose and both neighbours' ``x``
     (``[0, 1, 2, 3, 6]``): how far the book got and how far it pushed each
-    neighbour aside. Measured (x0 seeds 0-29, one process, ``z_weight = 8``):
-    nodes mean 537 -> 360, summed run time -39 %, haptic distance median
-    18.0 -> 12.6 against the book pose alone; all nine coordinates solved
-    24/30 in 2554 nodes mean (the neighbours' ``y`` and tilt, which the
-    shelf's back holds, drew samples nothing could reach).
+    neighbour aside.
     ``goal_connect``: probability that an extension is greedy (0, the
     default, is the paper's planner): it starts from the expandable node
     whose state is nearest the goal, ties broken by the control
@@ -120,8 +116,7 @@ class Settings:
     kept in the tree, never extended. Along an extension the force changes by
     ``dF/dt = -G u'``, so by at most the edge's haptic distance (``<= epsilon``):
     no node is more than ``epsilon`` past the limit. It prunes branches that
-    only a hard push reaches (the book: a tilted book jammed against a
-    neighbour's front face, 45-80 N, against <= 12 N on the wedge-in paths).
+    only a hard push reaches (the book's jam).
     ``batch``: ``B``. ``rtol`` / ``atol``: ODE step-size control.
     ``phi_tol``: absolute tolerance of an extension's haptic distance ``phi``
     in the step-size control, as a fraction of ``epsilon`` (``phi`` runs from 0
@@ -130,10 +125,8 @@ class Settings:
     relative accuracy of ~1e-8 of epsilon, against ``rtol = 1e-5`` on ``z``,
     and on the book's and the clip's contact edges ``phi`` then sets the step
     size. Those tasks set ``phi_tol = rtol`` (the same relative accuracy as
-    ``z``): 28 % / 16 % fewer ODE steps on their edges. Not the default: on
-    pendulum_push the larger steps left dead ends at its folds up to 4e-6
-    ``force_scale`` off the manifold, and only 85 % of its dead ends marked
-    a lost contact or a lost equilibrium (90 % asked; ``benchmarks/README.md``).
+    ``z``, fewer ODE steps on their edges); on pendulum_push its larger steps
+    blur where the dead ends mark a lost contact (``benchmarks/README.md``).
     ``domain_radius``: dynamic-domain sampling (Yershova, Jaillet, Simeon and
     LaValle, ICRA 2005). An extension that ends in a dead end (any of them:
     haptic obstacle, force limit, solver limit, leaving the box) or does not
@@ -145,15 +138,8 @@ class Settings:
     the lane is still computed and masked). ``inf``, the default, is the
     paper's planner, every domain unbounded. Without it, the node nearest to a
     region past a haptic obstacle owns that whole Voronoi region and is drawn
-    again and again: on the book (x0, seeds 0, 1, 3), after a node's first
-    dead-end child 86-93 % of its later children were dead ends too, and such
-    repeats were 21-39 % of each tree. The book and the clip set 0.1 (0.03 to
-    0.2 grew nearly the same trees; 0.3 and 0.5 fewer savings): on the book
-    (x0 seeds 0-29, one process) 30/30 goals against 28/30, nodes mean
-    2370 -> 1468, summed run time -31 %; on the clip nodes -6 %, run time -5 %.
-    A third of the book's samples are then rejected (up to half on some
-    seeds), so its plans take more iterations per node (at most 2.04 batches
-    of lanes per batch of nodes; the default ``max_iterations`` allows four).
+    again and again. Rejected samples cost iterations: the default
+    ``max_iterations`` allows four batches of lanes per batch of nodes.
     ``solver``, ``max_steps``, ``polish_iters``: static solver choices.
     ``max_iterations``: safety cap on loop iterations.
     ``stall_rejections``: an extension stops as ``SOLVER_LIMIT`` (a dead end)
@@ -161,29 +147,21 @@ class Settings:
     positive definite at a stage (``inf``, the default: only ``max_steps``
     stops it). An extension creeping towards a fold sharper than the
     ``det Wzz = lambda`` event resolves rejects every step that reaches past
-    the fold and ends at the same node after 64 or 2048 steps; the book's and
-    the clip's trees spent ~20 % of their ODE steps on such extensions (each
-    taking all 64 steps). The clip sets 8, which stops them after ~16
-    steps, and the book 16 (with its ``phi_tol``, whose larger steps reach
-    past a fold more often; see ``benchmarks/README.md``); it also relabels
-    extensions that would have met the threshold after that many such
-    rejections, which is why the
-    default keeps the paper's behaviour (pendulum_push: 61 of its 144
-    ``HAPTIC_OBSTACLE`` nodes of seed 0 need 12 or more).
+    the fold and ends at the same node after 64 or 2048 steps. The clip sets
+    8, the book 16. It also relabels extensions that would have met the
+    threshold after that many such rejections, which is why the default keeps
+    the paper's behaviour.
     ``lanes``: how the ``B`` extensions of an iteration run (static; the
     samples, nearest nodes and insertion are the same either way).
     ``"vmap"`` (the default): one vectorised solve of all ``B`` lanes, the
     choice on a GPU and for cheap potentials. Its adaptive loop runs until the
     slowest lane is done, every lane paying for every step. ``"map"``
     (``lax.map``): one lane after another inside the compiled iteration, each
-    taking only its own steps. On a 2-core CPU (2026-12-18) the book's lanes
-    took 11.7 ODE steps on average and the slowest of each 8 took 37: ``map``
-    ran its plans 2.2x faster (seeds 0-4, 5000 nodes: median 9.6 -> 4.4 s),
-    the clip's (``B = 2``) 1.15-1.25x; the cheap pendulums (``B = 32``) ran
-    4-27 % slower. Under ``map`` every lane is solved on its own, to the last
-    bit as alone; under ``vmap`` a lane rounds differently in the last bits,
-    so the two modes' trees are alike but not identical (book seed 0: the
-    same 833 nodes and path).
+    taking only its own steps: faster on a CPU where the lanes' step counts
+    differ widely (the book, the clip), slower for cheap potentials at large
+    ``B``. Under ``map`` every lane is solved on its own, to the last bit as
+    alone; under ``vmap`` a lane rounds differently in the last bits, so the
+    two modes' trees are alike but not identical.
     ``solver``: the extension's Runge-Kutta pair, ``"dopri5"`` (the default) or
     ``"bosh3"`` (:data:`hapticrrt_jax._extend.SOLVERS`).
     ``goal_steer``: probability that a lane of an iteration is steered towards

@@ -26,10 +26,7 @@ lower nose corner against the object and the solid under it (the clip
 holding it; :func:`support_pose`), ``f`` the finger's centre against the
 lever inflated by ``r``. The three are one
 ``vmap`` (:func:`hapticrrt_jax.contact.proxies_energy`), not a Python sum,
-which unrolled each into the Hessian: measured on one 2-core machine, the
-Hessian's XLA compile 6.7 -> 3.6 s, the planner's compile 47 -> 23 s, and
-``hapticrrt bench --tasks clip --seeds 10`` 6.23 -> 4.60 ms per node (the
-same trees to rounding).
+which would unroll each into the Hessian (half the compile time).
 
 ================  =====  =====  =================================================
 symbol            shape  unit   meaning
@@ -68,14 +65,8 @@ symbol            shape  unit   meaning
 ``t_support``     ()     m      0.005: the body the nose presses on is the
                                 object with the clip's lower half under it,
                                 at least this thick (top face = the
-                                object's). Against a 1 mm object alone the
-                                nose's corner crossed its mid-plane for
-                                ~2 mJ, less than the spring stores with the
-                                jaw resting on it (2.9 mJ), and the planner's
-                                trees closed the jaw through the object
-                                (clothespin1 0/10); now closing it through
-                                costs ~60 mJ for 1, 3 and 5 mm alike. Equal
-                                to the object alone for ``t >= t_support``
+                                object's), so that the jaw cannot close
+                                through a thin object
 ================  =====  =====  =================================================
 
 Start: clip closed, left finger 2 mm above the lever (``u_ly = 0.002``),
@@ -87,99 +78,26 @@ least half the object's thickness at the nose (``z_theta >= theta0 + 0.5 t /
 Lj``), and the left finger off the lever (``u_ly >= 0``), so that the clip
 holds the object by its own spring.
 
-Planner settings (``options``): ``epsilon = 1.25 N`` (0.5 N, 5 % of the ~10 N
-the lever needs, until 2026-12-20; see the end of this paragraph). The
-default, 2 % of ``|G(start)|`` times the box diagonal, is meaningless here:
-nothing touches at the start, so ``G(start)`` is only the residual contact
-stiffness. ``energy_scale = 0.02 J``, the size of
-the energy gap between the branches (stuck ~0.1-0.2 J, success ~0.01 J), so
-that the nearest-node cost ``W~^beta |u - u_rand|`` prefers the low-energy
-branch where the two overlap in ``u``; with the default (1.9 J here) the
-energy term was inert. Measured (10 seeds, 5000 nodes): clothespin5 6/10 ->
-10/10, clothespin3 10/10. ``batch = 2`` extensions per iteration: a tree
-grown in smaller batches picks each node knowing more of the tree, and the
-clip needs far fewer nodes (clothespin5, seeds 0-9, all 10/10, run to the
-goal median (min-max), nodes median): B = 32 5.95 s (4.21-6.96), 1876;
-B = 16 4.07 s, 1455; B = 8 3.65 s, 1591; B = 4 2.99 s, 1246; B = 2 2.51 s
-(1.64-4.23), 897; B = 1 2.50 s (1.23-5.76), 962. clothespin3 at B = 2: 10/10,
-2.73 s (1.39-4.83), 1009 nodes. ``goal_connect = 0.1``: one extension in ten
-starts from the node whose state is nearest the goal and heads for the
-goal's controls. The release is the hard part: the inserted states lie under
-controls the stuck branch already covers, so nearest-neighbour growth in
-``u`` keeps extending the stuck nodes, while the greedy extension carries an
-inserted node on to ``u_ly >= 0``. Measured with B = 2 (``hapticrrt bench
---tasks clip,clip:clothespin3,clip:clipboard,clip:clothespin1 --seeds 10``,
-5000 nodes, machine idle; run to the goal, median (min-max), nodes median):
-clothespin5 10/10, 1.72 s (0.87-3.21), 661 (was 2.51 s, 897);
-clothespin3 10/10, 1.83 s (0.94-2.64), 605; clipboard 10/10 (was 0/5),
-7.57 s (5.59-9.96), 3241; clothespin1 0/10. The greedy paths are longer
-in haptic distance: clothespin5 15.3 median (12.8 without). With
-``t_support`` (2026-12-16, a ~2x slower machine, idle; ``hapticrrt bench
---tasks clip:clothespin1,clip:clothespin3 --seeds 10 --no-cache``):
-clothespin1 **10/10** (was 0/10), 4.50 s (0.96-7.77), 422.5 nodes, haptic
-distance 13.0; clothespin3 10/10, 3.39 s (2.12-5.37), 516.5 nodes (3.37 s
-and 604.5 nodes before on that machine); compile 27.8 s; clothespin5 and
-clipboard the same trees as before (660.5 and 3241 nodes: their model is
-unchanged to the last bit).
+Planner settings (``options``; the figures behind each: benchmarks/README.md):
 
-``lanes = "map"``: the two extensions of an iteration run one after the
-other instead of as one ``vmap`` (an iteration under ``vmap`` lasts as long
-as its slower lane's solve). Measured (2026-12-18, idle machine, 5000
-nodes, seeds 0-9, one process per variant, ``vmap`` then ``map``; run to
-the goal, median (min-max)): clothespin5 0.685 s (0.44-1.29) -> 0.615 s
-(0.31-1.17), clothespin3 0.763 -> 0.673 s, clipboard 2.98 -> 2.70 s,
-clothespin1 0.881 -> 0.729 s; all 10/10 both ways, the same median haptic
-distances; compile 13.1 -> 11.1 s. ``max_nodes = 5000``: the node budget
-of those measurements and so of ``hapticrrt plan clip`` (with ``map``,
-seeds 0-9: clothespin5 349-1059 nodes, clipboard 2607-4368; within 1000,
-the planner's default, 7 and 0 of 10 would be solved).
-``stall_rejections = 8``: an extension creeping into a fold stops (a
-``SOLVER_LIMIT`` dead end) after 8 steps rejected for an indefinite ``Wzz``
-instead of taking all 64 (clothespin5 seed 0: 8 of its 616 extensions, 19 %
-of the ODE steps). Measured with the two cheaper obstacle events of the same
-day (``hapticrrt bench --tasks clip,clip:clothespin3,clip:clipboard,clip:clothespin1
---seeds 10``, 2026-12-18, evening; the same trees as before): clothespin5
-0.354 s (0.21-0.58), clothespin3 0.311 s, clipboard 1.67 s, clothespin1
-0.424 s, all 10/10; the target of 0.3 s is still MISSED (1.2x over).
-``phi_tol = 1e-5`` (the planner's default is 0): an extension's haptic
-distance is held to ``1e-5 epsilon`` in the step-size control, the same
-relative accuracy as ``rtol`` gives ``z``, instead of ``atol = 1e-8`` N,
-which set the step size on contact edges (clothespin5 seed 0's 616 edges:
-2436 -> 2045 ODE steps, statuses as before against a reference solved at
-``rtol = 1e-8``). Both settings in one process, alternating, seeds 0-49:
-50/50 both, 742 -> 736 nodes mean, summed run time -8 %. The same
-``hapticrrt bench`` afterwards: clothespin5 0.330 s (0.18-0.53), clothespin3
-0.286 s, clipboard 1.58 s, clothespin1 0.387 s, all 10/10; 0.3 s still
-MISSED on clothespin5 (1.1x over).
-``domain_radius = 0.1`` (dynamic-domain sampling, see ``hapticrrt_jax.plan``;
-the planner's default is none): a node whose extension ended in a dead end
-keeps only a ball of that radius as its sampling domain. The clip's trees
-have few dead ends (1.6 %), so it gains little: seeds 0-29 in one process,
-749 -> 706 nodes mean, summed run time -5 %. ``hapticrrt bench`` afterwards
-(2026-12-20): clothespin5 0.334 s (0.19-0.53), clothespin3 0.263 s,
-clipboard 1.39 s, clothespin1 0.228 s, all 10/10; 0.3 s still MISSED on
-clothespin5.
-``epsilon = 1.25 N`` and ``max_length = 0.015 m`` (20 % of the box
-diagonal; the planner's default, 5 %, is 3.75 mm), 2026-12-20: longer
-extensions, so fewer nodes to the goal for a little more time per node.
-In one process, the settings alternating seed by seed, seeds 0-29, 5000
-nodes (before -> after; all 30/30 solved and executed both ways): summed
-run time clothespin5 10.67 -> 6.18 s (-42 %), clothespin3 7.90 -> 4.78 s,
-clothespin1 6.28 -> 2.94 s, clipboard 39.0 -> 17.8 s (-54 %); nodes mean
-706 -> 257, 553 -> 176, 354 -> 94, 3175 -> 973; haptic distance medians
-15.72 -> 15.39, 14.00 -> 15.01, 12.02 -> 11.62, 30.71 -> 29.76. Other
-pairs, clothespin5 (summed run time relative to the old settings; haptic
-distance median): ``max_length`` 0.0075 / 0.015 m alone 0.89 / 0.89
-(13.8, 12.7: longer edges, straighter paths); ``epsilon`` 0.75 / 1.0 /
-2.0 / 3.0 N with 0.015 m 0.76 / 0.63-0.69 / 0.49 / 0.42 (15.4, 16.5,
-17.3, 18.6: larger ``epsilon``, longer paths). ``hapticrrt bench``
-afterwards (benchmarks/README.md, "Longer extensions"): clothespin5
-0.206 s (0.11-0.70) and 0.203 s median in two runs, 0.308 s in a third
-whose later seeds ran 1.5-2x slower than the same trees in the other two:
-the 0.3 s target MET in two of three; clothespin3 0.180 s, clipboard 0.963
-s, clothespin1 0.128 s; all 10/10. The DMP-BBO baseline's cost
-weights are 50-100 x ``epsilon`` (``hapticrrt_jax.baselines.dmp_bbo``);
-``dmp_bbo = {"epsilon": 0.5}`` keeps them where it was tuned and measured.
+======================  ============  =============================================
+setting                 value         why
+======================  ============  =============================================
+``epsilon``             1.25 N        nothing touches at the start, so the default
+                                      derived from ``G(start)`` measures no contact
+``max_length``          0.015 m       20 % of the box diagonal: fewer nodes to the goal
+``energy_scale``        0.02 J        the energy gap between the branches, so that the
+                                      nearest-node cost prefers the low-energy one
+``batch``               2             a node picked knowing more of the tree
+``goal_connect``        0.1           carries an inserted node on to the release
+``lanes``               ``"map"``     an iteration does not wait for its slowest lane
+``max_nodes``           5000          clipboard needs up to ~4400 nodes
+``stall_rejections``    8             a solve creeping into a fold stops early
+``phi_tol``             1e-5          phi held to the accuracy rtol gives z
+``domain_radius``       0.1           a blocked node stops drawing samples
+``goal_steer``          0             the way leads away from the goal first
+``dmp_bbo``             epsilon 0.5   DMP-BBO's cost weights where it was tuned
+======================  ============  =============================================
 
 Branches: *stuck* — the object pushed before the clip is opened stops at the
 nose (``z_rx ~ 0``, ``z_theta ~ theta0``) while ``W`` grows with the right
