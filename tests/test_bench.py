@@ -150,6 +150,7 @@ def test_batched_dmp_bbo_is_one_program_per_task_with_one_record_per_seed(tmp_pa
     assert row["method"] == "dmp-bbo-batched" and row["success"] == "4/4"
 
 
+@pytest.mark.slow
 def test_dmp_bbo_demo_takes_a_demonstration_file_per_task(tmp_path, capsys):
     import numpy as np
 
@@ -298,6 +299,7 @@ bench.run(["pendulum"], ["slow"], 120, json_path=sys.argv[1], resume=os.path.exi
 """
 
 
+@pytest.mark.slow
 def test_bench_killed_with_sigkill_ten_times_then_resumed_loses_and_repeats_nothing(tmp_path):
     import os
     import random

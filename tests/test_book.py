@@ -192,6 +192,7 @@ def _three_phases(F, Z) -> bool:
                 and Fy[-1] < 0.5 * Fy[peak] and Z[-1, 1] > Z[peak, 1])
 
 
+@pytest.mark.slow
 def test_book_plan_shows_the_three_phases_of_the_paper(planned):
     """Paper Sec. VI-C: push aside (lateral force and torque), push forward (rising forward
     force), slide in (the forward force falls back), read off the forces -Wu on found paths.

@@ -218,6 +218,7 @@ def test_continue_branch_ends_at_the_analytic_fold(cusp_task):
 
 # --- the clip: stuck and success ------------------------------------------------------------
 
+@pytest.mark.slow
 def test_clip_tree_has_a_stuck_and_a_success_branch(clip_task, clip_trees):
     th0 = float(clip_task.params["theta0"])
     depth = float(clip_task.params["depth"])
@@ -246,6 +247,7 @@ def test_clip_tree_has_a_stuck_and_a_success_branch(clip_task, clip_trees):
     assert all(0.02 < f < 0.6 for f in sizes)
 
 
+@pytest.mark.slow
 def test_clip_branches_coexist_by_continuation(clip_task, clip_trees):
     """From a stuck node and a success node near it, both branches persist along the same controls."""
     r = clip_trees[0]

@@ -50,6 +50,7 @@ def test_a_file_in_the_way_is_an_error(tmp_path, restore_cache_dir):
         h.enable_compilation_cache(f)
 
 
+@pytest.mark.slow
 def test_cli_stores_the_planner_in_the_cache_and_no_cache_turns_it_off(tmp_path, restore_cache_dir):
     folder = tmp_path / "cache"
     # a capacity no other test uses (1100 nodes: the 1536-row rung), so the program is compiled

@@ -7,6 +7,8 @@ import nbclient  # the dev extra installs them: a missing one is a failure, not 
 import nbformat
 import pytest
 
+pytestmark = pytest.mark.slow  # the whole module: `pytest -m "not slow"` skips it
+
 ROOT = pathlib.Path(__file__).resolve().parents[1] / "notebooks"
 NOTEBOOKS = ["haptic_metric.ipynb", "new_task.ipynb", "equilibrium_branches.ipynb"]
 

@@ -29,6 +29,8 @@ from hapticrrt_jax._result import path_to  # noqa: E402
 from conftest import check_tree_invariants  # noqa: E402
 from test_planner import _quadrature_phi  # noqa: E402
 
+pytestmark = pytest.mark.slow  # the whole module: `pytest -m "not slow"` skips it
+
 # the profiles ("ci", the default, and "thorough") are registered in conftest.py
 
 SHAPES = [(1, 1), (1, 2), (2, 2), (2, 3), (3, 2), (4, 3)]
