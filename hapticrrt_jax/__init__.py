@@ -30,6 +30,7 @@ from ._planner import plan as plan  # noqa: E402
 from ._result import PlanResult as PlanResult  # noqa: E402
 from ._registry import builtin_tasks as builtin_tasks  # noqa: E402
 from ._registry import load_task as load_task  # noqa: E402
+from ._registry import register_task as register_task  # noqa: E402
 from ._result import load as load  # noqa: E402
 from ._rollout import RolloutResult as RolloutResult  # noqa: E402
 from ._rollout import rollout as rollout  # noqa: E402

@@ -137,11 +137,22 @@ def test_branches_and_plot_on_a_saved_tree(tmp_path, capsys):
 
 
 def test_variants_listed_without_importing(tmp_path):
-    from hapticrrt_jax._registry import task_variants
-    from hapticrrt_jax.tasks import pendulum
+    import importlib
+    import subprocess
+    import sys
 
-    assert task_variants("pendulum") == sorted(pendulum.variants)
-    # a computed variants dict is found by importing the file
+    from hapticrrt_jax._registry import BUILTIN, task_variants
+
+    # the registry's table is each built-in module's own variants
+    for name, (module, listed) in BUILTIN.items():
+        assert task_variants(name) == sorted(importlib.import_module(module).variants) == sorted(listed)
+    # listing them imports no task module
+    code = ("import sys, hapticrrt_jax as h; from hapticrrt_jax._registry import task_variants; "
+            "[task_variants(n) for n in h.builtin_tasks()]; "
+            "print([m for m in sys.modules if m.startswith('hapticrrt_jax.tasks.')])")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "[]"
+    # a task file's variants (here computed) come from importing it
     f = tmp_path / "computed.py"
     f.write_text(textwrap.dedent("""
         import jax.numpy as jnp
@@ -197,3 +208,40 @@ def test_damaged_foreign_and_missing_tree_files_are_one_line_errors(tmp_path, ca
             assert len(err) == 1 and err[0].startswith("hapticrrt: error:") and what in err[0], (cmd, err)
     with pytest.raises(ValueError, match="not a tree saved"):
         h.load(foreign)
+
+
+def test_register_task_makes_a_task_loadable_by_name(capsys):
+    """register_task: a Task or a factory, with variants; listed, loaded, planned from the CLI; bad input."""
+    import jax.numpy as jnp
+
+    from hapticrrt_jax import _registry
+
+    def make(k=1.0):
+        return h.Task(lambda z, u: 0.5 * k * (z[0] - u[0]) ** 2 + 0.5 * u[0] ** 2, z0=jnp.zeros(1), u0=jnp.zeros(1),
+                      u_low=-jnp.ones(1), u_high=jnp.ones(1), name=f"spring{k}")
+
+    calls = []
+    try:
+        h.register_task("spring", make(), variants={"stiff": lambda: calls.append(1) or make(4.0)})
+        assert "spring" in h.builtin_tasks()
+        assert h.load_task("spring").name == "spring1.0"
+        assert calls == []  # a factory runs only when its variant is loaded
+        assert h.load_task("spring", "stiff").name == "spring4.0" and calls == [1]
+        assert _registry.task_variants("spring") == ["stiff"]
+        with pytest.raises(ValueError, match="no variant"):
+            h.load_task("spring", "soft")
+        assert main(["tasks"]) == 0
+        assert "spring  (variants: stiff)" in capsys.readouterr().out
+        assert main(["plan", "spring", "--nodes", "20", "--full", "--no-progress", "--json"]) == 0
+        assert json.loads(capsys.readouterr().out)["nodes"] == 20
+        h.register_task("broken", lambda: 3)
+        with pytest.raises(ValueError, match="gave a int"):
+            h.load_task("broken")
+        with pytest.raises(ValueError, match="built-in"):
+            h.register_task("pendulum", make())
+        with pytest.raises(ValueError, match="not a path"):
+            h.register_task("my/task.py", make())
+        with pytest.raises(TypeError, match="callable"):
+            h.register_task("x", 3)
+    finally:
+        _registry._REGISTERED.clear()
