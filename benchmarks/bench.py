@@ -12,7 +12,7 @@ method, beside the paper's Table I.
 
 import sys
 
-from hapticrrt_jax.bench import main
+from hapticrrt_jax.cli import main
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(main(["bench", *sys.argv[1:]]))

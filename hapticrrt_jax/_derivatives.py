@@ -30,7 +30,7 @@ Potential3 = Callable[[Array, Array, Any], Array]
 # Log-determinant assigned to a Wzz that is not positive definite. Finite (so
 # that event functions and nearest-node costs never see NaN or -inf), and far
 # below the log of any threshold a task can sensibly use.
-_LOGDET_NOT_PD = -1.0e3
+LOGDET_NOT_PD = -1.0e3
 
 
 class Local(NamedTuple):
@@ -96,7 +96,7 @@ def cholesky_logdet(Wzz: Array) -> tuple[Array, Array]:
     eigenvalues can never pass as a positive determinant).
     """
     L, pd = _la.cholesky(Wzz)
-    return L, _la.logdet_from_cholesky(L, pd, _LOGDET_NOT_PD)
+    return L, _la.logdet_from_cholesky(L, pd, LOGDET_NOT_PD)
 
 
 def haptic_from_local(loc: Local, L: Array) -> Array:
@@ -141,7 +141,7 @@ def safe_norm(v: Array) -> Array:
 # ----------------------------------------------------------------------------
 
 
-def _as_points(task, z, u):
+def as_points(task, z, u):
     z = jnp.asarray(z, dtype=jnp.float64)
     u = jnp.asarray(u, dtype=jnp.float64)
     if z.shape != (task.N,) or u.shape != (task.K,):
@@ -159,7 +159,7 @@ def _as_points(task, z, u):
 
 
 @functools.partial(jax.jit, static_argnums=0)
-def _local_jit(W3: Potential3, z: Array, u: Array, params: Any):
+def local_jit(W3: Potential3, z: Array, u: Array, params: Any):
     """``(Local, L, log det Wzz, G)`` at one point."""
     loc = split_hessian(W3, z, u, params)
     L, logdet = cholesky_logdet(loc.Wzz)
@@ -167,7 +167,7 @@ def _local_jit(W3: Potential3, z: Array, u: Array, params: Any):
 
 
 @functools.partial(jax.jit, static_argnums=(0, 1))
-def _grad_jit(W3: Potential3, argnum: int, z: Array, u: Array, params: Any) -> Array:
+def grad_jit(W3: Potential3, argnum: int, z: Array, u: Array, params: Any) -> Array:
     return jax.grad(W3, argnums=argnum)(z, u, params)
 
 
@@ -177,8 +177,8 @@ def derivatives(task, z, u) -> Local:
     Returns a :class:`Local` named tuple ``(W, Wz, Wu, Wzz, Wzu, Wuu)``.
     Works under ``jit`` and ``vmap`` (over ``z`` and ``u``).
     """
-    z, u = _as_points(task, z, u)
-    return _local_jit(task.W3, z, u, task.params)[0]
+    z, u = as_points(task, z, u)
+    return local_jit(task.W3, z, u, task.params)[0]
 
 
 def Wz(task, z, u) -> Array:
@@ -186,14 +186,14 @@ def Wz(task, z, u) -> Array:
 
     Zero exactly on the equilibrium manifold.
     """
-    z, u = _as_points(task, z, u)
-    return _grad_jit(task.W3, 0, z, u, task.params)
+    z, u = as_points(task, z, u)
+    return grad_jit(task.W3, 0, z, u, task.params)
 
 
 def control_force(task, z, u) -> Array:
     """Force the robot feels, ``-dW/du`` at ``(z, u)``, shape ``(K,)``."""
-    z, u = _as_points(task, z, u)
-    return -_grad_jit(task.W3, 1, z, u, task.params)
+    z, u = as_points(task, z, u)
+    return -grad_jit(task.W3, 1, z, u, task.params)
 
 
 def haptic_matrix(task, z, u) -> Array:
@@ -204,8 +204,8 @@ def haptic_matrix(task, z, u) -> Array:
     with a Cholesky solve, never an inverse; NaN where ``Wzz`` is not positive
     definite.
     """
-    z, u = _as_points(task, z, u)
-    return _local_jit(task.W3, z, u, task.params)[3]
+    z, u = as_points(task, z, u)
+    return local_jit(task.W3, z, u, task.params)[3]
 
 
 def haptic_metric(task, z, u) -> Array:
@@ -221,8 +221,8 @@ def stability_margin(task, z, u, lam=None) -> Array:
     finite sentinel ``-1000 - log(lambda)`` when ``Wzz`` is not positive
     definite.
     """
-    z, u = _as_points(task, z, u)
-    logdet = _local_jit(task.W3, z, u, task.params)[2]
+    z, u = as_points(task, z, u)
+    logdet = local_jit(task.W3, z, u, task.params)[2]
     lam = task.haptic_threshold if lam is None else lam
     return logdet - jnp.log(jnp.asarray(lam, dtype=jnp.float64))
 

@@ -413,7 +413,7 @@ def extend(W3, params, z0, u0, d, ep: ExtendParams, cfg: ExtendConfig = ExtendCo
         # region. A merely indefinite Wzz (past a fold) still gives NaN, so such steps
         # are rejected and the fold is located on an uncontaminated dense output.
         f = jnp.where(_finite_local(loc), jnp.concatenate([zdot, phidot[None]]), 0.0)
-        logdet = _la.logdet_from_cholesky(L, pd, _d._LOGDET_NOT_PD)
+        logdet = _la.logdet_from_cholesky(L, pd, _d.LOGDET_NOT_PD)
         # only what the transition reads: the carried Hessian blocks would be copied every stage
         finite_z = jnp.all(jnp.isfinite(loc.Wz)) & jnp.all(jnp.isfinite(loc.Wzz))
         # dz*/du: a separate solve, so that the ODE's own arithmetic is the same with or without it
@@ -496,7 +496,7 @@ def extend(W3, params, z0, u0, d, ep: ExtendParams, cfg: ExtendConfig = ExtendCo
         # Newton step itself lands where Wzz is not positive definite (a sharp contact
         # transition ahead, the state well clear of any fold), it says nothing about the state:
         # the state's own log det is kept.
-        obs = jnp.where(m_look, jnp.where(logdet > _d._LOGDET_NOT_PD, logdet, c["look_ld0"]), logdet) - lam
+        obs = jnp.where(m_look, jnp.where(logdet > _d.LOGDET_NOT_PD, logdet, c["look_ld0"]), logdet) - lam
 
         # -- a Runge-Kutta stage; after the last one (or a NaN one: the step is rejected
         # whatever the rest give) the step's error, acceptance and next size

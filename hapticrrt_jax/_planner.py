@@ -228,7 +228,7 @@ def _goal_is_bounded(task: Task) -> bool:
     return g is not None and bool(np.any(np.isfinite(np.concatenate([g.z_low, g.z_high, g.u_low, g.u_high]))))
 
 
-def _force_limit(value, K: int) -> tuple:
+def force_limit_vector(value, K: int) -> tuple:
     f = np.asarray(value, dtype=np.float64)
     if f.shape not in ((), (K,)):
         raise ValueError(f"force_limit must be a scalar or have shape ({K},), got shape {f.shape}")
@@ -280,7 +280,7 @@ def resolve_settings(task: Task, max_nodes: int, *, stop_at_goal: bool = True, *
         sigma=tuple(tuple(float(x) for x in r) for r in sig), energy_scale=energy_scale,
         goal_bias=goal_bias, z_weight=float(given.get("z_weight", DEFAULTS["z_weight"])),
         goal_connect=float(given.get("goal_connect", DEFAULTS["goal_connect"])),
-        force_limit=_force_limit(given.get("force_limit", DEFAULTS["force_limit"]), task.K),
+        force_limit=force_limit_vector(given.get("force_limit", DEFAULTS["force_limit"]), task.K),
         batch=batch,
         rtol=float(given.get("rtol", DEFAULTS["rtol"])), atol=float(given.get("atol", DEFAULTS["atol"])),
         solver=str(given.get("solver", DEFAULTS["solver"])),
@@ -642,7 +642,7 @@ def _init_state(predicate, capacity, z0, u0, W0, logdet, pp: PlanParams, key, ha
                          goal_sq_distance(z0, u0, pp.goal_z_low, pp.goal_z_high, pp.goal_u_low, pp.goal_u_high)))
 
 
-def _lanes(fn, lanes: str):
+def over_lanes(fn, lanes: str):
     """``fn`` over a leading batch axis: one vectorised call (``vmap``) or one lane after another (``map``)."""
     if lanes == "vmap":
         return jax.vmap(fn)
@@ -658,7 +658,7 @@ def _lanes_active(fn, lanes: str):
     idle ones).
     """
     if lanes == "vmap":
-        every = _lanes(fn, lanes)
+        every = over_lanes(fn, lanes)
         return lambda active, *xs: every(*xs)
 
     fn_j = jax.jit(fn)  # traced once: eval_shape's trace is reused by the loop body
@@ -702,7 +702,7 @@ def _grow(W3, predicate, batch, cfg: ExtendConfig, has_goal, bz, state: LoopStat
         if dynamic_domain:
             ext = _lanes_active(ext_one, lanes)
         else:  # every lane active: the plain program
-            ext_all = _lanes(ext_one, lanes)
+            ext_all = over_lanes(ext_one, lanes)
             ext = lambda active, *xs: ext_all(*xs)  # noqa: E731
 
     def expandable(tree):
@@ -896,7 +896,7 @@ def _grow(W3, predicate, batch, cfg: ExtendConfig, has_goal, bz, state: LoopStat
 TRACE_COUNT = {"init": 0, "grow": 0}
 
 
-def _as_key(key):
+def as_key(key):
     if isinstance(key, (int, np.integer)):
         return jax.random.key(int(key))
     if not isinstance(key, jax.Array):
@@ -985,7 +985,7 @@ def plan(task: Task, *, key, max_nodes: int | None = None, batch: int | None = N
     if math.log(s.lam) >= task.logdet_start:
         raise ValueError(f"the start lies on the haptic obstacle for lam={s.lam:g} "
                          "(det Wzz(start) <= lam)")
-    key = _as_key(key)
+    key = as_key(key)
     pp = _plan_params(task, s, stop_at_goal, max_nodes)
     # goal steering is compiled only where goal_steer > 0 (its value and connect are traced);
     # its extensions also return each new node's dz*/du

@@ -19,7 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._extend import ExtendConfig, ExtendParams, Status, extend
-from ._planner import DEFAULTS, _force_limit
+from ._planner import DEFAULTS, force_limit_vector
 from ._xla import compiled as _compiled
 from ._task import MANIFOLD_TOL, Task, newton_steps
 
@@ -56,7 +56,7 @@ class RolloutResult:
     compile_s: float = 0.0
 
 
-def _rollout_fn(W3, cfg, z0, u_path, params, eta, log_lambda, rtol, atol, skip_idle=True,
+def rollout_fn(W3, cfg, z0, u_path, params, eta, log_lambda, rtol, atol, skip_idle=True,
                 stall_rejections=math.inf):
     """The rollout program; ``z0`` is on the manifold at ``u_path[0]`` already (callers project it
     outside, so the program holds one copy of the potential's Hessian, the extension's)."""
@@ -139,7 +139,7 @@ def rollout(task: Task, u_path, z0=None, *, eta: float | None = None, lam: float
         z0 = jnp.asarray(z_p) if np.all(np.isfinite(z_p)) else jnp.full_like(z0, jnp.nan)
 
     def fn(z0, u_path, params, eta, log_lambda, rtol, atol):
-        return _rollout_fn(task.W3, cfg, z0, u_path, params, eta, log_lambda, rtol, atol)
+        return rollout_fn(task.W3, cfg, z0, u_path, params, eta, log_lambda, rtol, atol)
 
     M = u_path.shape[0]
     m_pad = max(8, 1 << (M - 1).bit_length())
@@ -228,7 +228,7 @@ def execute(task: Task, u_path, z0=None, *, force_limit=None, **rollout_kw) -> E
     """
     if task.goal is None:
         raise ValueError(f"task {task.name!r} has no goal: nothing to execute against")
-    limit = np.asarray(_force_limit(task.options.get("force_limit", math.inf) if force_limit is None
+    limit = np.asarray(force_limit_vector(task.options.get("force_limit", math.inf) if force_limit is None
                                     else force_limit, task.K), dtype=np.float64)
     if not np.all(limit > 0):
         raise ValueError(f"force_limit must be positive (inf: no limit), got {limit}")

@@ -470,7 +470,7 @@ class Task:
     # -- local quantities, bound to this task ---------------------------------
     def W(self, z, u):
         """The potential at ``(z, u)``."""
-        z, u = _d._as_points(self, z, u)
+        z, u = _d.as_points(self, z, u)
         return self.W3(z, u, self.params)
 
     def derivatives(self, z, u):
@@ -507,7 +507,7 @@ class Task:
         Returns ``(z, residual)``; check stability with :meth:`is_stable`.
         """
         z_guess = self.z0 if z_guess is None else z_guess
-        z, u = _d._as_points(self, z_guess, u)
+        z, u = _d.as_points(self, z_guess, u)
         return _project_jit(self.W3, z, u, self.params, iters)
 
     def describe(self) -> dict:
@@ -539,13 +539,13 @@ def _residual(g) -> float:
 
 def _local(W3, z, u, params, compiled=True):
     """``(Local, log det Wzz, G)`` at one point, as host arrays, from one AOT-compiled kernel
-    (``_derivatives._local_jit`` with the package's CPU options, :mod:`._xla`); ``compiled=False``:
+    (``_derivatives.local_jit`` with the package's CPU options, :mod:`._xla`); ``compiled=False``:
     the jitted kernel itself (eagerly evaluated under ``jax.ensure_compile_time_eval``)."""
     z = jnp.asarray(z, jnp.float64)
     if compiled:
-        kernel, _ = _xla.compiled("start_check", (W3,), lambda z, u, p: _d._local_jit(W3, z, u, p), z, u, params)
+        kernel, _ = _xla.compiled("start_check", (W3,), lambda z, u, p: _d.local_jit(W3, z, u, p), z, u, params)
     else:
-        kernel = functools.partial(_d._local_jit, W3)
+        kernel = functools.partial(_d.local_jit, W3)
     loc, _, logdet, G = kernel(z, u, params)
     return jax.device_get((loc, logdet, G))
 
@@ -609,7 +609,7 @@ def _start_check(W3, z0, u0, u_low, u_high, params, newton_iters, haptic_thresho
             f"Newton steps max|Wz| = {r:.3g} > {MANIFOLD_TOL:g} * force_scale ({force_scale:.3g}); "
             "give a z0 closer to a stable equilibrium at u0")
     logdet = float(logdet)
-    if logdet <= _d._LOGDET_NOT_PD:
+    if logdet <= _d.LOGDET_NOT_PD:
         eig = np.linalg.eigvalsh(np.asarray(loc.Wzz))
         raise ValueError(
             f"the start is not stable: Wzz is not positive definite at the projected start "

@@ -26,7 +26,6 @@ import json
 import math
 import os
 import statistics
-import sys
 import time
 from typing import Callable
 
@@ -143,14 +142,15 @@ def run_atlas(task, seed: int, *, atlas_time: float = 10.0, **_) -> dict:
     return out
 
 
-def _dmp_options(dmp_sigma) -> dict:
+def dmp_options(dmp_sigma) -> dict:
+    """DMP-BBO's keywords for an exploration ``sigma`` (box widths; ``None``: the task's or the default)."""
     return {} if dmp_sigma is None else {"sigma": float(dmp_sigma)}
 
 
 def run_dmp_bbo(task, seed: int, *, demo=None, dmp_sigma=None, **_) -> dict:
     from .baselines import dmp_bbo
 
-    r = dmp_bbo.optimize(task, key=int(seed), demo=demo, **_dmp_options(dmp_sigma))
+    r = dmp_bbo.optimize(task, key=int(seed), demo=demo, **dmp_options(dmp_sigma))
     out = {"planned_goal": bool(r.goal_reached), "run_s": float(r.run_s), "compile_s": float(r.compile_s),
            "nodes": None, "rollouts": int(r.rollouts), "updates": int(r.updates)}
     out.update(_executed(task, r.control_path))
@@ -192,7 +192,7 @@ def run_dmp_bbo_batched(task, seeds, *, demo=None, dmp_sigma=None, **_) -> list[
     """
     from .baselines import dmp_bbo
 
-    rs = dmp_bbo.optimize_batch(task, keys=[int(s) for s in seeds], demo=demo, **_dmp_options(dmp_sigma))
+    rs = dmp_bbo.optimize_batch(task, keys=[int(s) for s in seeds], demo=demo, **dmp_options(dmp_sigma))
     out = []
     for r in rs:
         rec = {"planned_goal": bool(r.goal_reached), "run_s": float(r.run_s), "compile_s": float(r.compile_s),
@@ -521,9 +521,4 @@ def plot(records, path=None):
         fig.savefig(path, dpi=110)
     return fig
 
-
-def main(argv=None) -> int:
-    from .cli import main as cli_main
-
-    return cli_main(["bench", *(sys.argv[1:] if argv is None else argv)])
 

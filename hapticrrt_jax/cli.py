@@ -184,12 +184,12 @@ def _cmd_bench(args) -> int:
 def _cmd_optimize(args) -> int:
     from . import load_task
     from .baselines import dmp_bbo
-    from .bench import _dmp_options, load_demo
+    from .bench import dmp_options, load_demo
 
     task = load_task(args.task, args.variant)
     demo = load_demo(args.demo) if args.demo else None
     r = dmp_bbo.optimize(task, key=args.seed, samples=args.samples, max_updates=args.updates, demo=demo,
-                         **_dmp_options(args.sigma))
+                         **dmp_options(args.sigma))
     summary = r.summary()
     summary["seed"] = args.seed
     if args.demo:

@@ -134,10 +134,10 @@ def manifold_backdrop(task, u_range, z_range, *, grid: int = 40, z_grid: int = 4
     zz = np.linspace(*z_range, z_grid)
     UA, UB, ZZ = np.meshgrid(ua, ub, zz, indexing="ij")
     # the package's compiled kernels (keyed by the potential): a second call does not retrace
-    from ._derivatives import _grad_jit, _local_jit
+    from ._derivatives import grad_jit, local_jit
 
-    wz = jax.vmap(functools.partial(_grad_jit, task.W3, 0), in_axes=(0, 0, None))
-    local = jax.vmap(functools.partial(_local_jit, task.W3), in_axes=(0, 0, None))
+    wz = jax.vmap(functools.partial(grad_jit, task.W3, 0), in_axes=(0, 0, None))
+    local = jax.vmap(functools.partial(local_jit, task.W3), in_axes=(0, 0, None))
     Zf = jnp.asarray(ZZ.reshape(-1, 1))
     Uf = jnp.asarray(np.stack([UA.ravel(), UB.ravel()], 1))
     g = np.asarray(wz(Zf, Uf, task.params)[:, 0]).reshape(ZZ.shape)
@@ -232,9 +232,9 @@ def metric_ellipses(task, z, u, *, u_dims=(0, 1), c: float = 1.0):
     import jax
     import jax.numpy as jnp
 
-    from ._derivatives import _local_jit
+    from ._derivatives import local_jit
 
-    G = np.asarray(jax.vmap(lambda zi, ui: _local_jit(task.W3, zi, ui, task.params)[3])(
+    G = np.asarray(jax.vmap(lambda zi, ui: local_jit(task.W3, zi, ui, task.params)[3])(
         jnp.asarray(z, jnp.float64), jnp.asarray(u, jnp.float64)))
     M = np.einsum("mij,mjk->mik", G, G)
     d = list(u_dims)

@@ -241,7 +241,7 @@ def test_map_lanes_solve_each_lane_on_its_own(fold_task, fold_map_tree):
     _check_tree_invariants(fold_task, r)
     assert (r.status == S.HAPTIC_OBSTACLE).sum() >= 5  # the fold is found in this mode too
     one, z, u, d = _mixed_lanes(fold_task, r, 2)
-    mapped = jax.jit(_planner._lanes(one, "map"))(z, u, d)
+    mapped = jax.jit(_planner.over_lanes(one, "map"))(z, u, d)
     assert {S.REACHED_EPSILON, S.SOLVER_LIMIT, S.MAX_LENGTH} <= set(np.asarray(mapped.status).tolist())
     single = jax.jit(one)
     for i in range(len(d)):
@@ -260,7 +260,7 @@ def test_vmap_lanes_out_of_steps_keep_their_last_accepted_state(fold_task, fold_
     accepted state. ``max_steps = 2`` leaves those lanes no accepted step at all.
     """
     one, z, u, d = _mixed_lanes(fold_task, fold_map_tree, max_steps)
-    batched = jax.jit(_planner._lanes(one, "vmap"))(z, u, d)
+    batched = jax.jit(_planner.over_lanes(one, "vmap"))(z, u, d)
     single = jax.jit(one)
     alone = [single(z[i], u[i], d[i]) for i in range(len(d))]
     statuses = [int(a.status) for a in alone]

@@ -57,7 +57,7 @@ import optax
 
 from .. import _planner, _xla
 from .._extend import ExtendConfig
-from .._rollout import _rollout_fn, vertex_forces_within
+from .._rollout import rollout_fn, vertex_forces_within
 from .._task import Task
 from . import bbo as _bbo
 from . import dmp as _dmp
@@ -184,7 +184,7 @@ def _optimize(task: Task, keys, *, single, samples: int = 16, max_updates: int =
         raise ValueError("samples must be >= 2, max_updates >= 1, window >= 1")
     if not (sigma > 0 and math.isfinite(sigma)):
         raise ValueError(f"sigma must be positive, got {sigma}")
-    keys = [_planner._as_key(k) for k in keys]
+    keys = [_planner.as_key(k) for k in keys]
     s = _planner.resolve_settings(task, 2, epsilon=epsilon, lanes=lanes, force_limit=force_limit)
     lanes = s.lanes
     eps = float(s.epsilon)
@@ -250,7 +250,7 @@ def _optimize(task: Task, keys, *, single, samples: int = 16, max_updates: int =
     def evaluate(theta, z0, params, c, skip_idle=False):
         # z0 is the task's projected start and every DMP path starts at task.u0: on the manifold
         u, viol = path_of(theta)
-        z_all, forces, Ws, phi, status, lost, z_end, u_end = _rollout_fn(
+        z_all, forces, Ws, phi, status, lost, z_end, u_end = rollout_fn(
             task.W3, ecfg, z0, u, params, c["eta"], c["log_lambda"], c["rtol"], c["atol"],
             skip_idle=skip_idle,   # False under vmap: a cond would run both branches
             stall_rejections=c["stall_rejections"])
@@ -279,7 +279,7 @@ def _optimize(task: Task, keys, *, single, samples: int = 16, max_updates: int =
             thetas = opt.sample(st, sub, samples)
             allt = jnp.concatenate([st.mean[None], thetas], axis=0)
             # under "map" one rollout after another, each its own steps; a lost rollout skips the rest
-            costs, hds, reached, _, _, _ = _planner._lanes(
+            costs, hds, reached, _, _, _ = _planner.over_lanes(
                 lambda th: evaluate(th, z0, params, c, skip_idle=lanes == "map"), lanes)(allt)
             curve = curve.at[i].set(costs[0])
             hd_curve = hd_curve.at[i].set(hds[0])
