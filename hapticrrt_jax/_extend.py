@@ -432,7 +432,7 @@ def extend(W3, params, z0, u0, d, ep: ExtendParams, cfg: ExtendConfig = ExtendCo
         margin = 1e-12 + 1e-12 * t_end  # the root finder's bracket
         return dict(t_end=t_end, y_end=y_end, ev_phi=ev_phi, ev_obs=ev_obs, ok=ok,
                     pi=jnp.where(ev_obs | ~ok, 0, 1),  # pass 0 only after an obstacle event or a failed solve
-                    guard=ev_obs | ~ok, fb=jnp.int32(0),
+                    fb=jnp.int32(0),
                     z_pol=y_end[:n], nt_pol=jnp.zeros_like(z0), res=jnp.inf, t_at=t_end, alpha=1.0,
                     t_ahead=t_end + 2.0 * margin + 1e-9 * t1s,
                     t_back=jnp.maximum(t_end - 4.0 * margin - 1e-9 * t1s, 0.0))
@@ -577,23 +577,25 @@ def extend(W3, params, z0, u0, d, ep: ExtendParams, cfg: ExtendConfig = ExtendCo
         # stable (det Wzz above lambda): Newton's method near a fold is drawn to the unstable branch
         stable_t = logdet > lam - OBSTACLE_SLACK
         take = m_pol & ((i == 1) | ((i > 1) & (r_t < c["res"]) & jnp.all(jnp.isfinite(zq)) & finite_t
-                                    & (stable_t | ~c["guard"])))
+                                    & (stable_t | ~(c["ev_obs"] | ~c["ok"] | (c["fb"] > 0)))))
         c = put(c, take, z_pol=zq, W_pol=loc.W, Wu_pol=loc.Wu, nt_pol=newton, ld_pol=logdet, res=r_t)
         if cfg.sensitivity:
             c = put(c, take, J_pol=loc.J)
-        c = put(c, m_pol, alpha=jnp.where(take | (i < 1), 1.0, 0.5 * c["alpha"]), pi=i + 1)
-        more = (c["pi"] < n_polish) | ((c["pi"] < n_polish + POLISH_EXTRA) & (c["res"] > ep.res_tol))
+        pi = i + 1
+        more = (pi < n_polish) | ((pi < n_polish + POLISH_EXTRA) & (c["res"] > ep.res_tol))
         # the start node (fall back 2) is on the manifold already: one evaluation, no Newton step
         more = more & (c["fb"] < 2)
         # A polished state off the manifold or past lambda is not stored: the polish starts again
-        # from the start of the last accepted step (fall back 1), then from the extension's start
-        # node itself (fall back 2, on the manifold and stable as every node the planner extends).
+        # (at pass 1, which takes its state as it is) from the start of the last accepted step
+        # (fall back 1), then from the extension's start node itself (fall back 2, on the manifold
+        # and stable as every node the planner extends). Few fields, so that the loop's every
+        # iteration stays cheap.
         trusted = (c["res"] <= ep.res_tol) & (c["ld_pol"] > lam - OBSTACLE_SLACK)
         again = m_pol & ~more & ~trusted & (c["fb"] < 2)
-        fb_t = jnp.where(c["fb"] == 0, c["ta"], zero)
         fb_y = jnp.where(c["fb"] == 0, c["y_a"], y_init)
-        c = put(c, again, pi=1, guard=True, fb=c["fb"] + 1, t_at=fb_t, y_end=fb_y, z_pol=fb_y[:n],
-                nt_pol=jnp.zeros_like(z0), res=jnp.inf, alpha=1.0)
+        c = put(c, m_pol, alpha=jnp.where(take | (i < 1), 1.0, 0.5 * c["alpha"]), pi=jnp.where(again, 1, pi))
+        c = put(c, again, fb=c["fb"] + 1, t_at=jnp.where(c["fb"] == 0, c["ta"], zero), y_end=fb_y,
+                z_pol=fb_y[:n], nt_pol=jnp.zeros_like(z0))
         more = more | again
 
         new_mode = jnp.select(
@@ -614,7 +616,7 @@ def extend(W3, params, z0, u0, d, ep: ExtendParams, cfg: ExtendConfig = ExtendCo
         t_end=zero, y_end=y_init, ev_phi=jnp.asarray(False), ev_obs=jnp.asarray(False), ok=jnp.asarray(True),
         pi=jnp.int32(0), z_pol=z0, nt_pol=jnp.zeros_like(z0), W_pol=zero, Wu_pol=jnp.zeros_like(u0), ld_pol=zero,
         res=jnp.asarray(jnp.inf, dt), t_at=zero, alpha=jnp.ones((), dt), ahead=jnp.asarray(True),
-        t_ahead=zero, t_back=zero, guard=jnp.asarray(False), fb=jnp.int32(0),
+        t_ahead=zero, t_back=zero, fb=jnp.int32(0),
     )
     if cfg.sensitivity:
         c["J_pol"] = jnp.zeros((n, u0.shape[0]), dt)
