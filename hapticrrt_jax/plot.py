@@ -11,17 +11,31 @@ import functools
 import os
 
 import matplotlib
+import numpy as np
+from matplotlib.collections import LineCollection
 
-# a GUI backend without a display would fail at the first figure; notebook (inline, module://...)
-# and file backends are left alone
-_backend = matplotlib.get_backend().lower()
-if not os.environ.get("DISPLAY") and _backend not in ("agg", "pdf", "svg", "ps", "cairo") \
-        and not _backend.startswith("module://"):
-    matplotlib.use("Agg")
 
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-from matplotlib.collections import LineCollection  # noqa: E402
+def _ensure_backend():
+    """Before the first figure (not at import): a GUI backend without a display would fail there, so
+    it is replaced by Agg; notebook (inline, ``module://...``) and file backends are left alone."""
+    backend = matplotlib.get_backend().lower()
+    if not os.environ.get("DISPLAY") and backend not in ("agg", "pdf", "svg", "ps", "cairo") \
+            and not backend.startswith("module://"):
+        matplotlib.use("Agg")
+
+
+def _subplots(*args, **kw):
+    _ensure_backend()
+    import matplotlib.pyplot as plt  # imported at the first figure: importing this module changes nothing
+
+    return plt.subplots(*args, **kw)
+
+
+def _figure(**kw):
+    _ensure_backend()
+    import matplotlib.pyplot as plt
+
+    return plt.figure(**kw)
 
 #: One style for every figure of the package.
 STYLE = {
@@ -66,7 +80,7 @@ def plot_tree(result, *, ax=None, u_dims=(0, 1), color_by: int = 0, show_path: b
     z, u, parent = np.asarray(result.z), np.asarray(result.u), np.asarray(result.parent)
     K = u.shape[1]
     if ax is None:
-        fig, ax = plt.subplots(figsize=(6.4, 5.2), constrained_layout=True)
+        fig, ax = _subplots(figsize=(6.4, 5.2), constrained_layout=True)
     else:
         fig = ax.figure
     ulab = _labels(result, "u", K)
@@ -111,7 +125,7 @@ def plot_tree(result, *, ax=None, u_dims=(0, 1), color_by: int = 0, show_path: b
 
 def _new_3d(ax, figsize=(6.4, 5.2)):
     if ax is None:
-        fig = plt.figure(figsize=figsize, constrained_layout=True)
+        fig = _figure(figsize=figsize, constrained_layout=True)
         ax = fig.add_subplot(projection="3d")
     return ax.figure, ax
 
@@ -279,7 +293,7 @@ def plot_metric_ellipses(task, result, *, nodes=None, grid: int = 6, u_dims=(0, 
     semi = semi1 * c
     cap = 1.5 * cell
     if ax is None:
-        fig, ax = plt.subplots(figsize=(6.0, 5.2), constrained_layout=True)
+        fig, ax = _subplots(figsize=(6.0, 5.2), constrained_layout=True)
     else:
         fig = ax.figure
     clipped = 0
@@ -350,7 +364,7 @@ def plot_branch_mesh(result, branches, *, z_dim: int = 0, u_dims=(0, 1), quantit
     a, b = u_dims
     scale = np.ptp(u[:, [a, b]], axis=0)
     scale = np.where(scale > 0, scale, 1.0)
-    fig = plt.figure(figsize=(5.6 * len(quantities), 4.8), constrained_layout=True)
+    fig = _figure(figsize=(5.6 * len(quantities), 4.8), constrained_layout=True)
     ulab, zlab = _labels(result, "u", u.shape[1]), _labels(result, "z", z.shape[1])
     surfaces = {}
     from matplotlib.patches import Patch
@@ -414,7 +428,7 @@ def plot_forces(path_like, *, names=None, ax=None, title: str | None = None):
         cfg = getattr(path_like, "config", None)
         names = _labels(path_like, "u", u.shape[1]) if cfg is not None else [f"u[{i}]" for i in range(u.shape[1])]
     if ax is None:
-        fig, ax = plt.subplots(figsize=(6.4, 3.8), constrained_layout=True)
+        fig, ax = _subplots(figsize=(6.4, 3.8), constrained_layout=True)
     else:
         fig = ax.figure
     for k in range(u.shape[1]):
@@ -445,7 +459,7 @@ def plot_object_path(path_like, *, xy=(0, 1), theta: int | None = None, ticks: i
         names = _labels(path_like, "z", z.shape[1]) if getattr(path_like, "config", None) is not None \
             else [f"z[{k}]" for k in range(z.shape[1])]
     if ax is None:
-        fig, ax = plt.subplots(figsize=(5.6, 5.0), constrained_layout=True)
+        fig, ax = _subplots(figsize=(5.6, 5.0), constrained_layout=True)
     else:
         fig = ax.figure
     ax.plot(z[:, i], z[:, j], color=STYLE["path"], lw=2, label="object path")
@@ -477,7 +491,7 @@ def plot_object_path(path_like, *, xy=(0, 1), theta: int | None = None, ticks: i
 def plot_learning_curve(result, *, ax=None, title: str | None = None):
     """DMP-BBO's learning curve: the cost of the mean after each update (log scale)."""
     if ax is None:
-        fig, ax = plt.subplots(figsize=(5.0, 3.5), constrained_layout=True)
+        fig, ax = _subplots(figsize=(5.0, 3.5), constrained_layout=True)
     else:
         fig = ax.figure
     ax.plot(np.asarray(result.learning_curve), marker=".", color=STYLE["methods"][2])
@@ -501,7 +515,7 @@ def _task_panels(records, width, height):
     """One panel per task of ``records``: ``(fig, axes, tasks, methods)``, tasks and methods sorted."""
     tasks = sorted({r["task"] for r in records})
     methods = sorted({r["method"] for r in records})
-    fig, axes = plt.subplots(1, max(1, len(tasks)), figsize=(width * max(1, len(tasks)), height), squeeze=False,
+    fig, axes = _subplots(1, max(1, len(tasks)), figsize=(width * max(1, len(tasks)), height), squeeze=False,
                              constrained_layout=True)
     return fig, list(axes[0]), tasks, methods
 

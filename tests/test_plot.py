@@ -152,3 +152,19 @@ def test_benchmark_plot_labels_its_log_time_axis_in_plain_seconds():
     assert [t.get_text() for t in ax.get_xticklabels(minor=True) if t.get_text()] == []
     assert "10" in [t.get_text() for t in ax.get_xticklabels()]
     matplotlib.pyplot.close(fig)
+
+
+def test_importing_plot_leaves_the_backend_alone():
+    """Importing hapticrrt_jax.plot imports no pyplot and switches no backend; the first figure
+    replaces a GUI backend that has no display by Agg (a subprocess with MPLBACKEND=TkAgg, no DISPLAY)."""
+    import os
+    import subprocess
+    import sys
+
+    code = ("import sys, matplotlib, hapticrrt_jax, hapticrrt_jax.plot as P; "
+            "print(matplotlib.get_backend().lower(), 'matplotlib.pyplot' in sys.modules); "
+            "P._subplots(); print(matplotlib.get_backend().lower())")
+    env = {k: v for k, v in os.environ.items() if k != "DISPLAY"}
+    env["MPLBACKEND"] = "TkAgg"
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True).stdout
+    assert out.split() == ["tkagg", "False", "agg"]
