@@ -188,7 +188,7 @@ class _Components:
 
 
 def _sheet_groups(n, us, zs, e_i, e_j, p_i, p_j, is_jump, is_link, min_size):
-    """Each node's group (a representative node index) and the core mask: steps 3-6 of :func:`branches`."""
+    """Each node's group (an index) and the core mask: steps 3-6 of :func:`branches`."""
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components, dijkstra
 
@@ -221,10 +221,8 @@ def _sheet_groups(n, us, zs, e_i, e_j, p_i, p_j, is_jump, is_link, min_size):
         sub = graph[rest][:, rest]
         _, cc = connected_components(sub, directed=False)
         idx = np.flatnonzero(rest)
-        first = {}
-        for node, c in zip(idx, cc):
-            first.setdefault(int(c), int(node))
-        roots[idx] = [first[int(c)] for c in cc]
+        _, first, inv = np.unique(cc, return_index=True, return_inverse=True)
+        roots[idx] = idx[first][inv]
     # step 5: merge groups that hold no jump between them, those with most common enemies first
     # (two pieces of one sheet, both coexisting with the same other sheet), then those that only
     # border each other along links (pieces of one sheet, or sheets that never coexist)
@@ -239,6 +237,18 @@ def _sheet_groups(n, us, zs, e_i, e_j, p_i, p_j, is_jump, is_link, min_size):
     np.add.at(L, (la, lb), 1)
     np.add.at(L, (lb, la), 1)
     alive = np.ones(G, bool)
+
+    def merge(a, b):
+        """Group ``b`` into group ``a``: their jump and link counts add up."""
+        for M in (J, L):
+            M[a] += M[b]
+            M[:, a] += M[:, b]
+            M[b] = M[:, b] = 0
+            M[a, a] = 0
+        alive[b] = False
+        roots[roots == b] = a
+
+    np.fill_diagonal(L, 0)
     while True:
         E = (J > 0).astype(np.int64)
         common = E @ E.T
@@ -247,37 +257,17 @@ def _sheet_groups(n, us, zs, e_i, e_j, p_i, p_j, is_jump, is_link, min_size):
             break
         # lexicographic (common enemies, shared links), then the lowest indices: deterministic
         score = np.where(ok, common * (L.max() + 1) + L, -1)
-        a, b = np.unravel_index(int(np.argmax(score)), score.shape)
-        J[a] += J[b]
-        J[:, a] += J[:, b]
-        L[a] += L[b]
-        L[:, a] += L[:, b]
-        J[b] = J[:, b] = L[b] = L[:, b] = 0
-        J[a, a] = L[a, a] = 0
-        alive[b] = False
-        roots[roots == b] = a
-    # step 6: a group smaller than min_size joins the group it shares most links with, if no jump forbids it
-    comp = _Components(n)
-    for a, b in zip(p_i[is_jump], p_j[is_jump]):
-        comp.forbid_pair(int(a), int(b))
-    for g in np.unique(roots):
-        members = np.flatnonzero(roots == g)
-        for q in members[1:]:
-            comp.try_union(int(members[0]), int(q))
-    roots = np.array([comp.find(i) for i in range(n)])
-    ids, counts = np.unique(roots, return_counts=True)
-    size = dict(zip(ids.tolist(), counts.tolist()))
-    for r in sorted((r for r in size if size[r] < min_size), key=lambda r: (size[r], r)):
-        members = roots == r
-        touch = members[l_i] ^ members[l_j]
-        other = np.where(members[l_i[touch]], l_j[touch], l_i[touch])
-        cand, votes = np.unique(roots[other], return_counts=True)
-        for c in cand[np.lexsort((cand, -votes))]:
-            if size.get(int(c), 0) >= min_size and comp.try_union(int(r), int(c)):
-                merged = size.pop(r) + size.pop(int(c))
-                new = comp.find(int(r))
-                roots[members | (roots == int(c))] = new
-                size[new] = merged
+        merge(*np.unravel_index(int(np.argmax(score)), score.shape))
+    # step 6: a group smaller than min_size joins the group it shares most links with, if no jump
+    # forbids it (smallest groups first; ties to the lower index)
+    size = np.bincount(roots, minlength=G)
+    for r in sorted(np.flatnonzero(alive & (size < min_size)), key=lambda r: (size[r], r)):
+        for c in np.lexsort((np.arange(G), -L[r])):
+            if L[r, c] == 0:
+                break
+            if alive[c] and size[c] >= min_size and J[r, c] == 0:
+                size[c] += size[r]
+                merge(c, r)
                 break
     return roots, core
 
