@@ -432,7 +432,6 @@ def extend(W3, params, z0, u0, d, ep: ExtendParams, cfg: ExtendConfig = ExtendCo
         margin = 1e-12 + 1e-12 * t_end  # the root finder's bracket
         return dict(t_end=t_end, y_end=y_end, ev_phi=ev_phi, ev_obs=ev_obs, ok=ok,
                     pi=jnp.where(ev_obs | ~ok, 0, 1),  # pass 0 only after an obstacle event or a failed solve
-                    fb=jnp.int32(0),
                     z_pol=y_end[:n], nt_pol=jnp.zeros_like(z0), res=jnp.inf, t_at=t_end, alpha=1.0,
                     t_ahead=t_end + 2.0 * margin + 1e-9 * t1s,
                     t_back=jnp.maximum(t_end - 4.0 * margin - 1e-9 * t1s, 0.0))
