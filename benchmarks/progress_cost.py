@@ -16,11 +16,9 @@ from __future__ import annotations
 import argparse
 import statistics
 
+from planner_speed import fmt  # median (min-max) in ms, as every speed script prints
+
 import hapticrrt_jax as h
-
-
-def fmt(xs):
-    return f"{statistics.median(xs) * 1e3:8.2f} ms ({min(xs) * 1e3:.2f}-{max(xs) * 1e3:.2f})"
 
 
 def main(argv=None):

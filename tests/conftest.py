@@ -117,18 +117,17 @@ def check_tree_invariants(task, r):
     lam = r.config["settings"]["lam"]
     lam_dead = lam * np.exp(-OBSTACLE_SLACK)
     # one jitted program: op by op, the clip's 3000 nodes took 17 s, jitted 5 s with its compile
-    Wz, stable, stable_dead = jax.jit(lambda z, u: (
+    Wz, stable, stable_dead, ld = jax.jit(lambda z, u: (
         jnp.max(jnp.abs(jax.vmap(lambda z, u: jax.grad(task.W3)(z, u, task.params))(z, u)), axis=1),
         jax.vmap(lambda z, u: h.is_stable(task, z, u, lam))(z, u),
-        jax.vmap(lambda z, u: h.is_stable(task, z, u, lam_dead))(z, u)))(r.z, r.u)
-    Wz, stable, stable_dead = np.asarray(Wz), np.asarray(stable), np.asarray(stable_dead)
+        jax.vmap(lambda z, u: h.is_stable(task, z, u, lam_dead))(z, u),
+        jax.vmap(lambda z, u: jnp.linalg.slogdet(jax.hessian(task.W3)(z, u, task.params))[1])(z, u)))(r.z, r.u)
+    Wz, stable, stable_dead, ld = np.asarray(Wz), np.asarray(stable), np.asarray(stable_dead), np.asarray(ld)
     assert Wz.max() <= 1e-8 * task.force_scale, f"{(Wz > 1e-8 * task.force_scale).sum()} nodes off the manifold"
     assert np.all(stable | r.dead_end)
     bad = ~stable_dead
     assert not bad.any(), f"nodes {np.flatnonzero(bad)[:10]} (status {r.status[bad][:10]}) past lambda"
     # the stored log det is the node's own
-    ld = np.asarray(jax.jit(jax.vmap(lambda z, u: jnp.linalg.slogdet(jax.hessian(task.W3)(z, u, task.params))[1]))(
-        r.z, r.u))
     np.testing.assert_allclose(r.logdet, ld, rtol=0, atol=1e-7)
     # the cost is the sum of phi along the tree
     np.testing.assert_allclose(r.cost[1:], r.cost[r.parent[1:]] + r.phi[1:], rtol=1e-12)
