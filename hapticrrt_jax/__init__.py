@@ -27,6 +27,8 @@ from ._extend import status_name as status_name  # noqa: E402
 from ._planner import DEFAULTS as DEFAULTS  # noqa: E402
 from ._planner import Settings as Settings  # noqa: E402
 from ._planner import plan as plan  # noqa: E402
+from ._many import PlanBatch as PlanBatch  # noqa: E402
+from ._many import plan_many as plan_many  # noqa: E402
 from ._result import PlanResult as PlanResult  # noqa: E402
 from ._registry import builtin_tasks as builtin_tasks  # noqa: E402
 from ._registry import load_task as load_task  # noqa: E402

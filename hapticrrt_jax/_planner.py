@@ -922,6 +922,63 @@ _any_goal = jax.jit(jnp.any)
 DEFAULT_MAX_NODES = 1000
 
 
+class Program(NamedTuple):
+    """One planning run's compiled-program recipe, before its key: resolved settings, traced
+    arguments and the static parts that select a program (:func:`program`)."""
+
+    settings: Settings
+    pp: PlanParams
+    max_nodes: int
+    has_goal: bool
+    static: tuple        # everything that selects a compiled program (part of its cache key)
+    start: tuple         # (z0, u0, W0, logdet0, J0): the root, from the task's start check
+    init_fn: Callable    # (z0, u0, W0, logdet0, J0, pp, key) -> LoopState
+    grow_fn: Callable    # (state, target_n, params, pp) -> LoopState
+
+
+def program(task: Task, max_nodes, stop_at_goal: bool, overrides: dict) -> Program:
+    """Validate the budget and settings of a run of :func:`plan` on ``task`` and build its program recipe."""
+    if not isinstance(task, Task):
+        raise TypeError("plan() needs a hapticrrt_jax.Task")
+    if max_nodes is None:
+        max_nodes = task.options.get("max_nodes", DEFAULT_MAX_NODES)
+    max_nodes = int(max_nodes)
+    if max_nodes < 1:
+        raise ValueError(f"max_nodes must be at least 1, got {max_nodes}")
+    s = resolve_settings(task, max_nodes, stop_at_goal=stop_at_goal, **overrides)
+    if math.log(s.lam) >= task.logdet_start:
+        raise ValueError(f"the start lies on the haptic obstacle for lam={s.lam:g} "
+                         "(det Wzz(start) <= lam)")
+    pp = _plan_params(task, s, stop_at_goal, max_nodes)
+    # goal steering is compiled only where goal_steer > 0 (its value and connect are traced);
+    # its extensions also return each new node's dz*/du
+    steering = s.goal_steer > 0
+    cfg = ExtendConfig(max_steps=s.max_steps, polish_iters=s.polish_iters, solver=s.solver, sensitivity=steering)
+    predicate = task.goal.predicate if task.goal is not None else None
+    has_goal = task.goal is not None
+    capacity = tree_capacity(max_nodes)
+    bz = np.asarray(s.z_dims, dtype=np.int32)
+    dynamic = math.isfinite(s.domain_radius)
+    # greedy lanes are compiled only where goal_connect > 0 (at 0 there are none: the same tree,
+    # a smaller program); its value is traced, so only a change from or to 0 recompiles
+    greedy_lanes = s.goal_connect > 0
+
+    def init_fn(z0, u0, W0, logdet0, J0, pp, key):
+        TRACE_COUNT["init"] += 1
+        return _init_state(predicate, capacity, z0, u0, W0, logdet0, pp, key, has_goal, bz, J0)
+
+    def grow_fn(state, target_n, params, pp):
+        TRACE_COUNT["grow"] += 1
+        return _grow(task.W3, predicate, s.batch, cfg, has_goal, bz, state, target_n, params, pp, s.lanes,
+                     dynamic, greedy_lanes, steering)
+
+    static = (task.W3, predicate, capacity, s.batch, cfg, has_goal, tuple(bz.tolist()), s.lanes, dynamic,
+              greedy_lanes)
+    start = (task.z0, task.u0, jnp.asarray(task.W_start), jnp.asarray(task.logdet_start),
+             jnp.asarray(task.J_start) if steering else None)
+    return Program(s, pp, max_nodes, has_goal, static, start, init_fn, grow_fn)
+
+
 def plan(task: Task, *, key, max_nodes: int | None = None, batch: int | None = None,
          epsilon: float | None = None, eta: float | None = None, lam: float | None = None,
          beta: float | None = None, sigma=None, max_length: float | None = None,
@@ -967,61 +1024,23 @@ def plan(task: Task, *, key, max_nodes: int | None = None, batch: int | None = N
     """
     from ._result import PlanResult  # result sits above the planner
 
-    if not isinstance(task, Task):
-        raise TypeError("plan() needs a hapticrrt_jax.Task")
-    if max_nodes is None:
-        max_nodes = task.options.get("max_nodes", DEFAULT_MAX_NODES)
-    max_nodes = int(max_nodes)
-    if max_nodes < 1:
-        raise ValueError(f"max_nodes must be at least 1, got {max_nodes}")
-    s = resolve_settings(task, max_nodes, stop_at_goal=stop_at_goal, batch=batch, epsilon=epsilon, eta=eta,
-                         lam=lam, beta=beta,
-                         sigma=sigma, max_length=max_length, goal_bias=goal_bias,
-                         energy_scale=energy_scale, z_weight=z_weight, goal_connect=goal_connect,
-                         force_limit=force_limit, rtol=rtol, atol=atol, solver=solver,
-                         max_steps=max_steps, max_iterations=max_iterations, lanes=lanes,
-                         stall_rejections=stall_rejections, phi_tol=phi_tol, domain_radius=domain_radius,
-                         z_dims=z_dims, goal_steer=goal_steer, connect=connect)
-    if math.log(s.lam) >= task.logdet_start:
-        raise ValueError(f"the start lies on the haptic obstacle for lam={s.lam:g} "
-                         "(det Wzz(start) <= lam)")
+    prog = program(task, max_nodes, stop_at_goal, dict(
+        batch=batch, epsilon=epsilon, eta=eta, lam=lam, beta=beta, sigma=sigma, max_length=max_length,
+        goal_bias=goal_bias, energy_scale=energy_scale, z_weight=z_weight, goal_connect=goal_connect,
+        force_limit=force_limit, rtol=rtol, atol=atol, solver=solver, max_steps=max_steps,
+        max_iterations=max_iterations, lanes=lanes, stall_rejections=stall_rejections, phi_tol=phi_tol,
+        domain_radius=domain_radius, z_dims=z_dims, goal_steer=goal_steer, connect=connect))
+    s, pp, max_nodes, has_goal = prog.settings, prog.pp, prog.max_nodes, prog.has_goal
     key = as_key(key)
-    pp = _plan_params(task, s, stop_at_goal, max_nodes)
-    # goal steering is compiled only where goal_steer > 0 (its value and connect are traced);
-    # its extensions also return each new node's dz*/du
-    steering = s.goal_steer > 0
-    cfg = ExtendConfig(max_steps=s.max_steps, polish_iters=s.polish_iters, solver=s.solver, sensitivity=steering)
-    predicate = task.goal.predicate if task.goal is not None else None
-    has_goal = task.goal is not None
-    capacity = tree_capacity(max_nodes)
-    bz = np.asarray(s.z_dims, dtype=np.int32)
-
-    def init_fn(z0, u0, W0, logdet0, J0, pp, key):
-        TRACE_COUNT["init"] += 1
-        return _init_state(predicate, capacity, z0, u0, W0, logdet0, pp, key, has_goal, bz, J0)
-
-    def grow_fn(state, target_n, params, pp):
-        TRACE_COUNT["grow"] += 1
-        return _grow(task.W3, predicate, s.batch, cfg, has_goal, bz, state, target_n, params, pp, s.lanes,
-                     dynamic, greedy_lanes, steering)
-
-    dynamic = math.isfinite(s.domain_radius)
-    # greedy lanes are compiled only where goal_connect > 0 (at 0 there are none: the same tree,
-    # a smaller program); its value is traced, so only a change from or to 0 recompiles
-    greedy_lanes = s.goal_connect > 0
-    static = (task.W3, predicate, capacity, s.batch, cfg, has_goal, tuple(bz.tolist()), s.lanes, dynamic,
-              greedy_lanes)
-    W0, logdet0 = jnp.asarray(task.W_start), jnp.asarray(task.logdet_start)
-    J0 = jnp.asarray(task.J_start) if steering else None
-    init_c, c1 = _xla.compiled("init", static, init_fn, task.z0, task.u0, W0, logdet0, J0, pp, key)
+    start = prog.start
+    init_c, c1 = _xla.compiled("init", prog.static, prog.init_fn, *start, pp, key)
     target = jnp.asarray(max_nodes, jnp.int32)
     # the loop state is donated: its tree's buffers are grown in place, not copied in per call
     grow_c, c2 = _xla.compiled(
-        "grow", static, grow_fn, None, target, task.params, pp, donate_argnums=(0,),
-        abstract_args=lambda: (jax.eval_shape(init_fn, task.z0, task.u0, W0, logdet0, J0, pp, key),
-                               target, task.params, pp))
+        "grow", prog.static, prog.grow_fn, None, target, task.params, pp, donate_argnums=(0,),
+        abstract_args=lambda: (jax.eval_shape(prog.init_fn, *start, pp, key), target, task.params, pp))
     t0 = time.perf_counter()
-    state = init_c(task.z0, task.u0, W0, logdet0, J0, pp, key)
+    state = init_c(*start, pp, key)
     if progress is None:
         state = grow_c(state, target, task.params, pp)
         jax.block_until_ready(state)

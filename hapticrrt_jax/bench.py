@@ -203,7 +203,29 @@ def run_dmp_bbo_batched(task, seeds, *, demo=None, dmp_sigma=None, **_) -> list[
     return out
 
 
-METHODS: dict[str, Callable] = {"hapticrrt": run_hapticrrt, "hapticrrt-paper": run_hapticrrt_paper,
+def run_hapticrrt_batched(task, seeds, *, budget: int = 5000, **_) -> list:
+    """HapticRRT for all ``seeds`` as one :func:`hapticrrt_jax.plan_many` over every device: one record per seed.
+
+    Each seed's tree is the one ``hapticrrt`` grows. ``run_s`` is the batch's run
+    time divided by its size (the amortised time per seed); ``batch_run_s`` the
+    batch's total, ``batch`` its size, ``devices`` the devices it was split over.
+    After ``jax.distributed.initialize`` every process takes part, and the
+    entries of the seeds another process holds are None (that process records them).
+    """
+    from . import plan_many
+
+    b = plan_many(task, [int(s) for s in seeds], max_nodes=budget)
+    out: list = [None] * len(seeds)
+    for i, r in zip(b.indices, b):
+        rec = {"planned_goal": bool(r.goal_reached), "run_s": float(r.run_s), "compile_s": float(b.compile_s),
+               "nodes": int(r.n), "rollouts": None, "batch": int(b.size), "batch_run_s": float(b.run_s),
+               "devices": int(b.devices)}
+        rec.update(_executed(task, r.control_path if r.goal_reached else None))
+        out[int(i)] = rec
+    return out
+
+
+METHODS: dict[str, Callable] = {"hapticrrt": run_hapticrrt, "hapticrrt-batched": run_hapticrrt_batched, "hapticrrt-paper": run_hapticrrt_paper,
                                 "hapticrrt-shortcut": run_hapticrrt_shortcut,
                                 "atlas-rrt": run_atlas, "dmp-bbo": run_dmp_bbo,
                                 "dmp-bbo-batched": run_dmp_bbo_batched, "dmp-bbo-demo": run_dmp_bbo_demo,
@@ -211,7 +233,10 @@ METHODS: dict[str, Callable] = {"hapticrrt": run_hapticrrt, "hapticrrt-paper": r
 #: Methods that need a demonstration per task (``demos``).
 NEEDS_DEMO = {"dmp-bbo-demo", "dmp-bbo-demo-batched"}
 #: Methods that run all seeds of a (task, mass) as one batch: they take a list of seeds, return a list.
-BATCHED = {"dmp-bbo-batched", "dmp-bbo-demo-batched"}
+BATCHED = {"dmp-bbo-batched", "dmp-bbo-demo-batched", "hapticrrt-batched"}
+#: Batched methods whose one call spans every process's devices (every process runs it, each records
+#: the seeds it holds); every other job runs on one process.
+COLLECTIVE = {"hapticrrt-batched"}
 
 
 # ----------------------------------------------------------------------------
@@ -283,6 +308,51 @@ def _lock(fh, path) -> None:
                            "or choose another file") from None
 
 
+def init_distributed(coordinator: str, num_processes: int, process_id: int) -> None:
+    """``jax.distributed.initialize`` for a benchmark over several processes, arguments checked first.
+
+    ``coordinator``: ``host:port`` of process 0's coordination service (every
+    process gives the same); ``num_processes`` >= 1; ``process_id`` in
+    ``[0, num_processes)``. Must run before anything else uses JAX.
+    """
+    import jax
+
+    host, sep, port = str(coordinator).rpartition(":")
+    if not sep or not host or not port.isdigit():
+        raise ValueError(f"coordinator must be HOST:PORT, got {coordinator!r}")
+    if int(num_processes) < 1:
+        raise ValueError(f"num_processes must be at least 1, got {num_processes}")
+    if not 0 <= int(process_id) < int(num_processes):
+        raise ValueError(f"process_id must be in [0, {int(num_processes)}), got {process_id}")
+    jax.distributed.initialize(coordinator_address=str(coordinator), num_processes=int(num_processes),
+                               process_id=int(process_id))
+
+
+def part_path(json_path: str, process_id: int) -> str:
+    """The records file process ``process_id`` of a multi-process benchmark appends to."""
+    return f"{json_path}.part{int(process_id)}"
+
+
+def _part_files(json_path: str) -> list[str]:
+    import glob
+
+    return sorted(p for p in glob.glob(glob.escape(json_path) + ".part*") if p[len(json_path) + 5:].isdigit())
+
+
+def _processes() -> tuple[int, int]:
+    """``(this process's index, number of processes)``: (0, 1) unless ``jax.distributed`` is initialised."""
+    import jax
+
+    return jax.process_index(), jax.process_count()
+
+
+def _barrier(name: str, n_proc: int) -> None:
+    if n_proc > 1:
+        from jax.experimental import multihost_utils
+
+        multihost_utils.sync_global_devices(name)
+
+
 def run(tasks, methods, seeds, *, masses=None, json_path=None, resume: bool = False, progress=None,
         budget: int = 5000, atlas_time: float = 10.0, demos=None, dmp_sigma=None) -> list[dict]:
     """Run every (task, mass, method, seed); returns all records (those resumed from the file too).
@@ -295,6 +365,16 @@ def run(tasks, methods, seeds, *, masses=None, json_path=None, resume: bool = Fa
     the DMP-BBO methods' exploration ``sigma`` (None: :func:`dmp_bbo.optimize`'s
     default; every DMP-BBO record keeps it as ``dmp_sigma``). A method that
     raises becomes a record with ``error`` set and ``goal_reached`` false.
+
+    Several processes (after :func:`init_distributed`, every process calling
+    ``run`` with the same arguments): the jobs are dealt out round-robin, a
+    :data:`COLLECTIVE` method's job runs on every process at once (each records
+    the seeds its devices hold). Process ``i`` appends to its own file,
+    :func:`part_path` (``JSON.part<i>``, locked), so no two processes write one
+    file; at the end process 0 appends every part's records to ``json_path``
+    and deletes the parts. ``resume`` reads ``json_path`` and every part left by
+    an interrupted run (any number of processes), so it works across them.
+    Returns this process's records (process 0: all of them, merged).
     """
     if dmp_sigma is not None and not (float(dmp_sigma) > 0 and math.isfinite(float(dmp_sigma))):
         raise ValueError(f"dmp_sigma must be positive and finite, got {dmp_sigma}")
@@ -313,34 +393,66 @@ def run(tasks, methods, seeds, *, masses=None, json_path=None, resume: bool = Fa
     demo_label = {t: (d if isinstance(d, str) else "array") for t, d in demos.items()}
     demos = {t: (load_demo(d) if isinstance(d, str) else np.asarray(d, dtype=np.float64))
              for t, d in demos.items()}
-    if json_path is not None and not resume and os.path.exists(json_path):
-        raise FileExistsError(f"{json_path} exists: pass resume=True (--resume) to continue it, "
-                              "or choose another file")
+    pid, n_proc = _processes()
+    if json_path is not None and not resume:
+        there = [p for p in [json_path] + _part_files(json_path) if os.path.exists(p)]
+        if there:
+            raise FileExistsError(f"{there[0]} exists: pass resume=True (--resume) to continue it, "
+                                  "or choose another file")
     seeds = list(range(seeds)) if isinstance(seeds, int) else list(seeds)
     loaded = [load_spec(t) for t in tasks]
     if masses:
         for task, name, _ in loaded:
             if "m" not in (task.params or {}):
                 raise ValueError(f"--masses needs a task with a mass parameter 'm'; {name!r} has none")
+    own = None if json_path is None else (json_path if n_proc == 1 else part_path(json_path, pid))
     fh = None
-    if json_path is not None:
-        fh = open(json_path, "a+b")
-        _lock(fh, json_path)
+    if own is not None:
+        fh = open(own, "a+b")
+        _lock(fh, own)
     try:
         old: list = []
         if resume:
-            old, good = _scan_jsonl(json_path)
-            if good < os.path.getsize(json_path):
+            old, good = _scan_jsonl(own)
+            if good < os.path.getsize(own):
                 fh.truncate(good)   # the torn last record goes; its run is run again
-        return _run_jobs(loaded, tasks, methods, seeds, masses, old, fh, progress, budget, atlas_time, demos,
-                         demo_label, dmp_sigma)
+            for other in ([json_path] if n_proc > 1 and os.path.exists(json_path) else []) + [
+                    p for p in _part_files(json_path) if p != own]:
+                old += _scan_jsonl(other)[0]
+        # every process must see the same finished runs before any writes: the collective jobs'
+        # seed lists must agree
+        _barrier("hapticrrt-bench-start", n_proc)
+        records = _run_jobs(loaded, tasks, methods, seeds, masses, old, fh, progress, budget, atlas_time, demos,
+                            demo_label, dmp_sigma, pid, n_proc)
     finally:
         if fh is not None:
             fh.close()   # and unlocked
+    if n_proc > 1 and json_path is not None:
+        _barrier("hapticrrt-bench-done", n_proc)
+        if pid == 0:
+            records = _merge_parts(json_path)
+    return records
+
+
+def _merge_parts(json_path: str) -> list[dict]:
+    """Append every part file's complete records to ``json_path`` (locked), delete the parts; all records."""
+    with open(json_path, "a+b") as out:
+        _lock(out, json_path)
+        recs, good = _scan_jsonl(json_path)
+        out.truncate(good)
+        for part in _part_files(json_path):
+            more = _scan_jsonl(part)[0]
+            for rec in more:
+                out.write((json.dumps(rec) + "\n").encode("utf-8"))
+            out.flush()
+            os.fsync(out.fileno())
+            recs += more
+            os.unlink(part)
+    return recs
 
 
 def _run_jobs(loaded, tasks, methods, seeds, masses, old, fh, progress, budget, atlas_time, demos, demo_label,
-              dmp_sigma) -> list[dict]:
+              dmp_sigma, pid: int = 0, n_proc: int = 1) -> list[dict]:
     done = {_key(r) for r in old}
     jobs = []
     for spec, (task, name, variant) in zip(tasks, loaded):
@@ -359,9 +471,19 @@ def _run_jobs(loaded, tasks, methods, seeds, masses, old, fh, progress, budget, 
             grouped[-1][6].append(seed)
         else:
             grouped.append([t, spec, name, variant, mass, method, [seed] if method in BATCHED else seed])
+    # deal the jobs out: a collective job to every process, each other job to one, round-robin
+    mine, k = [], 0
+    for g in grouped:
+        if g[5] in COLLECTIVE or n_proc == 1:
+            mine.append(g)
+        else:
+            if k % n_proc == pid:
+                mine.append(g)
+            k += 1
+    n_jobs = sum(len(g[6]) if g[5] in BATCHED else 1 for g in mine)
     records = list(old)
     n_done = 0
-    for t, spec, name, variant, mass, method, seed in grouped:
+    for t, spec, name, variant, mass, method, seed in mine:
         seeds_here = seed if method in BATCHED else [seed]
         uses_demo = method in NEEDS_DEMO
         base = [{"task": name, "variant": variant, "method": method, "seed": sd,
@@ -381,11 +503,15 @@ def _run_jobs(loaded, tasks, methods, seeds, masses, old, fh, progress, budget, 
             else:
                 results = [METHODS[method](t, seed, **kw)]
         except Exception as exc:  # noqa: BLE001 - a failed run is a record, not a crash
-            results = [{"goal_reached": False, "planned_goal": False, "run_s": None, "compile_s": None,
+            # a collective job failed on every process alike: process 0 records it
+            results = [None if method in COLLECTIVE and pid != 0 else {"goal_reached": False, "planned_goal": False, "run_s": None, "compile_s": None,
                         "haptic_distance": None, "final_error": None, "nodes": None, "rollouts": None,
                         "error": f"{type(exc).__name__}: {exc}"} for _ in seeds_here]
         wall = (time.perf_counter() - t0) / len(seeds_here)
         for rec, res in zip(base, results):
+            n_done += 1
+            if res is None:   # a seed another process holds (and records)
+                continue
             rec.update(res)
             rec["wall_s"] = wall
             records.append(rec)
@@ -394,9 +520,8 @@ def _run_jobs(loaded, tasks, methods, seeds, masses, old, fh, progress, budget, 
                 fh.write((json.dumps(rec) + "\n").encode("utf-8"))
                 fh.flush()
                 os.fsync(fh.fileno())
-            n_done += 1
             if progress is not None:
-                progress(n_done, len(jobs))
+                progress(n_done, n_jobs)
     return records
 
 

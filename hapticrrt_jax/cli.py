@@ -146,6 +146,12 @@ def _csv(text: str) -> list[str]:
 def _cmd_bench(args) -> int:
     from . import bench
 
+    given = [args.coordinator is not None, args.num_processes is not None, args.process_id is not None]
+    if any(given):
+        if not all(given):
+            raise ValueError("--coordinator, --num-processes and --process-id go together")
+        bench.init_distributed(args.coordinator, args.num_processes, args.process_id)
+
     seeds = list(range(args.seed0, args.seed0 + args.seeds))
     masses = [float(m) for m in _csv(args.masses)] if args.masses else None
     progress = None if args.no_progress else _Progress("benchmark", delay=0.0, unit="runs")
@@ -430,6 +436,10 @@ def build_parser() -> argparse.ArgumentParser:
     pb.add_argument("--dmp-sigma", type=_positive_float, default=None,
                     help="the DMP-BBO methods' exploration sigma (as optimize --sigma; default 0.2)")
     pb.add_argument("--no-progress", action="store_true", help="no progress bar")
+    pb.add_argument("--coordinator", default=None, metavar="HOST:PORT",
+                    help="several processes (jax.distributed): process 0's address, the same on every process")
+    pb.add_argument("--num-processes", type=_positive_int, default=None, help="several processes: how many")
+    pb.add_argument("--process-id", type=int, default=None, help="several processes: this one's index, 0..N-1")
     _add_cache_options(pb)
     pb.set_defaults(func=_cmd_bench)
 
