@@ -45,9 +45,8 @@ class PlanBatch(Sequence):
     program was compiled before in this process). ``devices``: devices the
     batch is split over (all processes). ``lanes_per_device``: plans per device,
     the batch padded up to a multiple of ``devices`` with idle lanes.
-    ``iterations (len,)``: the planner iterations each held plan ran; its device
-    ran for the most of its block's (a plan done early waits, computed and
-    discarded). ``state_bytes``: memory of one lane's loop state (the tree's
+    ``iterations (len,)``: the planner iterations each held plan ran.
+    ``state_bytes``: memory of one lane's loop state (the tree's
     arrays at their compiled capacity): one device holds
     ``lanes_per_device * state_bytes``.
     """
@@ -96,6 +95,8 @@ def _key_batch(keys) -> tuple[np.ndarray | None, object]:
     arr = np.asarray(keys)
     if arr.dtype == np.uint32 and arr.ndim == 2 and arr.shape[1] == 2:   # legacy PRNGKeys (P, 2)
         return arr, None
+    if arr.dtype.kind in "iu" and arr.shape == (0,):
+        raise ValueError("keys is an empty batch")
     if arr.dtype.kind not in "iu" or arr.ndim != 1:
         raise ValueError("keys must be an int seed, a sequence of int seeds, a batch of jax.random.key(...) "
                          f"(shape (P,)) or of legacy PRNGKeys (shape (P, 2)); got {arr.dtype} of shape {arr.shape}")
@@ -126,11 +127,11 @@ def _params_lanes(task: Task, params) -> list | None:
 
 
 def plan_many(task: Task, keys, *, params=None, max_nodes: int | None = None, stop_at_goal: bool = True,
-              devices=None, batching: str = "vmap", **settings) -> PlanBatch:
+              devices=None, batching: str | None = None, **settings) -> PlanBatch:
     """Grow a batch of HapticRRT trees as one compiled program, split over devices.
 
-    Lane ``i`` grows exactly the tree ``plan(task.replace(params=params_i),
-    key=keys[i], max_nodes=..., **settings)`` grows, bit for bit.
+    On one device, lane ``i`` grows exactly the tree ``plan(task.replace(params=params_i),
+    key=keys[i], max_nodes=..., **settings)`` grows, bit for bit, under ``batching="map"``.
 
     **Arguments:**
 
@@ -150,20 +151,33 @@ def plan_many(task: Task, keys, *, params=None, max_nodes: int | None = None, st
       a static setting (``batch``, ``solver``, ...) is an error.
     - ``devices``: the devices to split the batch over (default
       ``jax.devices()``: every device of every process).
+    - ``batching``: how one device runs its block of plans. ``"map"``
+      (``lax.map``, the default on the CPU): one plan after another inside the
+      program, each taking only its own iterations, each tree bit for bit the
+      one :func:`plan` grows. ``"vmap"`` (the default on other backends): one
+      vectorised loop over the block, the way to fill a GPU; every iteration
+      computes every lane of the block, a lane that is done early (at its goal,
+      its budget, with nothing left to extend) waiting, computed and discarded,
+      until the block's slowest lane is done (a block costs ``lanes_per_device``
+      times its slowest lane's iterations), and the trees agree with
+      :func:`plan`'s to rounding (~1e-13 on the pendulum), not bit for bit.
 
     **Returns:** a :class:`PlanBatch` of the plans this process holds.
 
-    **Cost:** the batch is padded to a multiple of the device count and split
-    into equal contiguous blocks, one per device. Within a device, the lanes
-    are one ``vmap``: every planner iteration computes all of the block's
-    lanes, and the block runs until its slowest lane is done; a lane that is
-    done early (at its goal, its budget, with no node left to extend) waits,
-    computed and discarded, so a device's time is ``lanes_per_device`` times
-    its slowest lane's iterations. Keep blocks of plans of similar length
-    together, and lanes per device small where plans' lengths vary widely.
+    **Devices:** the batch is padded to a multiple of the device count with
+    idle lanes (a budget of one node: they stop at once) and split into equal
+    contiguous blocks, one per device, by ``jax.shard_map`` over a one-axis
+    :class:`~jax.sharding.Mesh`. Devices do not communicate: a device whose block
+    is done idles until the slowest block is. XLA compiles a program split
+    over several devices differently from a one-device program, so there the
+    trees agree with :func:`plan`'s in every node, parent and status in the
+    tests, their coordinates to rounding (up to ~1e-5 on the clip's contact
+    edges), not bit for bit.
     """
     if not isinstance(task, Task):
         raise TypeError("plan_many() needs a hapticrrt_jax.Task")
+    if batching is None:
+        batching = "map" if jax.default_backend() == "cpu" else "vmap"
     if batching not in ("vmap", "map"):
         raise ValueError(f"batching must be 'vmap' or 'map', got {batching!r}")
     key_data, one_key = _key_batch(keys)

@@ -427,9 +427,10 @@ def run(tasks, methods, seeds, *, masses=None, json_path=None, resume: bool = Fa
     finally:
         if fh is not None:
             fh.close()   # and unlocked
-    if n_proc > 1 and json_path is not None:
+    if json_path is not None:
         _barrier("hapticrrt-bench-done", n_proc)
-        if pid == 0:
+        # (one process: the parts an interrupted multi-process run left, read above as done)
+        if pid == 0 and _part_files(json_path):
             records = _merge_parts(json_path)
     return records
 
