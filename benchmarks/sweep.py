@@ -13,7 +13,7 @@ after ``jax.distributed.initialize`` the same ``plan_many`` call uses every
 real device unchanged).
 
     python benchmarks/sweep.py [--tasks pendulum,clip] [--sizes 1,8,32,128] [--reps 3] [--seed0 100]
-        [--batching map,vmap] [--devices 2] [--json out.json]
+        [--batching map,vmap] [--vmap-max 32] [--devices 2] [--json out.json]
 
 Target (issue 33, this 2-core CPU): batched throughput >= sequential throughput.
 """
@@ -46,7 +46,7 @@ def fmt(d, scale=1.0, unit="s"):
     return f"{d['median'] * scale:.4g} {unit} ({d['min'] * scale:.3g}-{d['max'] * scale:.3g})"
 
 
-def measure(task_name, sizes, reps, seed0, modes):
+def measure(task_name, sizes, reps, seed0, modes, vmap_max):
     """Rows of one task on this process's devices."""
     task = load(task_name)
     rows = []
@@ -63,6 +63,8 @@ def measure(task_name, sizes, reps, seed0, modes):
                 h.plan(task, key=s)
             seq.append(time.perf_counter() - t)
         for mode in modes:
+            if mode == "vmap" and P > vmap_max:
+                continue
             b = h.plan_many(task, seeds, batching=mode)   # compiles once per mode and padded size
             compiles.setdefault(mode, 0.0)
             compiles[mode] += b.compile_s
@@ -112,6 +114,9 @@ def main(argv=None):
     p.add_argument("--reps", type=int, default=3)
     p.add_argument("--seed0", type=int, default=100)
     p.add_argument("--batching", default="map,vmap")
+    p.add_argument("--vmap-max", type=int, default=32,
+                   help="largest P measured with vmap batching (its block waits for its slowest plan: the clip's "
+                        "32 plans took 48 s as one vmap against 8.8 s as one lax.map)")
     p.add_argument("--devices", default="2", help="also measure with these forced host device counts (CPU)")
     p.add_argument("--json", default=None)
     p.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
@@ -119,7 +124,7 @@ def main(argv=None):
     sizes = [int(x) for x in a.sizes.split(",") if x]
     modes = [x for x in a.batching.split(",") if x]
     tasks = [x for x in a.tasks.split(",") if x]
-    results = [measure(t, sizes, a.reps, a.seed0, modes) for t in tasks]
+    results = [measure(t, sizes, a.reps, a.seed0, modes, a.vmap_max) for t in tasks]
     if a.child:
         print(json.dumps(results))
         return 0
@@ -129,7 +134,8 @@ def main(argv=None):
         env = dict(os.environ, XLA_FLAGS=(os.environ.get("XLA_FLAGS", "") +
                                           f" --xla_force_host_platform_device_count={d}").strip())
         cmd = [sys.executable, os.path.abspath(__file__), "--child", "--tasks", a.tasks, "--sizes", a.sizes,
-               "--reps", str(a.reps), "--seed0", str(a.seed0), "--batching", a.batching]
+               "--reps", str(a.reps), "--seed0", str(a.seed0), "--batching", a.batching,
+               "--vmap-max", str(a.vmap_max)]
         out = subprocess.run(cmd, env=env, check=True, stdout=subprocess.PIPE, text=True).stdout
         results += json.loads(out.strip().splitlines()[-1])
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "

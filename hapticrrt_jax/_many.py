@@ -164,9 +164,10 @@ def plan_many(task: Task, keys, *, params=None, max_nodes: int | None = None, st
 
     **Returns:** a :class:`PlanBatch` of the plans this process holds.
 
-    **Devices:** the batch is padded to a multiple of the device count with
-    idle lanes (a budget of one node: they stop at once) and split into equal
-    contiguous blocks, one per device, by ``jax.shard_map`` over a one-axis
+    **Devices:** the batch is padded with idle lanes (a budget of one node:
+    they stop at once) to a multiple of the device count, under ``"map"`` to
+    blocks of a power of two (so that batch sizes share compiled programs),
+    and split into equal contiguous blocks, one per device, by ``jax.shard_map`` over a one-axis
     :class:`~jax.sharding.Mesh`. Devices do not communicate: a device whose block
     is done idles until the slowest block is. XLA compiles a program split
     over several devices differently from a one-device program, so there the
@@ -208,6 +209,9 @@ def plan_many(task: Task, keys, *, params=None, max_nodes: int | None = None, st
         raise ValueError("devices is empty")
     D = len(devs)
     per = -(-P // D)
+    if batching == "map":
+        # blocks of a power of two: batch sizes share programs (an idle lane costs a few microseconds)
+        per = 1 << (per - 1).bit_length()
     P_pad = per * D
     # padding lanes: copies of lane 0 with a budget of one node (the root): they stop at once
     pad_pp = prog.pp._replace(max_nodes=jnp.asarray(1, jnp.int32))
