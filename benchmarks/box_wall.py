@@ -24,7 +24,7 @@ level: ``x >= X_WALL - A - 3 mm``, ``|theta| <= 0.05``, ``|y| <= 1 cm``.
 
 import jax.numpy as jnp
 
-from hapticrrt_jax import Goal, Task
+from hapticrrt_jax import Goal, Settings, Task
 
 A, B, R, X_WALL = 0.03, 0.02, 0.005, 0.08           # m
 K_BOX, K_ROT, K_FINGER = 50.0, 0.5, 200.0          # N/m, N m/rad, N/m
@@ -56,7 +56,7 @@ task = Task(
     u_low=jnp.array([-0.1, -0.08]), u_high=jnp.array([0.15, 0.08]),
     goal=Goal(z_low=jnp.array([X_WALL - A - 0.003, -0.01, -0.05, -jnp.inf, -jnp.inf]),
               z_high=jnp.array([jnp.inf, 0.01, 0.05, jnp.inf, jnp.inf]), u_low=None, u_high=None),
-    name="box_wall", options={"epsilon": 0.05},
+    name="box_wall", settings=Settings(epsilon=0.05),
     z_names=["box x (m)", "box y (m)", "box theta (rad)", "finger x (m)", "finger y (m)"],
     u_names=["set-point x (m)", "set-point y (m)"],
 )

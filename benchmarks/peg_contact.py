@@ -22,7 +22,7 @@ surface) pair is one term ``1/2 k (tau softplus(-d / tau))^2`` of the signed dis
 
 import jax.numpy as jnp
 
-from hapticrrt_jax import Goal, Task
+from hapticrrt_jax import Goal, Settings, Task
 
 W_PEG, L_PEG, CLEAR, DEPTH = 0.02, 0.08, 0.002, 0.05   # m
 K_GRIP, K_TILT, K_CONTACT, TAU = 500.0, 2.0, 5.0e4, 5e-4  # N/m, N m/rad, N/m, m
@@ -75,7 +75,7 @@ def make_task(n_terms=20):
         u_low=jnp.array([-0.03, -0.06, -0.3]), u_high=jnp.array([0.03, 0.04, 0.3]),
         goal=Goal(z_low=jnp.array([-0.01, -0.06, -0.3]), z_high=jnp.array([0.01, -0.035, 0.3]),
                   u_low=None, u_high=None),
-        name=f"peg{n_terms}", options={"epsilon": 0.5, "max_nodes": 5000},
+        name=f"peg{n_terms}", settings=Settings(epsilon=0.5, max_nodes=5000),
         z_names=["peg x (m)", "peg y (m)", "peg tilt (rad)"], u_names=["ux (m)", "uy (m)", "utheta (rad)"],
     )
 

@@ -23,6 +23,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from . import _planner
 from . import _xla
 from ._result import PlanResult
+from ._settings import Settings
 from ._task import Task
 
 #: The mesh axis the batch of plans is split over.
@@ -126,8 +127,8 @@ def _params_lanes(task: Task, params) -> list | None:
     return [jax.tree.unflatten(want, [x[i] for x in leaves]) for i in range(P)]
 
 
-def plan_many(task: Task, keys, *, params=None, max_nodes: int | None = None, stop_at_goal: bool = True,
-              devices=None, batching: str | None = None, **settings) -> PlanBatch:
+def plan_many(task: Task, keys, *, params=None, settings: Settings | None = None, max_nodes: int | None = None,
+              stop_at_goal: bool = True, devices=None, batching: str | None = None, **overrides) -> PlanBatch:
     """Grow a batch of HapticRRT trees as one compiled program, split over devices.
 
     On one device, lane ``i`` grows exactly the tree ``plan(task.replace(params=params_i),
@@ -145,8 +146,9 @@ def plan_many(task: Task, keys, *, params=None, max_nodes: int | None = None, st
       entry repeated). Each lane's start is checked for its own ``params``,
       and settings derived from the start (``epsilon``, the haptic threshold)
       are derived per lane. With a batch of keys too, the two ``P`` must agree.
-    - ``max_nodes``, ``stop_at_goal``, ``**settings``: as :func:`plan` (the
-      same settings for every lane; those derived from the start may differ).
+    - ``settings``, ``max_nodes``, ``stop_at_goal``, ``**overrides``: as
+      :func:`plan` (the same settings for every lane; those derived from the
+      start may differ).
       Every lane must compile to the same program: a lane whose settings change
       a static setting (``batch``, ``solver``, ...) is an error.
     - ``devices``: the devices to split the batch over (default
@@ -195,7 +197,7 @@ def plan_many(task: Task, keys, *, params=None, max_nodes: int | None = None, st
     impl = jax.random.key_impl(jax.random.wrap_key_data(key_data[0]))
 
     tasks = [task] if lanes is None else [task.replace(params=p) for p in lanes]
-    progs = [_planner.program(t, max_nodes, stop_at_goal, settings) for t in tasks]
+    progs = [_planner.program(t, max_nodes, stop_at_goal, settings, overrides) for t in tasks]
     for i, pr in enumerate(progs[1:], 1):
         if pr.static != progs[0].static:
             raise ValueError(f"params lane {i} compiles a different program from lane 0 (its settings change a "

@@ -17,7 +17,6 @@ undefined for the negative ``W`` of gravity).
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import time
 import warnings
@@ -31,306 +30,9 @@ from . import _linalg as _la
 from . import _task
 from . import _xla
 from ._extend import ExtendConfig, ExtendParams, Status, extend
+from ._settings import Resolved, Settings, budget, settings_for
 from ._task import Task
 from ._tree import Tree
-
-
-# ----------------------------------------------------------------------------
-# Settings
-# ----------------------------------------------------------------------------
-
-#: Documented defaults, relative to the task where units demand it.
-DEFAULTS = dict(
-    batch=32,              # B: extensions per iteration
-    epsilon_rel=0.02,      # epsilon = 0.02 * ||G(start)||_2 * ||u_high - u_low||_2
-    max_length_rel=0.05,   # max_length = 0.05 * ||u_high - u_low||_2
-    eta_rel=10.0,          # eta = 10 / ||u_high - u_low||_2
-    beta=1.0,
-    goal_bias=0.05,        # used only when the goal bounds u
-    z_weight=0.0,          # 0: nearest node by control alone (the paper)
-    goal_connect=0.0,      # 0: no greedy extensions from the node nearest the goal (the paper)
-    force_limit=math.inf,  # inf: no limit on the control force (the paper)
-    rtol=1e-5,
-    atol=1e-8,
-    solver="dopri5",
-    max_steps=64,
-    polish_iters=2,
-    lanes="vmap",
-    stall_rejections=math.inf,  # inf: an extension stalled against a fold runs until max_steps
-    phi_tol=0.0,           # 0: an extension's phi is held to atol, like z
-    domain_radius=math.inf,  # inf: every node's sampling domain is unbounded (the paper's RRT)
-    goal_steer=0.1,        # probability a lane is steered towards the goal through dz*/du (0: the paper)
-    connect=64,            # most chained extensions of one steered lane per iteration
-)
-
-
-@dataclasses.dataclass(frozen=True)
-class Settings:
-    """Every setting of one planning run, resolved to numbers (saved with results).
-
-    ``epsilon``: haptic distance of one extension (units of W per unit of u).
-    ``max_length``: longest control travel of one extension (units of u).
-    ``eta``: Newton pull-back gain of Eq. (7) (1 / units of u).
-    ``lam``: haptic-obstacle threshold on ``det Wzz``.
-    ``beta``: exponent of the energy term of the nearest-node cost.
-    ``sigma``: ``(K, K)`` covariance of the Mahalanobis distance
-    ``|x|_Sigma = sqrt(x^T Sigma^-1 x)`` (default: diag of the squared box widths).
-    ``energy_scale``: denominator of the shift ``W~`` (default
-    ``epsilon * ||box|| / 0.02``, i.e. ``||G(start)|| * ||box||^2`` with the
-    default epsilon: the energy of deforming the start's stiffest direction
-    across the whole box, so W~ stays O(1) unless W grows far beyond it).
-    ``goal_bias``: probability that a sample is drawn near the goal's ``u`` target.
-    ``z_weight``: weight of the object state in the nearest-node distance
-    (dimensionless; 0, the default, is the paper's control-only distance).
-    With ``w > 0`` every sample also draws a state target ``z_rand`` uniformly
-    in the bounding box of the tree's nodes (over the coordinates ``z_dims``; a
-    goal-biased sample draws it within the goal's ``z`` bounds where they are
-    finite) and the distance is ``sqrt(|u - u_rand|^2_Sigma + w |z - z_rand|^2_box)``,
-    ``|.|_box`` normalised by the box's widths. Nodes whose state is unusual for
-    their control (a second equilibrium branch under controls the tree already
-    covers) then get expanded too: a Voronoi bias in the state, while every
-    extension still moves the control only.
-    ``z_dims``: the coordinates of ``z`` that the state term measures
-    (distinct indices; static: a change recompiles). Default: the task's
-    ``branch_z`` (the coordinates that tell its branches apart), else all of
-    ``z``. The book sets its book pose and both neighbours' ``x``
-    (``[0, 1, 2, 3, 6]``): how far the book got and how far it pushed each
-    neighbour aside.
-    ``goal_connect``: probability that an extension is greedy (0, the
-    default, is the paper's planner): it starts from the expandable node
-    whose state is nearest the goal, ties broken by the control
-    (:func:`_nearest_goal`; distances as :meth:`Goal.distance`, in units of
-    the goal's half-widths), and heads for the goal's controls (the centre
-    of a coordinate's goal interval, the bound of a one-sided one, the
-    node's own value where the goal leaves it free; plus the goal bias's
-    jitter). Nearest-neighbour growth in ``u`` keeps
-    extending whichever branch covers the controls; a greedy extension
-    carries on from the state that is closest to done (the clip: the object
-    inserted, the finger still pressing; then the release). Traced, except
-    that a program for ``goal_connect = 0`` holds no greedy lanes: a change
-    from or to 0 compiles another program.
-    ``force_limit``: ``(K,)`` largest control force ``|-dW/du_k|`` the robot may
-    apply per control coordinate (units of W per unit of ``u_k``: N, N m; a
-    scalar means the same for all; ``inf``, the default, is the paper's
-    planner). A new node beyond it is a dead end (status ``FORCE_LIMIT``):
-    kept in the tree, never extended. Along an extension the force changes by
-    ``dF/dt = -G u'``, so by at most the edge's haptic distance (``<= epsilon``):
-    no node is more than ``epsilon`` past the limit. It prunes branches that
-    only a hard push reaches (the book's jam).
-    ``batch``: ``B``. ``rtol`` / ``atol``: ODE step-size control.
-    ``phi_tol``: absolute tolerance of an extension's haptic distance ``phi``
-    in the step-size control, as a fraction of ``epsilon`` (``phi`` runs from 0
-    to ``epsilon``); ``phi`` gets ``max(atol, phi_tol * epsilon)``. 0, the
-    default, holds it to ``atol`` like ``z``: with ``atol = 1e-8`` that is a
-    relative accuracy of ~1e-8 of epsilon, against ``rtol = 1e-5`` on ``z``,
-    and on the book's and the clip's contact edges ``phi`` then sets the step
-    size. Those tasks set ``phi_tol = rtol`` (the same relative accuracy as
-    ``z``, fewer ODE steps on their edges); on pendulum_push its larger steps
-    blur where the dead ends mark a lost contact (``benchmarks/README.md``).
-    ``domain_radius``: dynamic-domain sampling (Yershova, Jaillet, Simeon and
-    LaValle, ICRA 2005). An extension that ends in a dead end (any of them:
-    haptic obstacle, force limit, solver limit, leaving the box) or does not
-    move bounds its start node's sampling domain to this radius, in the
-    nearest-node search's distance without the energy weight (units of the
-    box widths, as ``sigma`` and ``z_weight`` scale it). A sample farther from
-    its nearest node than that node's radius is rejected: its lane idles for
-    the iteration (under ``lanes = "map"`` it costs nothing; under ``"vmap"``
-    the lane is still computed and masked). ``inf``, the default, is the
-    paper's planner, every domain unbounded. Without it, the node nearest to a
-    region past a haptic obstacle owns that whole Voronoi region and is drawn
-    again and again. Rejected samples cost iterations: the default
-    ``max_iterations`` allows four batches of lanes per batch of nodes.
-    ``solver``, ``max_steps``, ``polish_iters``: static solver choices.
-    ``max_iterations``: safety cap on loop iterations.
-    ``stall_rejections``: an extension stops as ``SOLVER_LIMIT`` (a dead end)
-    once this many of its ODE steps were rejected because ``Wzz`` was not
-    positive definite at a stage (``inf``, the default: only ``max_steps``
-    stops it). An extension creeping towards a fold sharper than the
-    ``det Wzz = lambda`` event resolves rejects every step that reaches past
-    the fold and ends at the same node after 64 or 2048 steps. The clip sets
-    8, the book 16. It also relabels extensions that would have met the
-    threshold after that many such rejections, which is why the default keeps
-    the paper's behaviour.
-    ``lanes``: how the ``B`` extensions of an iteration run (static; the
-    samples, nearest nodes and insertion are the same either way).
-    ``"vmap"`` (the default): one vectorised solve of all ``B`` lanes, the
-    choice on a GPU and for cheap potentials. Its adaptive loop runs until the
-    slowest lane is done, every lane paying for every step. ``"map"``
-    (``lax.map``): one lane after another inside the compiled iteration, each
-    taking only its own steps: faster on a CPU where the lanes' step counts
-    differ widely (the book, the clip), slower for cheap potentials at large
-    ``B``. Under ``map`` every lane is solved on its own, to the last bit as
-    alone; under ``vmap`` a lane rounds differently in the last bits, so the
-    two modes' trees are alike but not identical.
-    ``solver``: the extension's Runge-Kutta pair, ``"dopri5"`` (the default) or
-    ``"bosh3"`` (:data:`hapticrrt_jax._extend.SOLVERS`).
-    ``goal_steer``: probability that a lane of an iteration is steered towards
-    the goal (0.1 by default where the task's goal bounds a coordinate and
-    the plan stops at the goal; for a whole tree, ``stop_at_goal=False``, 0;
-    0 is the paper's planner, its program without steering). The steered lanes start at the
-    expandable nodes nearest the goal (:func:`goal_sq_distance`), one node
-    each, a node at most once, and extend along :func:`steer_step`, the
-    damped least-norm control step that moves the node into the goal box to
-    first order through its ``dz*/du``, for at most ``min(max_length,
-    STEER_OVERSHOOT |du|)``; the extension's stops are the same. A steer that
-    ended nearer the goal, not in a dead end, goes on from its new node
-    (``connect``); one that did not, or found no direction (no goal
-    coordinate outside its bounds that the controls move at first order),
-    takes its lane's random target. Traced, except that 0 compiles the
-    program without steering (a change from or to 0 recompiles).
-    ``connect``: most extensions of one steered lane's chain per iteration
-    (traced).
-    """
-
-    epsilon: float
-    max_length: float
-    eta: float
-    lam: float
-    beta: float
-    sigma: tuple
-    energy_scale: float
-    goal_bias: float
-    z_weight: float
-    goal_connect: float
-    force_limit: tuple
-    batch: int
-    rtol: float
-    atol: float
-    solver: str
-    max_steps: int
-    polish_iters: int
-    max_iterations: int
-    lanes: str = "vmap"
-    stall_rejections: float = math.inf
-    phi_tol: float = 0.0
-    domain_radius: float = math.inf
-    z_dims: tuple = ()
-    goal_steer: float = 0.0
-    connect: int = 64
-
-    def to_dict(self) -> dict:
-        d = dataclasses.asdict(self)
-        d["sigma"] = [list(r) for r in self.sigma]
-        d["z_dims"] = list(self.z_dims)
-        return d
-
-
-def _z_dims(value, task: Task) -> tuple:
-    """The state term's coordinates: ``value``, else ``task.branch_z``, else all of ``z``; validated."""
-    if value is None:
-        value = task.branch_z if task.branch_z is not None else range(task.N)
-    return tuple(_task.z_indices("z_dims", value, task.N))
-
-
-def _goal_is_bounded(task: Task) -> bool:
-    """Whether the task's goal bounds some coordinate (a predicate alone gives steering no direction)."""
-    g = task.goal
-    return g is not None and bool(np.any(np.isfinite(np.concatenate([g.z_low, g.z_high, g.u_low, g.u_high]))))
-
-
-def force_limit_vector(value, K: int) -> tuple:
-    f = np.asarray(value, dtype=np.float64)
-    if f.shape not in ((), (K,)):
-        raise ValueError(f"force_limit must be a scalar or have shape ({K},), got shape {f.shape}")
-    return tuple(float(x) for x in np.broadcast_to(f, (K,)))
-
-
-def resolve_settings(task: Task, max_nodes: int, *, stop_at_goal: bool = True, **overrides) -> Settings:
-    """Fill in every setting: explicit overrides, then ``task.options``, then defaults.
-
-    ``stop_at_goal=False`` (a whole tree, grown for its coverage) makes the
-    default ``goal_steer`` 0: steering draws the tree towards the goal.
-    """
-    # the budget is plan()'s; "dmp_bbo" holds the task's defaults for the DMP-BBO baseline
-    given = {k: v for k, v in task.options.items() if k not in ("max_nodes", "dmp_bbo")}
-    given.update({k: v for k, v in overrides.items() if v is not None})
-    unknown = set(given) - {f.name for f in dataclasses.fields(Settings)}
-    if unknown:
-        raise ValueError(f"unknown planner settings: {sorted(unknown)}")
-    box = np.asarray(task.u_high) - np.asarray(task.u_low)
-    diag = float(np.linalg.norm(box))
-    if "epsilon" in given:
-        epsilon = float(given["epsilon"])
-    else:
-        g = float(np.linalg.norm(task.G_start, 2))
-        if not (g > 0 and math.isfinite(g)):
-            raise ValueError("epsilon cannot be derived from the start (the haptic matrix G is zero "
-                             "there); pass epsilon=... (units of W per unit of u)")
-        epsilon = DEFAULTS["epsilon_rel"] * g * diag
-    max_length = float(given.get("max_length", DEFAULTS["max_length_rel"] * diag))
-    eta = float(given.get("eta", DEFAULTS["eta_rel"] / diag))
-    lam = float(given.get("lam", task.haptic_threshold))
-    beta = float(given.get("beta", DEFAULTS["beta"]))
-    if "sigma" in given:
-        sig = np.asarray(given["sigma"], dtype=np.float64)
-        if sig.shape == (task.K,):
-            sig = np.diag(sig)
-        if sig.shape != (task.K, task.K):
-            raise ValueError(f"sigma must have shape ({task.K},) or ({task.K}, {task.K}), got {sig.shape}")
-        if not np.allclose(sig, sig.T) or np.any(np.linalg.eigvalsh(sig) <= 0):
-            raise ValueError("sigma must be symmetric positive definite")
-    else:
-        sig = np.diag(box**2)
-    energy_scale = float(given.get("energy_scale", epsilon * diag / DEFAULTS["epsilon_rel"]))
-    has_u_goal = task.goal is not None and bool(np.all(np.isfinite(task.goal.u_target)))
-    goal_bias = float(given.get("goal_bias", DEFAULTS["goal_bias"] if has_u_goal else 0.0))
-    batch = int(given.get("batch", DEFAULTS["batch"]))
-    s = Settings(
-        epsilon=epsilon, max_length=max_length, eta=eta, lam=lam, beta=beta,
-        sigma=tuple(tuple(float(x) for x in r) for r in sig), energy_scale=energy_scale,
-        goal_bias=goal_bias, z_weight=float(given.get("z_weight", DEFAULTS["z_weight"])),
-        goal_connect=float(given.get("goal_connect", DEFAULTS["goal_connect"])),
-        force_limit=force_limit_vector(given.get("force_limit", DEFAULTS["force_limit"]), task.K),
-        batch=batch,
-        rtol=float(given.get("rtol", DEFAULTS["rtol"])), atol=float(given.get("atol", DEFAULTS["atol"])),
-        solver=str(given.get("solver", DEFAULTS["solver"])),
-        max_steps=int(given.get("max_steps", DEFAULTS["max_steps"])),
-        polish_iters=int(given.get("polish_iters", DEFAULTS["polish_iters"])),
-        max_iterations=int(given.get("max_iterations", 4 * math.ceil(max_nodes / batch) + 16)),
-        lanes=str(given.get("lanes", DEFAULTS["lanes"])),
-        stall_rejections=float(given.get("stall_rejections", DEFAULTS["stall_rejections"])),
-        phi_tol=float(given.get("phi_tol", DEFAULTS["phi_tol"])),
-        domain_radius=float(given.get("domain_radius", DEFAULTS["domain_radius"])),
-        z_dims=_z_dims(given.get("z_dims"), task),
-        goal_steer=float(given.get("goal_steer", DEFAULTS["goal_steer"]
-                                   if stop_at_goal and _goal_is_bounded(task) else 0.0)),
-        connect=int(given.get("connect", DEFAULTS["connect"])),
-    )
-    for name in ("epsilon", "max_length", "lam", "energy_scale", "rtol", "atol"):
-        v = getattr(s, name)
-        if not (v > 0 and math.isfinite(v)):
-            raise ValueError(f"{name} must be positive and finite, got {v}")
-    if not (s.eta >= 0 and math.isfinite(s.eta)):
-        raise ValueError(f"eta must be non-negative, got {s.eta}")
-    if not (s.z_weight >= 0 and math.isfinite(s.z_weight)):
-        raise ValueError(f"z_weight must be non-negative and finite, got {s.z_weight}")
-    if any(not (f > 0) for f in s.force_limit):
-        raise ValueError(f"force_limit must be positive (inf: no limit), got {s.force_limit}")
-    if not (0.0 <= s.goal_bias <= 1.0):
-        raise ValueError(f"goal_bias must be in [0, 1], got {s.goal_bias}")
-    if not (0.0 <= s.goal_connect <= 1.0):
-        raise ValueError(f"goal_connect must be in [0, 1], got {s.goal_connect}")
-    if s.goal_connect > 0 and task.goal is None:
-        raise ValueError("goal_connect needs a task with a goal")
-    if s.batch < 1 or s.max_steps < 1 or s.max_iterations < 1:
-        raise ValueError("batch, max_steps and max_iterations must be positive")
-    if s.solver not in ("dopri5", "bosh3"):
-        raise ValueError(f"unknown solver {s.solver!r}: 'dopri5' or 'bosh3'")
-    if not s.stall_rejections >= 1:
-        raise ValueError(f"stall_rejections must be at least 1 (inf: no limit), got {s.stall_rejections}")
-    if not (s.phi_tol >= 0 and math.isfinite(s.phi_tol)):
-        raise ValueError(f"phi_tol must be non-negative and finite, got {s.phi_tol}")
-    if not s.domain_radius > 0:
-        raise ValueError(f"domain_radius must be positive (inf: no dynamic domain), got {s.domain_radius}")
-    if s.lanes not in ("vmap", "map"):
-        raise ValueError(f"lanes must be 'vmap' or 'map', got {s.lanes!r}")
-    if not (0.0 <= s.goal_steer <= 1.0):
-        raise ValueError(f"goal_steer must be in [0, 1], got {s.goal_steer}")
-    if s.goal_steer > 0 and task.goal is None:
-        raise ValueError("goal_steer needs a task with a goal")
-    if s.connect < 1:
-        raise ValueError(f"connect must be at least 1, got {s.connect}")
-    return s
 
 
 class PlanParams(NamedTuple):
@@ -357,7 +59,7 @@ class PlanParams(NamedTuple):
     connect: jax.Array
 
 
-def _plan_params(task: Task, s: Settings, stop_at_goal: bool, max_nodes: int | None = None) -> PlanParams:
+def _plan_params(task: Task, s: Resolved, stop_at_goal: bool, max_nodes: int | None = None) -> PlanParams:
     f = lambda x: jnp.asarray(x, dtype=jnp.float64)  # noqa: E731
     g = task.goal
     inf = np.full(task.N, np.inf), np.full(task.K, np.inf)
@@ -918,15 +620,11 @@ PROGRESS_PERIOD = 0.1
 
 _any_goal = jax.jit(jnp.any)
 
-#: Node budget of :func:`plan` for a task whose ``options`` give no ``max_nodes``.
-DEFAULT_MAX_NODES = 1000
-
-
 class Program(NamedTuple):
     """One planning run's compiled-program recipe, before its key: resolved settings, traced
     arguments and the static parts that select a program (:func:`program`)."""
 
-    settings: Settings
+    settings: Resolved
     pp: PlanParams
     max_nodes: int
     has_goal: bool
@@ -936,16 +634,18 @@ class Program(NamedTuple):
     grow_fn: Callable    # (state, target_n, params, pp) -> LoopState
 
 
-def program(task: Task, max_nodes, stop_at_goal: bool, overrides: dict) -> Program:
-    """Validate the budget and settings of a run of :func:`plan` on ``task`` and build its program recipe."""
+def program(task: Task, max_nodes, stop_at_goal: bool, settings: Settings | None, overrides: dict) -> Program:
+    """Validate the budget and settings of a run of :func:`plan` on ``task`` and build its program recipe.
+
+    ``settings``: the run's :class:`Settings` (None: ``task.settings``); ``overrides``: keyword
+    changes of single fields (None values: not given)."""
     if not isinstance(task, Task):
         raise TypeError("plan() needs a hapticrrt_jax.Task")
-    if max_nodes is None:
-        max_nodes = task.options.get("max_nodes", DEFAULT_MAX_NODES)
-    max_nodes = int(max_nodes)
-    if max_nodes < 1:
-        raise ValueError(f"max_nodes must be at least 1, got {max_nodes}")
-    s = resolve_settings(task, max_nodes, stop_at_goal=stop_at_goal, **overrides)
+    if settings is not None and not isinstance(settings, Settings):
+        raise TypeError(f"settings must be a hapticrrt_jax.Settings, got {type(settings).__name__}")
+    user = (task.settings if settings is None else settings).replace(**overrides)
+    max_nodes = budget(task, max_nodes, user)
+    s = settings_for(task, max_nodes, stop_at_goal=stop_at_goal, settings=user)
     if math.log(s.lam) >= task.logdet_start:
         raise ValueError(f"the start lies on the haptic obstacle for lam={s.lam:g} "
                          "(det Wzz(start) <= lam)")
@@ -972,64 +672,46 @@ def program(task: Task, max_nodes, stop_at_goal: bool, overrides: dict) -> Progr
         return _grow(task.W3, predicate, s.batch, cfg, has_goal, bz, state, target_n, params, pp, s.lanes,
                      dynamic, greedy_lanes, steering)
 
-    static = (task.W3, predicate, capacity, s.batch, cfg, has_goal, tuple(bz.tolist()), s.lanes, dynamic,
-              greedy_lanes)
+    static = (task.W3, predicate, capacity, cfg, has_goal, s.static)
     start = (task.z0, task.u0, jnp.asarray(task.W_start), jnp.asarray(task.logdet_start),
              jnp.asarray(task.J_start) if steering else None)
     return Program(s, pp, max_nodes, has_goal, static, start, init_fn, grow_fn)
 
 
-def plan(task: Task, *, key, max_nodes: int | None = None, batch: int | None = None,
-         epsilon: float | None = None, eta: float | None = None, lam: float | None = None,
-         beta: float | None = None, sigma=None, max_length: float | None = None,
-         goal_bias: float | None = None, energy_scale: float | None = None, z_weight: float | None = None,
-         goal_connect: float | None = None, force_limit=None, rtol: float | None = None,
-         atol: float | None = None, solver: str | None = None,
-         max_steps: int | None = None, max_iterations: int | None = None, lanes: str | None = None,
-         stall_rejections: float | None = None, phi_tol: float | None = None,
-         domain_radius: float | None = None, z_dims=None, goal_steer: float | None = None,
-         connect: int | None = None, stop_at_goal: bool = True,
-         progress: Callable[[int, int], Any] | None = None, progress_chunks: int | None = None):
+def plan(task: Task, *, key, settings: Settings | None = None, max_nodes: int | None = None,
+         stop_at_goal: bool = True, progress: Callable[[int, int], Any] | None = None,
+         progress_chunks: int | None = None, **overrides):
     """Grow a HapticRRT tree on ``task``'s equilibrium manifold.
 
-    Parameters
-    ----------
-    task : Task
-    key : jax PRNG key or int
-        All randomness comes from it: the same key gives the same tree.
-    max_nodes : int or None
-        Capacity of the tree (root included). Growth stops there, or at the
-        first goal node when ``stop_at_goal`` and the task has a goal.
-        ``None``: the task's ``options["max_nodes"]``, else
-        :data:`DEFAULT_MAX_NODES` (1000).
-    batch, epsilon, eta, lam, beta, sigma, max_length, goal_bias, energy_scale, z_weight, goal_connect,
-    force_limit, rtol, atol, solver, max_steps, max_iterations, lanes, stall_rejections, phi_tol, domain_radius,
-    z_dims, goal_steer, connect :
-        Planner settings; see :class:`Settings` for meanings, units and the
-        defaults (``hapticrrt_jax._planner.DEFAULTS``). ``None`` means: the
-        task's ``options`` if it has the setting, else the default.
-    progress : callable(n_nodes, max_nodes) or None
-        Called before growth and between chunks of it (each chunk one call
-        of the compiled loop; the tree is identical to one grown in a single
-        call).
-    progress_chunks : int or None
-        ``None`` (default): chunks sized from the growth rate seen so far, about
-        :data:`PROGRESS_PERIOD` (0.1 s) each, so that reporting costs a few
-        calls per second of planning. An int: that many chunks of equal node
-        targets (an anytime curve's resolution; short plans pay ~0.5 ms per chunk).
+    **Arguments:**
 
-    Returns
-    -------
-    PlanResult
+    - ``task``: the :class:`Task`.
+    - ``key``: a jax PRNG key or an int seed. All randomness comes from it: the
+      same key gives the same tree.
+    - ``settings``: a :class:`Settings` (default ``task.settings``, the task's
+      own; a given one replaces it whole: ``task.settings.replace(...)`` keeps
+      the task's and changes some).
+    - ``max_nodes``: the node budget, root included (default
+      ``settings.max_nodes``, else 1000). Growth stops there, or at the first
+      goal node when ``stop_at_goal`` and the task has a goal.
+    - ``stop_at_goal``: stop at the first goal node (default True); False grows
+      the whole budget (and makes the default ``goal_steer`` 0).
+    - ``progress``: ``callable(n_nodes, max_nodes)`` or None, called before
+      growth and between chunks of it (each chunk one call of the compiled
+      loop; the tree is identical to one grown in a single call).
+    - ``progress_chunks``: None (default): chunks sized from the growth rate
+      seen so far, about :data:`PROGRESS_PERIOD` (0.1 s) each. An int: that many
+      chunks of equal node targets (an anytime curve's resolution).
+    - ``**overrides``: single fields of :class:`Settings` (``epsilon=0.5``,
+      ``batch=8``, ...) over ``settings``; None means "not given". An unknown
+      name is a ``ValueError``.
+
+    **Returns:** a :class:`PlanResult`; its ``config["settings"]`` holds every
+    resolved setting (:class:`~hapticrrt_jax._settings.Resolved`).
     """
     from ._result import PlanResult  # result sits above the planner
 
-    prog = program(task, max_nodes, stop_at_goal, dict(
-        batch=batch, epsilon=epsilon, eta=eta, lam=lam, beta=beta, sigma=sigma, max_length=max_length,
-        goal_bias=goal_bias, energy_scale=energy_scale, z_weight=z_weight, goal_connect=goal_connect,
-        force_limit=force_limit, rtol=rtol, atol=atol, solver=solver, max_steps=max_steps,
-        max_iterations=max_iterations, lanes=lanes, stall_rejections=stall_rejections, phi_tol=phi_tol,
-        domain_radius=domain_radius, z_dims=z_dims, goal_steer=goal_steer, connect=connect))
+    prog = program(task, max_nodes, stop_at_goal, settings, overrides)
     s, pp, max_nodes, has_goal = prog.settings, prog.pp, prog.max_nodes, prog.has_goal
     key = as_key(key)
     start = prog.start

@@ -19,7 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._extend import ExtendConfig, ExtendParams, Status, extend
-from ._planner import DEFAULTS, force_limit_vector
+from ._settings import ETA_REL, Settings, force_limit_vector
 from ._xla import compiled as _compiled
 from ._task import MANIFOLD_TOL, Task, newton_steps
 
@@ -127,12 +127,13 @@ def rollout(task: Task, u_path, z0=None, *, eta: float | None = None, lam: float
         raise ValueError(f"z0 must have shape ({task.N},), got {z0.shape}")
     diag = float(np.linalg.norm(np.asarray(task.u_high) - np.asarray(task.u_low)))
     f = lambda x: jnp.asarray(x, dtype=jnp.float64)  # noqa: E731
-    eta = f(DEFAULTS["eta_rel"] / diag if eta is None else eta)
+    d = Settings()  # the planner's defaults
+    eta = f(ETA_REL / diag if eta is None else eta)
     lam = task.haptic_threshold if lam is None else float(lam)
-    rtol = f(DEFAULTS["rtol"] if rtol is None else rtol)
-    atol = f(DEFAULTS["atol"] if atol is None else atol)
-    cfg = ExtendConfig(max_steps=int(max_steps or 4 * DEFAULTS["max_steps"]),
-                       polish_iters=DEFAULTS["polish_iters"], solver=solver or DEFAULTS["solver"])
+    rtol = f(d.rtol if rtol is None else rtol)
+    atol = f(d.atol if atol is None else atol)
+    cfg = ExtendConfig(max_steps=int(max_steps or 4 * d.max_steps), polish_iters=d.polish_iters,
+                       solver=solver or d.solver)
     log_lambda = f(math.log(lam))
     if not (z0 is task.z0 and np.array_equal(u_path[0], np.asarray(task.u0))):  # the start is projected
         z_p, _, _, _, r = newton_steps(task.W3, z0, jnp.asarray(u_path[0]), task.params, task.newton_iters)
@@ -222,14 +223,14 @@ def execute(task: Task, u_path, z0=None, *, force_limit=None, **rollout_kw) -> E
     is never lost, the control force ``|-Wu|`` at every vertex stays within
     the force limit, and its final ``(z, u)`` lies in ``task.goal``.
     ``force_limit``: a scalar or ``(K,)`` (``inf``: none); default the task's
-    planner setting ``options["force_limit"]`` (the planner makes a node
+    planner setting ``task.settings.force_limit`` (the planner makes a node
     beyond it a dead end), else none. The test allows
     :data:`FORCE_LIMIT_RTOL` (relative) above the limit.
     """
     if task.goal is None:
         raise ValueError(f"task {task.name!r} has no goal: nothing to execute against")
-    limit = np.asarray(force_limit_vector(task.options.get("force_limit", math.inf) if force_limit is None
-                                    else force_limit, task.K), dtype=np.float64)
+    limit = np.asarray(force_limit_vector(task.settings.force_limit if force_limit is None else force_limit,
+                                          task.K), dtype=np.float64)
     if not np.all(limit > 0):
         raise ValueError(f"force_limit must be positive (inf: no limit), got {limit}")
     r = rollout(task, u_path, z0, **rollout_kw)

@@ -120,7 +120,7 @@ def shortcut(task: Task, control_path, *, tries: int = 64, subdivide: int = 2, m
     the control box), the two segments ``u_{k-1} -> u_k' -> u_{k+1}``
     executed from the state at ``u_{k-1}``, and the move kept on the same
     three conditions and when the control force at the moved vertex is within
-    the task's ``options["force_limit"]`` (if it has one; a shortcut ends in
+    the task's ``settings.force_limit`` (if it is finite; a shortcut ends in
     the path's own state, so its force there is the path's). Every path
     returned passed :func:`~hapticrrt_jax.execute`'s goal test, which checks
     that limit at every vertex. A moved path is executed whole like a shortened one;

@@ -21,6 +21,7 @@ import numpy as np
 from . import _derivatives as _d
 from . import _xla
 from ._equilibrium import newton_project
+from ._settings import Settings
 
 Array = jax.Array
 
@@ -253,15 +254,15 @@ class Task:
         or ``||Wzz(start)||_F`` times one unit of z if that is zero.
     name : str
         Label used in summaries and saved files.
-    options : mapping
-        Recommended planner settings for this task (e.g. ``epsilon``); explicit
-        keyword arguments of :func:`plan` take precedence. ``max_nodes`` here is
-        the task's node budget, the default of :func:`plan`'s ``max_nodes``
-        (and of ``hapticrrt plan --nodes``) instead of 1000. ``dmp_bbo`` here
-        is a mapping of defaults for
-        :func:`hapticrrt_jax.baselines.dmp_bbo.optimize`'s keywords (explicit
-        keywords take precedence), e.g. ``{"epsilon": 0.5}`` to keep the
-        baseline's cost weights where it was tuned when the planner's own
+    settings : Settings or None
+        The task's planner settings (:class:`~hapticrrt_jax.Settings`; default
+        ``Settings()``): what :func:`plan` uses unless given others. Its
+        ``max_nodes`` is the task's node budget (the default of ``plan``'s
+        ``max_nodes`` and of ``hapticrrt plan --nodes``).
+    dmp_bbo : mapping or None
+        Defaults for :func:`hapticrrt_jax.baselines.dmp_bbo.optimize`'s keywords
+        (explicit keywords take precedence), e.g. ``{"epsilon": 0.5}`` to keep
+        the baseline's cost weights where it was tuned when the planner's own
         ``epsilon`` changes.
     newton_iters : int
         Newton iterations allowed to project ``z0`` (default 50).
@@ -283,7 +284,7 @@ class Task:
 
     def __init__(self, potential: Callable, z0, u0, u_low, u_high, goal=None, params=None,
                  *, haptic_threshold: float | None = None, force_scale: float | None = None,
-                 name: str = "task", options: Mapping[str, Any] | None = None,
+                 name: str = "task", settings: Settings | None = None, dmp_bbo: Mapping[str, Any] | None = None,
                  newton_iters: int = 50, z_names=None, u_names=None, branch_z=None):
         if not callable(potential):
             raise TypeError("potential must be a callable W(z, u) or W(z, u, params)")
@@ -355,7 +356,14 @@ class Task:
         self._explicit = (explicit_threshold, explicit_force_scale)
         self._start = None  # the start check's results, computed on first use (see check())
         self.name = str(name)
-        self.options = dict(options or {})
+        if settings is None:
+            settings = Settings()
+        if not isinstance(settings, Settings):
+            raise TypeError(f"settings must be a hapticrrt_jax.Settings, got {type(settings).__name__}")
+        self.settings = settings
+        if dmp_bbo is not None and not isinstance(dmp_bbo, Mapping):
+            raise TypeError(f"dmp_bbo must be a mapping of optimize() keywords, got {type(dmp_bbo).__name__}")
+        self.dmp_bbo = dict(dmp_bbo or {})
         self.newton_iters = int(newton_iters)
         for what, names, n in (("z_names", z_names, N), ("u_names", u_names, K)):
             if names is not None and len(names) != n:
@@ -365,7 +373,7 @@ class Task:
         self.branch_z = None if branch_z is None else z_indices("branch_z", branch_z, N)
         self._init_kwargs = dict(potential=potential, z0=z0, u0=u0, u_low=u_low, u_high=u_high,
                                  goal=goal, params=params, haptic_threshold=explicit_threshold,
-                                 force_scale=explicit_force_scale, name=name, options=options,
+                                 force_scale=explicit_force_scale, name=name, settings=settings, dmp_bbo=dmp_bbo,
                                  newton_iters=newton_iters, z_names=z_names, u_names=u_names,
                                  branch_z=branch_z)
 

@@ -359,7 +359,7 @@ def build_parser() -> argparse.ArgumentParser:
     pp.add_argument("task", help="built-in task name (see `hapticrrt tasks`) or path of a task file")
     pp.add_argument("--variant", default=None, help="named variant of the task (e.g. heavy)")
     pp.add_argument("--nodes", type=_positive_int, default=None,
-                    help="node budget (default: the task's max_nodes option, else 1000)")
+                    help="node budget (default: the task's settings.max_nodes, else 1000)")
     pp.add_argument("--batch", type=_positive_int, default=None,
                     help="extensions per iteration (default: the task's setting, else 32)")
     pp.add_argument("--lanes", choices=("vmap", "map"), default=None,

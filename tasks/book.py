@@ -98,7 +98,7 @@ and between the neighbours (``|zx| <= 0.01`` m), the gripper's set-point there
 too (``|ux| <= 0.01``, ``|uy - c| <= 0.01``, ``|utheta| <= 0.1``; bounding ``u``
 turns on the planner's goal bias).
 
-Planner settings (``options``; the figures behind each: benchmarks/README.md):
+Planner settings (``settings``; the figures behind each: benchmarks/README.md):
 
 ======================  =====================  =====================================
 setting                 value                  why
@@ -137,7 +137,7 @@ Variants (paper Table V): ``x-0.05``, ``x-0.025``, ``x0`` (default),
 import jax.numpy as jnp
 import numpy as np
 
-from hapticrrt_jax import Goal, Task
+from hapticrrt_jax import Goal, Settings, Task
 from hapticrrt_jax.contact import (
     points_to_world,
     rounded_box_corners,
@@ -255,9 +255,9 @@ def make_task(name="book", u_theta_max=0.9, **overrides):
                          u=[0.0, c, 0.0], u_tol=[0.01, 0.01, 0.1]),
         params=jp,
         name=name,
-        options={"epsilon": 2.0, "goal_steer": 0.0, "max_length": 0.27, "force_limit": [15.0, 15.0, 1.2], "z_weight": 8.0, "batch": 8,
-                 "lanes": "map", "max_nodes": 5000, "stall_rejections": 16,
-                 "phi_tol": 1e-5, "domain_radius": 0.1, "z_dims": [0, 1, 2, 3, 6]},
+        settings=Settings(epsilon=2.0, goal_steer=0.0, max_length=0.27, force_limit=[15.0, 15.0, 1.2], z_weight=8.0,
+                          batch=8, lanes="map", max_nodes=5000, stall_rejections=16, phi_tol=1e-5,
+                          domain_radius=0.1, z_dims=[0, 1, 2, 3, 6]),
         z_names=["book zx (m)", "book zy (m)", "book ztheta (rad)",
                  "left z1x (m)", "left z1y (m)", "left z1theta (rad)",
                  "right z2x (m)", "right z2y (m)", "right z2theta (rad)"],

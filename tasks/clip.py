@@ -78,7 +78,7 @@ least half the object's thickness at the nose (``z_theta >= theta0 + 0.5 t /
 Lj``), and the left finger off the lever (``u_ly >= 0``), so that the clip
 holds the object by its own spring.
 
-Planner settings (``options``; the figures behind each: benchmarks/README.md):
+Planner settings (``settings``; the figures behind each: benchmarks/README.md):
 
 ======================  ============  =============================================
 setting                 value         why
@@ -115,7 +115,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from hapticrrt_jax import Goal, Task
+from hapticrrt_jax import Goal, Settings, Task
 from hapticrrt_jax.contact import closest_gamma, proxies_energy, to_world
 
 PARAMS = {
@@ -236,11 +236,11 @@ def make_task(name="clip", **overrides):
         goal=goal,
         params=jp,
         name=name,
-        options={"epsilon": 1.25, "max_length": 0.015, "energy_scale": 0.02, "batch": 2, "goal_connect": 0.1,
-                 "lanes": "map", "max_nodes": 5000, "stall_rejections": 8, "phi_tol": 1e-5,
-                 "domain_radius": 0.1, "goal_steer": 0.0,
-                 # DMP-BBO's cost weights are 50-100 x epsilon: keep them where the baseline was tuned
-                 "dmp_bbo": {"epsilon": 0.5}},
+        settings=Settings(epsilon=1.25, max_length=0.015, energy_scale=0.02, batch=2, goal_connect=0.1,
+                          lanes="map", max_nodes=5000, stall_rejections=8, phi_tol=1e-5, domain_radius=0.1,
+                          goal_steer=0.0),
+        # DMP-BBO's cost weights are 50-100 x epsilon: keep them where the baseline was tuned
+        dmp_bbo={"epsilon": 0.5},
         z_names=["jaw angle z_theta (rad)", "left finger z_ly (m)", "object front z_rx (m)",
                  "proxy g1, object corner on jaw (rad)", "proxy g2, nose corner on object (rad)",
                  "proxy g3, finger on lever (rad)"],

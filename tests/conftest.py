@@ -285,7 +285,7 @@ def beam_task():
 def magnet_task():
     # epsilon 0.1: the default (0.01 here) grows 1500 nodes that never leave the first sheet
     return h.Task(magnet, z0=jnp.array([0.0]), u0=jnp.array([0.0, 0.02]), u_low=jnp.array([-0.4, 0.0]),
-                  u_high=jnp.array([1.5, 0.3]), haptic_threshold=0.02, name="magnet", options={"epsilon": 0.1})
+                  u_high=jnp.array([1.5, 0.3]), haptic_threshold=0.02, name="magnet", settings=h.Settings(epsilon=0.1))
 
 
 @pytest.fixture(scope="session")

@@ -65,19 +65,19 @@ def test_task_file(tmp_path, capsys):
     f = tmp_path / "my_task.py"
     f.write_text(textwrap.dedent("""
         import jax.numpy as jnp
-        from hapticrrt_jax import Task, Goal
+        from hapticrrt_jax import Goal, Settings, Task
 
         def W(z, u):
             return 0.5 * (z[0] - u[0])**2 + u[1] * jnp.cos(2 * z[0])
 
         task = Task(potential=W, z0=jnp.array([0.0]), u0=jnp.array([0.0, -0.1]),
                     u_low=jnp.array([-3.0, -1.0]), u_high=jnp.array([3.0, 1.0]),
-                    goal=Goal.around(z=[1.0], z_tol=[0.05]), name="bead", options={"max_nodes": 120})
+                    goal=Goal.around(z=[1.0], z_tol=[0.05]), name="bead", settings=Settings(max_nodes=120))
     """))
     assert main(["plan", str(f), "--nodes", "300", "--json", "--no-progress"]) == 0
     s = json.loads(capsys.readouterr().out)
     assert s["task"] == "bead" and s["nodes"] >= 2
-    # without --nodes the budget is the task's max_nodes option
+    # without --nodes the budget is the task's settings.max_nodes
     assert main(["plan", str(f), "--full", "--json", "--no-progress"]) == 0
     assert json.loads(capsys.readouterr().out)["nodes"] == 120
 

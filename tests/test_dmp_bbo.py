@@ -220,22 +220,22 @@ def test_map_lanes_give_the_vmap_answer(pendulum_runs):
 
 
 def test_task_option_dmp_bbo_gives_defaults_that_keywords_override(pendulum_runs):
-    """``options["dmp_bbo"]`` is the task's default for optimize()'s keywords; the planner ignores it."""
-    from hapticrrt_jax._planner import resolve_settings
+    """The task's ``dmp_bbo`` holds defaults for optimize()'s keywords; the planner ignores it."""
+    from hapticrrt_jax._settings import settings_for
     t, r, _ = pendulum_runs
     eps = r.config["epsilon"]
-    tt = t.replace(options={**t.options, "dmp_bbo": {"epsilon": 2.0 * eps, "max_updates": 1}})
+    tt = t.replace(dmp_bbo={**t.dmp_bbo, "epsilon": 2.0 * eps, "max_updates": 1})
     a = dmp_bbo.optimize(tt, key=0)
     assert a.config["epsilon"] == 2.0 * eps and a.config["w_goal"] == pytest.approx(100.0 * eps)
     assert a.config["max_updates"] == 1 and a.updates == 1
     b = dmp_bbo.optimize(tt, key=0, epsilon=eps)  # an explicit keyword wins
     assert b.config["epsilon"] == eps and b.config["max_updates"] == 1
     np.testing.assert_allclose(b.learning_curve, r.learning_curve[:1], rtol=1e-9)  # the same first update
-    assert resolve_settings(tt, 10).to_dict() == resolve_settings(t, 10).to_dict()  # not a planner setting
+    assert settings_for(tt, 10).to_dict() == settings_for(t, 10).to_dict()  # not a planner setting
     with pytest.raises(ValueError, match="unknown optimize"):
-        dmp_bbo.optimize(t.replace(options={"dmp_bbo": {"sigmaa": 0.1}}), key=0)
-    with pytest.raises(ValueError, match="mapping"):
-        dmp_bbo.optimize(t.replace(options={"dmp_bbo": 0.5}), key=0)
+        dmp_bbo.optimize(t.replace(dmp_bbo={"sigmaa": 0.1}), key=0)
+    with pytest.raises(TypeError, match="mapping"):
+        t.replace(dmp_bbo=0.5)
 
 
 def test_optimize_rejects_bad_input():

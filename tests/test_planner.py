@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 import hapticrrt_jax as h
+from hapticrrt_jax._settings import DEFAULT_MAX_NODES, Resolved, settings_for
 from hapticrrt_jax import _planner, _xla
 from conftest import BEAM_K2, BEAM_K3, LAMBDA_FOLD, beam_ab, check_tree_invariants as _check_tree_invariants, cusp_wedge, fold_dead_u0, nan_region
 
@@ -197,8 +198,7 @@ def test_jitted_batch_equals_single_extension(coupled_task, coupled_tree):
     from hapticrrt_jax._extend import ExtendConfig, extend
     r = coupled_tree
     s = r.config["settings"]
-    pp = _planner._plan_params(coupled_task, _planner.Settings(**{**s, "sigma": tuple(map(tuple, s["sigma"]))}),
-                               False)
+    pp = _planner._plan_params(coupled_task, Resolved.from_dict(s), False)
     i = int(np.flatnonzero(r.status == S.REACHED_EPSILON)[5])
     p = r.parent[i]
     d = (r.u[i] - r.u[p]) / np.linalg.norm(r.u[i] - r.u[p])
@@ -219,7 +219,7 @@ def _mixed_lanes(task, r, max_steps):
     directions."""
     from hapticrrt_jax._extend import ExtendConfig, extend
     s = r.config["settings"]
-    pp = _planner._plan_params(task, _planner.Settings(**{**s, "sigma": tuple(map(tuple, s["sigma"]))}), False)
+    pp = _planner._plan_params(task, Resolved.from_dict(s), False)
     # with the sensitivity dz*/du (goal steering's): its J must be the lane's own too
     cfg = ExtendConfig(max_steps=max_steps, sensitivity=True)
     one = lambda z, u, d: extend(task.W3, None, z, u, d, pp.ext, cfg)  # noqa: E731
@@ -302,7 +302,7 @@ def test_settings_validation(fold_task):
     with pytest.raises(ValueError, match="epsilon"):
         h.plan(fold_task, key=0, max_nodes=10, epsilon=-1.0)
     with pytest.raises(ValueError, match="unknown"):
-        _planner.resolve_settings(fold_task, 10, bogus=1)
+        settings_for(fold_task, 10, bogus=1)
     with pytest.raises(ValueError, match="sigma"):
         h.plan(fold_task, key=0, max_nodes=10, sigma=[[1.0, 2.0], [2.0, 1.0]])
     with pytest.raises(ValueError, match="max_nodes"):
@@ -421,8 +421,8 @@ def test_z_dims_choose_the_state_terms_coordinates_in_place_of_branch_z():
     np.testing.assert_array_equal(a.z, b.z)
     np.testing.assert_array_equal(a.parent, b.parent)
     assert a.config["settings"]["z_dims"] == [0] and b.config["settings"]["z_dims"] == [0]
-    assert _planner.resolve_settings(task, 10).z_dims == (0, 2, 3)          # the task's branch_z
-    assert _planner.resolve_settings(h.load_task("pendulum"), 10).z_dims == (0,)  # no branch_z: all of z
+    assert settings_for(task, 10).z_dims == (0, 2, 3)          # the task's branch_z
+    assert settings_for(h.load_task("pendulum"), 10).z_dims == (0,)  # no branch_z: all of z
     for bad in ([], [4], [-1], [0, 0], [0.5], [[0, 1]]):
         with pytest.raises(ValueError, match="z_dims"):
             h.plan(task, key=0, max_nodes=10, z_dims=bad)
@@ -638,16 +638,18 @@ def test_nearest_goal_scans_the_filled_blocks_lexicographically():
 
 
 def test_the_node_budget_defaults_to_the_tasks_max_nodes_option(fold_task):
-    """``plan(max_nodes=None)``: the task's ``options["max_nodes"]``, else 1000; an explicit budget wins."""
-    assert _planner.DEFAULT_MAX_NODES == 1000
+    """``plan(max_nodes=None)``: the task's ``settings.max_nodes``, else 1000; an explicit budget wins."""
+    assert DEFAULT_MAX_NODES == 1000
     full = dict(stop_at_goal=False)
     assert h.plan(fold_task, key=0, **full).n == 1000
-    t = fold_task.replace(options={"max_nodes": 300})
+    t = fold_task.replace(settings=h.Settings(max_nodes=300))
     assert h.plan(t, key=0, **full).n == 300
     assert h.plan(t, key=0, max_nodes=200, **full).n == 200
-    assert "max_nodes" not in _planner.resolve_settings(t, 300).to_dict()  # a budget, not a setting
+    assert "max_nodes" not in settings_for(t, 300).to_dict()  # a budget, saved beside the settings
     with pytest.raises(ValueError, match="max_nodes"):
-        h.plan(fold_task.replace(options={"max_nodes": 0}), key=0)
+        h.Settings(max_nodes=0)
+    with pytest.raises(ValueError, match="max_nodes"):
+        h.plan(fold_task, key=0, max_nodes=0)
 
 
 def test_a_start_no_extension_leaves_is_a_warning():

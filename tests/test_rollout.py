@@ -34,12 +34,12 @@ def test_execute_judges_the_force_limit_at_every_vertex(pendulum_task, pendulum_
     F = np.abs(ex.rollout.forces).max(axis=0)
     assert ex.goal_reached and ex.within_force_limit
     np.testing.assert_array_equal(ex.peak_force, F)
-    np.testing.assert_array_equal(ex.force_limit, [np.inf, np.inf])  # the pendulum's options set none
+    np.testing.assert_array_equal(ex.force_limit, [np.inf, np.inf])  # the pendulum's settings set none
     tight = h.execute(pendulum_task, r.control_path, force_limit=[F[0] * 0.99, np.inf])
     assert not tight.goal_reached and not tight.within_force_limit and not tight.lost
     assert tight.haptic_distance == ex.haptic_distance
     assert h.execute(pendulum_task, r.control_path, force_limit=F).goal_reached  # the peak itself is within
-    limited = pendulum_task.replace(options={**pendulum_task.options, "force_limit": float(F.max()) * 0.5})
+    limited = pendulum_task.replace(settings=pendulum_task.settings.replace(force_limit=float(F.max()) * 0.5))
     assert not h.execute(limited, r.control_path).within_force_limit  # the task's own setting by default
     with pytest.raises(ValueError, match="force_limit"):
         h.execute(pendulum_task, r.control_path, force_limit=0.0)

@@ -31,7 +31,7 @@ def test_start_sensitivity_matches_finite_differences_of_the_closed_form():
 
 def test_extension_sensitivity_matches_finite_differences_and_changes_nothing_else():
     t = pend.task
-    s = _planner.resolve_settings(t, 100)
+    s = _planner.settings_for(t, 100)
     ep = _planner._plan_params(t, s, True).ext
     rng = np.random.default_rng(0)
     for _ in range(5):

@@ -20,7 +20,7 @@ would jump), ``v_box`` the mean distance of the path's vertices outside the
 control box in box widths (the path is clipped to the box before it is
 executed), ``v_force`` the mean over the executed vertices of
 ``sum_k max(|-Wu_k| - f_k, 0) / f_k`` for the task's force limit ``f``
-(its planner setting ``options["force_limit"]``, which makes the planner's
+(its planner setting ``task.settings.force_limit``, which makes the planner's
 nodes beyond it dead ends; 0 without one). The weights are in units of the haptic distance, relative to the
 task's extension length ``epsilon`` (its haptic distance per planner
 extension): ``w_goal = 50 epsilon``, ``w_lost = 100 epsilon``, ``w_box = 100
@@ -58,6 +58,7 @@ import optax
 from .. import _planner, _xla
 from .._extend import ExtendConfig
 from .._rollout import rollout_fn, vertex_forces_within
+from .._settings import settings_for
 from .._task import Task
 from . import bbo as _bbo
 from . import dmp as _dmp
@@ -132,7 +133,7 @@ def optimize(task: Task, *, key, **options) -> DMPBBOResult:
     task's planner setting, else ``"vmap"``: both methods run their
     extensions the same way].
 
-    The task's ``options["dmp_bbo"]`` (a mapping, if it has one) gives this
+    The task's ``dmp_bbo`` mapping (:class:`~hapticrrt_jax.Task`) gives this
     task's defaults for these keywords; keywords passed here take
     precedence.
     """
@@ -140,16 +141,16 @@ def optimize(task: Task, *, key, **options) -> DMPBBOResult:
 
 
 def _with_task_defaults(task, options: dict) -> dict:
-    """``options`` over the task's ``options["dmp_bbo"]`` defaults."""
+    """``options`` over the task's ``dmp_bbo`` defaults."""
     if not isinstance(task, Task):
         raise TypeError("optimize() needs a hapticrrt_jax.Task")
-    defaults = task.options.get("dmp_bbo", {})
+    defaults = task.dmp_bbo
     if not isinstance(defaults, Mapping):
-        raise ValueError(f"task option 'dmp_bbo' must be a mapping of optimize() keywords, got {defaults!r}")
+        raise ValueError(f"the task's dmp_bbo must be a mapping of optimize() keywords, got {defaults!r}")
     known = set(inspect.signature(_optimize).parameters) - {"task", "keys", "single"}
     unknown = set(defaults) - known
     if unknown:
-        raise ValueError(f"task option 'dmp_bbo' has unknown optimize() keywords {sorted(unknown)}")
+        raise ValueError(f"the task's dmp_bbo has unknown optimize() keywords {sorted(unknown)}")
     return {**defaults, **options}
 
 
@@ -185,7 +186,7 @@ def _optimize(task: Task, keys, *, single, samples: int = 16, max_updates: int =
     if not (sigma > 0 and math.isfinite(sigma)):
         raise ValueError(f"sigma must be positive, got {sigma}")
     keys = [_planner.as_key(k) for k in keys]
-    s = _planner.resolve_settings(task, 2, epsilon=epsilon, lanes=lanes, force_limit=force_limit)
+    s = settings_for(task, 2, epsilon=epsilon, lanes=lanes, force_limit=force_limit)
     lanes = s.lanes
     eps = float(s.epsilon)
     w_goal = 50.0 * eps if w_goal is None else float(w_goal)
