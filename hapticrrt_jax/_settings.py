@@ -203,7 +203,12 @@ class Settings:
             put("sigma", tuple(float(x) for x in sig) if sig.ndim == 1 else
                 tuple(tuple(float(x) for x in r) for r in sig))
         if self.z_dims is not None:
-            put("z_dims", tuple(int(i) for i in np.atleast_1d(np.asarray(self.z_dims))))
+            a = np.asarray(self.z_dims)
+            if a.ndim != 1 or a.size == 0 or a.dtype.kind not in "iu" or np.any(a < 0) \
+                    or len(set(a.tolist())) != a.size:
+                raise ValueError(f"z_dims must be a non-empty sequence of distinct int indices into z, "
+                                 f"got {self.z_dims!r}")
+            put("z_dims", tuple(int(i) for i in a))
 
     def replace(self, **changes) -> "Settings":
         """A copy with some fields changed (``None`` values are ignored: "not given"), validated."""

@@ -48,8 +48,9 @@ def test_replace_changes_fields_ignores_none_and_refuses_unknown_names():
 
 
 def test_task_dependent_checks_when_resolved(fold_task):
-    with pytest.raises(ValueError, match=r"sigma must have shape \(1,\)"):
-        resolve(h.Settings(sigma=[1.0, 2.0]), fold_task, 10)
+    assert fold_task.K == 2 and fold_task.N == 1
+    with pytest.raises(ValueError, match=r"sigma must have shape \(2,\)"):
+        resolve(h.Settings(sigma=[1.0, 2.0, 3.0]), fold_task, 10)
     with pytest.raises(ValueError, match="force_limit"):
         resolve(h.Settings(force_limit=[1.0, 2.0, 3.0]), fold_task, 10)
     with pytest.raises(ValueError, match="z_dims"):

@@ -1,6 +1,5 @@
 """Goal steering through the manifold's sensitivity dz*/du (goal_steer, connect)."""
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
