@@ -40,6 +40,8 @@ from ._rollout import execute as execute  # noqa: E402
 from ._shortcut import ShortcutResult as ShortcutResult  # noqa: E402
 from ._shortcut import shortcut as shortcut  # noqa: E402
 from ._task import Goal as Goal  # noqa: E402
+from ._trajectory import Trajectory as Trajectory  # noqa: E402
+from ._trajectory import as_trajectory as as_trajectory  # noqa: E402
 from ._task import Task as Task  # noqa: E402
 
 __version__ = "0.1.0"

@@ -448,6 +448,13 @@ class BranchTrace:
     end_status: str
     haptic_distance: float
 
+    def to_trajectory(self):
+        """The traced branch as a :class:`~hapticrrt_jax.Trajectory` (a continuation: ``executed`` True,
+        ``goal_reached`` False: it tests no goal)."""
+        from ._trajectory import Trajectory
+
+        return Trajectory(self.u, self.z, self.forces, self.haptic_distance, False, True, "branch")
+
 
 def continue_branch(task: Task, z, u_path, **rollout_kw) -> BranchTrace:
     """Follow the branch through the equilibrium near ``z`` along the control polyline ``u_path (M, K)``.

@@ -62,6 +62,13 @@ class PlanResult:
     extensions: int
     config: dict
 
+    def to_trajectory(self):
+        """The best path as a :class:`~hapticrrt_jax.Trajectory` (the tree's own states: ``executed`` False)."""
+        from ._trajectory import Trajectory
+
+        return Trajectory(self.control_path, self.object_path, self.forces, self.haptic_distance,
+                          self.goal_reached, False, "hapticrrt")
+
     # -- construction --------------------------------------------------------
     @classmethod
     def from_state(cls, task, settings, state, *, compile_s, run_s, stop_at_goal, max_nodes):

@@ -55,6 +55,13 @@ class RolloutResult:
     left_box: bool
     compile_s: float = 0.0
 
+    def to_trajectory(self):
+        """The executed polyline as a :class:`~hapticrrt_jax.Trajectory` (a rollout tests no goal:
+        ``goal_reached`` False; :func:`execute` judges it)."""
+        from ._trajectory import Trajectory
+
+        return Trajectory(self.u, self.z, self.forces, self.haptic_distance, False, True, "rollout")
+
 
 def rollout_fn(W3, cfg, z0, u_path, params, eta, log_lambda, rtol, atol, skip_idle=True,
                 stall_rejections=math.inf):
@@ -192,6 +199,13 @@ class Execution:
     peak_force: np.ndarray | None = None
     force_limit: np.ndarray | None = None
     within_force_limit: bool = True
+
+    def to_trajectory(self):
+        """The executed path as a :class:`~hapticrrt_jax.Trajectory` (``executed`` True)."""
+        from ._trajectory import Trajectory
+
+        r = self.rollout
+        return Trajectory(r.u, r.z, r.forces, self.haptic_distance, self.goal_reached, True, "execute")
 
 
 #: Relative slack of :func:`execute`'s force-limit test: a planner's node exactly at the limit,

@@ -65,6 +65,13 @@ class ShortcutResult:
     compile_s: float
     execution: Execution
 
+    def to_trajectory(self):
+        """The shortened path as a :class:`~hapticrrt_jax.Trajectory` (executed)."""
+        from ._trajectory import Trajectory
+
+        return Trajectory(self.control_path, self.object_path, self.forces, self.haptic_distance,
+                          self.execution.goal_reached, True, "shortcut")
+
 
 def _padded(v, m):
     """The vertices ``v (q, K)``, then copies of the last up to ``m`` rows."""

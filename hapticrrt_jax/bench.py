@@ -70,12 +70,17 @@ def load_spec(spec: str):
 # ----------------------------------------------------------------------------
 
 
-def _executed(task, control_path) -> dict:
+def _executed(task, answer) -> dict:
+    """Execute an answer's controls on ``task`` and judge them: ``answer`` any planner's or baseline's
+    result, a :class:`~hapticrrt_jax.Trajectory`, an ``(M, K)`` control path, or None (no answer)."""
     from . import execute
+    from ._trajectory import as_trajectory
 
-    if control_path is None or len(control_path) == 0:
+    u = None if answer is None else (np.asarray(answer) if isinstance(answer, np.ndarray)
+                                     else as_trajectory(answer).control_path)
+    if u is None or len(u) == 0:
         return {"goal_reached": False, "haptic_distance": None, "final_error": None}
-    ex = execute(task, control_path)
+    ex = execute(task, u)
     return {"goal_reached": bool(ex.goal_reached), "haptic_distance": float(ex.haptic_distance),
             "final_error": None if not math.isfinite(ex.final_error) else float(ex.final_error)}
 
@@ -93,14 +98,14 @@ def _planned(task, seed: int, budget: int, **settings):
 
 def run_hapticrrt(task, seed: int, *, budget: int = 5000, **_) -> dict:
     r, out = _planned(task, seed, budget)
-    out.update(_executed(task, r.control_path if r.goal_reached else None))
+    out.update(_executed(task, r if r.goal_reached else None))
     return out
 
 
 def run_hapticrrt_paper(task, seed: int, *, budget: int = 5000, **_) -> dict:
     """HapticRRT as the paper has it: no goal steering (``goal_steer = 0``), the task's other settings."""
     r, out = _planned(task, seed, budget, goal_steer=0.0)
-    out.update(_executed(task, r.control_path if r.goal_reached else None))
+    out.update(_executed(task, r if r.goal_reached else None))
     return out
 
 
@@ -127,7 +132,7 @@ def run_hapticrrt_shortcut(task, seed: int, *, budget: int = 5000, **_) -> dict:
                shortcut_s=float(s.run_s), shortcut_tries=int(s.tries), shortcut_accepted=int(s.accepted),
                shortcut_moved=int(s.moved),
                planned_haptic_distance=float(s.haptic_distance_before))
-    out.update(_executed(task, s.control_path))
+    out.update(_executed(task, s))
     return out
 
 
@@ -138,7 +143,7 @@ def run_atlas(task, seed: int, *, atlas_time: float = 10.0, **_) -> dict:
     out = {"planned_goal": bool(r.solved), "run_s": float(r.plan_s), "compile_s": 0.0,
            "setup_s": float(r.setup_s), "nodes": int(len(r.theta_path)), "rollouts": None,
            "max_violation": None if not math.isfinite(r.max_violation) else float(r.max_violation)}
-    out.update(_executed(task, r.control_path if r.solved else None))
+    out.update(_executed(task, r if r.solved else None))
     return out
 
 
@@ -198,7 +203,7 @@ def run_dmp_bbo_batched(task, seeds, *, demo=None, dmp_sigma=None, **_) -> list[
         rec = {"planned_goal": bool(r.goal_reached), "run_s": float(r.run_s), "compile_s": float(r.compile_s),
                "nodes": None, "rollouts": int(r.rollouts), "updates": int(r.updates),
                "batch": int(r.config["batch"]), "batch_run_s": float(r.config["batch_run_s"])}
-        rec.update(_executed(task, r.control_path))
+        rec.update(_executed(task, r))
         out.append(rec)
     return out
 
@@ -220,7 +225,7 @@ def run_hapticrrt_batched(task, seeds, *, budget: int = 5000, **_) -> list:
         rec = {"planned_goal": bool(r.goal_reached), "run_s": float(r.run_s), "compile_s": float(b.compile_s),
                "nodes": int(r.n), "rollouts": None, "batch": int(b.size), "batch_run_s": float(b.run_s),
                "devices": int(b.devices)}
-        rec.update(_executed(task, r.control_path if r.goal_reached else None))
+        rec.update(_executed(task, r if r.goal_reached else None))
         out[int(i)] = rec
     return out
 

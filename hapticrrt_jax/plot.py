@@ -405,18 +405,19 @@ def plot_branch_mesh(result, branches, *, z_dim: int = 0, u_dims=(0, 1), quantit
 
 
 def _path_arrays(path_like):
-    """(u (p, K), z (p, N), forces (p, K)) from a PlanResult, RolloutResult, BranchTrace or DMPBBOResult."""
-    if hasattr(path_like, "control_path"):
-        return (np.asarray(path_like.control_path), np.asarray(path_like.object_path),
-                np.asarray(path_like.forces))
-    return np.asarray(path_like.u), np.asarray(path_like.z), np.asarray(path_like.forces)
+    """(u (p, K), z (p, N), forces (p, K)) of any answer (:func:`~hapticrrt_jax.as_trajectory`)."""
+    from ._trajectory import as_trajectory
+
+    t = as_trajectory(path_like)
+    return t.control_path, t.object_path, t.forces
 
 
 def plot_forces(path_like, *, names=None, ax=None, title: str | None = None):
     """The control force ``-Wu`` along a path (paper Fig. 9, 12b), against control arc length.
 
-    ``path_like``: a :class:`~hapticrrt_jax.PlanResult` (its best path), a
-    :class:`~hapticrrt_jax.RolloutResult` or a ``BranchTrace``. One line per
+    ``path_like``: any planner's or baseline's answer, a
+    :class:`~hapticrrt_jax.Trajectory`, a :class:`~hapticrrt_jax.RolloutResult`
+    or a ``BranchTrace`` (:func:`~hapticrrt_jax.as_trajectory`). One line per
     control coordinate; the horizontal axis is the arc length of the control
     path (units of ``u``; mixed when ``u`` mixes metres and radians).
     """

@@ -91,6 +91,12 @@ def test_planned_path_satisfies_the_constraint_and_is_seeded(impedance):
     assert r.theta_path[-1] == pytest.approx(geom.theta_goal, abs=1e-9)
     np.testing.assert_allclose(r.control_path[0], np.asarray(t.u0))
     assert r.control_path.shape == (len(r.theta_path) + 1, 2)
+    # its answer is a Trajectory of controls alone until executed on the task
+    tr = h.as_trajectory(r)
+    assert tr.method == "atlas-rrt" and not tr.executed and tr.object_path.shape == (len(r.control_path), 0)
+    ex = h.as_trajectory(r, t)
+    assert ex.executed and ex.object_path.shape == (len(r.control_path), t.N)
+    np.testing.assert_array_equal(ex.control_path, r.control_path)
     again = atlas.plan(t, seed=3)
     np.testing.assert_array_equal(again.finger_path, r.finger_path)
     other = atlas.plan(t, seed=4)

@@ -174,6 +174,8 @@ def test_optimize_reaches_the_goal_and_reports_the_pure_haptic_distance(pendulum
     t, r, again = pendulum_runs
     assert r.goal_reached
     assert r.control_path.shape == (33, t.K) and r.object_path.shape == (33, t.N)
+    tr = h.as_trajectory(r)
+    assert tr.method == "dmp-bbo" and tr.executed and tr.goal_reached and tr.haptic_distance == r.haptic_distance
     assert r.learning_curve.shape == (r.updates,) and r.rollouts == r.updates * 17 + 1
     assert r.learning_curve[-1] < 0.1 * r.learning_curve[0]
     ex = h.execute(t, r.control_path)

@@ -184,6 +184,19 @@ class AtlasResult:
     seed: int
     settings: AtlasSettings
 
+    def to_trajectory(self):
+        """The planned set-points as a :class:`~hapticrrt_jax.Trajectory` of controls only.
+
+        AtlasRRT plans on its kinematic constraint: no object state in the task's
+        coordinates (``object_path`` has no columns) and no forces (NaN) until the
+        path is executed, ``as_trajectory(result, task)``.
+        """
+        from .._trajectory import Trajectory
+
+        u = np.asarray(self.control_path, dtype=np.float64).reshape(-1, 2)
+        return Trajectory(u, np.zeros((u.shape[0], 0)), np.full(u.shape, np.nan), np.nan, self.solved, False,
+                          "atlas-rrt")
+
 
 def plan(task, *, seed: int = 0, settings: AtlasSettings | None = None, **overrides) -> AtlasResult:
     """Plan the pendulum push with OMPL's AtlasRRT (seeded through OMPL's RNG, console silenced).

@@ -97,6 +97,13 @@ class DMPBBOResult:
     run_s: float
     config: dict
 
+    def to_trajectory(self):
+        """The final mean's path as a :class:`~hapticrrt_jax.Trajectory` (its rollout: ``executed`` True)."""
+        from .._trajectory import Trajectory
+
+        return Trajectory(self.control_path, self.object_path, self.forces, self.haptic_distance,
+                          self.goal_reached, True, "dmp-bbo")
+
     def summary(self) -> dict:
         return {"task": self.config.get("task"), "goal_reached": bool(self.goal_reached),
                 "haptic_distance": float(self.haptic_distance), "cost": float(self.cost),
