@@ -88,7 +88,12 @@ def _f64_vector(name: str, x) -> jnp.ndarray:
         raise ValueError(f"{name} must be a non-empty 1-D array, got shape {arr.shape}")
     if not np.all(np.isfinite(arr)):
         raise ValueError(f"{name} must be finite, got {arr}")
-    return jnp.asarray(arr)
+    return _device(arr)
+
+
+def _device(x):
+    """A float64 host value on the default device (``device_put``: no compiled conversion)."""
+    return jax.device_put(np.asarray(x, dtype=np.float64))
 
 
 # ----------------------------------------------------------------------------
@@ -230,9 +235,13 @@ class Task:
         energy written in ``jax.numpy``. ``params`` is any pytree of arrays; it is
         a traced argument of every compiled program, so one compilation serves a
         whole parameter sweep (e.g. a mass).
-    z0 : array (N,)
+    z0 : array (N,) or callable
         Approximate start state; projected onto ``Wz = 0`` at ``u0`` by Newton's
-        method. The projected start is ``task.z0``.
+        method. The projected start is ``task.z0``. A callable ``z0(params) ->
+        (N,)`` (``jax.numpy``) is evaluated at the start check, not when the
+        task is built: a start guess that takes a search (the clip's proxies)
+        then costs nothing until the task is used, and follows ``params`` in
+        :meth:`with_params` and :func:`~hapticrrt_jax.plan_many`.
     u0 : array (K,)
         Start control, inside ``[u_low, u_high]``.
     u_low, u_high : array (K,)
@@ -300,11 +309,22 @@ class Task:
                 raise ValueError("params were given but the potential takes only (z, u); "
                                  "write W(z, u, params)")
             W3 = _WithParams(potential)
-        params = jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype=jnp.float64)
-                                        if np.asarray(x).dtype.kind in "fiu" else x, params)
+        # device_put of float64 host arrays: jnp.asarray would compile a conversion per shape
+        params = jax.tree_util.tree_map(lambda x: _device(x) if np.asarray(x).dtype.kind in "fiu" else x, params)
 
         explicit_threshold, explicit_force_scale = haptic_threshold, force_scale
-        z0 = _f64_vector("z0", z0)
+        z0_fn = z0 if callable(z0) else None
+        if z0_fn is not None:
+            try:
+                z0 = jax.eval_shape(z0_fn, params)   # traced, not compiled
+            except Exception as exc:  # noqa: BLE001 - re-raised with context
+                raise ValueError(f"evaluating z0(params) failed: {type(exc).__name__}: {exc}") from exc
+            if getattr(z0, "ndim", None) != 1 or z0.shape[0] == 0 or not jnp.issubdtype(z0.dtype, jnp.floating):
+                raise ValueError(f"z0(params) must return a non-empty 1-D float array, got "
+                                 f"{getattr(z0, 'shape', type(z0))}")
+            z0 = jax.ShapeDtypeStruct(z0.shape, jnp.float64)
+        else:
+            z0 = _f64_vector("z0", z0)
         u0 = _f64_vector("u0", u0)
         u_low = _f64_vector("u_low", u_low)
         u_high = _f64_vector("u_high", u_high)
@@ -348,7 +368,8 @@ class Task:
         self.potential = potential
         self.W3 = W3
         self.params = params
-        self.z0_given = z0
+        self._z0_fn = z0_fn
+        self._z0_given = None if z0_fn is not None else z0
         self.u0 = u0
         self.u_low = u_low
         self.u_high = u_high
@@ -371,7 +392,7 @@ class Task:
         self.z_names = None if z_names is None else [str(x) for x in z_names]
         self.u_names = None if u_names is None else [str(x) for x in u_names]
         self.branch_z = None if branch_z is None else z_indices("branch_z", branch_z, N)
-        self._init_kwargs = dict(potential=potential, z0=z0, u0=u0, u_low=u_low, u_high=u_high,
+        self._init_kwargs = dict(potential=potential, z0=z0 if z0_fn is None else z0_fn, u0=u0, u_low=u_low, u_high=u_high,
                                  goal=goal, params=params, haptic_threshold=explicit_threshold,
                                  force_scale=explicit_force_scale, name=name, settings=settings, dmp_bbo=dmp_bbo,
                                  newton_iters=newton_iters, z_names=z_names, u_names=u_names,
@@ -417,6 +438,13 @@ class Task:
             else:
                 self._start = _start_check(*args)
         return self
+
+    @property
+    def z0_given(self):
+        """``(N,)`` the start guess as given (a callable ``z0`` evaluated for ``params``: a small program)."""
+        if self._z0_given is None:
+            self._z0_given = _f64_vector("z0(params)", jax.jit(self._z0_fn)(self.params))
+        return self._z0_given
 
     @property
     def z0(self):

@@ -239,18 +239,19 @@ def make_task(name="book", u_theta_max=0.9, **overrides):
         raise ValueError(f"unknown book parameter(s) {sorted(unknown)}; known: {sorted(PARAMS)}")
     if not 0.0 < p["r"] <= 0.5 * min(p["w1"], p["wn"]):
         raise ValueError(f"corner radius r must be in (0, min(w1, wn) / 2], got {p['r']}")
-    jp = {k: jnp.asarray(v, dtype=jnp.float64) for k, v in p.items()}
+    jp = {k: np.asarray(v, dtype=np.float64) for k, v in p.items()}
     D = p["D"]
-    zb = jnp.array([p["x0"], -D - 0.01, 0.0])
-    z0 = jnp.concatenate([zb, rest_poses(jp).ravel()])
+    zb = np.array([p["x0"], -D - 0.01, 0.0])
+    x_rest = 0.5 * (p["w2"] + p["wn"])   # rest_poses(p), in numpy: building the task computes nothing
+    z0 = np.concatenate([zb, [-x_rest, 0.0, 0.0, x_rest, 0.0, 0.0]])
     c = p["c"]
     nan = np.nan
     return Task(
         potential,
         z0=z0,
-        u0=zb + jnp.array([0.0, c, 0.0]),
-        u_low=jnp.array([-0.08, -D - 0.03 + c, -u_theta_max]),
-        u_high=jnp.array([0.08, 0.01 + c, u_theta_max]),
+        u0=zb + np.array([0.0, c, 0.0]),
+        u_low=np.array([-0.08, -D - 0.03 + c, -u_theta_max]),
+        u_high=np.array([0.08, 0.01 + c, u_theta_max]),
         goal=Goal.around(z=[0.0, 0.0, 0.0] + [nan] * 6, z_tol=[0.01, p["tol"], 0.1] + [0.0] * 6,
                          u=[0.0, c, 0.0], u_tol=[0.01, 0.01, 0.1]),
         params=jp,

@@ -209,10 +209,15 @@ def closest_proxies(theta, z_ly, z_rx, p):
                       for c, pose, a1, a2 in contacts(theta, z_ly, z_rx, p)])
 
 
-@jax.jit
-def _start(p, u0):
-    """Start state at control ``u0``: clip closed, proxies at the closest points (one compiled program)."""
+#: The start control: left finger and object pusher (m).
+U0 = np.array([0.002, 0.02])
+
+
+def start_state(p):
+    """Start guess at :data:`U0`: clip closed, proxies at the closest points (a dense search, in
+    ``jax.numpy``; the task evaluates it at its start check, not when it is built)."""
     theta0 = p["theta0"]
+    u0 = jnp.asarray(U0)
     return jnp.concatenate([jnp.stack([jnp.asarray(theta0), u0[0], u0[1]]),
                             closest_proxies(theta0, u0[0], u0[1], p)])
 
@@ -220,9 +225,9 @@ def _start(p, u0):
 def make_task(name="clip", **overrides):
     """The clip task with some parameters replaced (a plain function of the parameters)."""
     p = dict(PARAMS, **overrides)
-    jp = {k: (jnp.asarray(v, dtype=jnp.float64)) for k, v in p.items()}
-    u0 = jnp.array([0.002, 0.02])
-    z0 = _start(jp, u0)
+    jp = {k: np.asarray(v, dtype=np.float64) for k, v in p.items()}
+    u0 = U0
+    z0 = start_state
     inf = np.inf
     goal = Goal(z_low=[p["theta0"] + 0.5 * p["t"] / p["Lj"], -inf, -inf, -inf, -inf, -inf],
                 z_high=[inf, inf, -p["depth"], inf, inf, inf],
@@ -231,8 +236,8 @@ def make_task(name="clip", **overrides):
         potential,
         z0=z0,
         u0=u0,
-        u_low=jnp.array([-0.035, -0.03]),
-        u_high=jnp.array([0.01, 0.03]),
+        u_low=np.array([-0.035, -0.03]),
+        u_high=np.array([0.01, 0.03]),
         goal=goal,
         params=jp,
         name=name,

@@ -29,6 +29,7 @@ point ``u_s = (0, m g / 2k)``): ``z* = atan2(k uy - m g / 2, k ux)``.
 """
 
 import jax.numpy as jnp
+import numpy as np
 
 from hapticrrt_jax import Goal, Task
 
@@ -46,10 +47,10 @@ def potential(z, u, p):
 
 task = Task(
     potential,
-    z0=jnp.array([-jnp.pi / 2]),
-    u0=jnp.array([0.0, -PARAMS["L0"]]),
-    u_low=jnp.array([-0.45, -0.45]),
-    u_high=jnp.array([0.45, 0.45]),
+    z0=np.array([-np.pi / 2]),
+    u0=np.array([0.0, -PARAMS["L0"]]),
+    u_low=np.array([-0.45, -0.45]),
+    u_high=np.array([0.45, 0.45]),
     goal=Goal.around(z=[Z_GOAL], z_tol=[Z_TOL], K=2),
     params=PARAMS,
     name="pendulum",

@@ -54,12 +54,17 @@ def potential(z, u, p):
 
 
 # the finger starts at its set-point, touching the rod without force
-_zr, _u0 = _push.start_state({k: jnp.asarray(v, dtype=jnp.float64) for k, v in _push.PARAMS.items()})
-_z0 = jnp.concatenate([_zr, _u0])
+_u0 = _push.start_control(_push.PARAMS)
+
+
+def start_state(p):
+    """Start guess: pendulum_push's, the finger at its set-point (evaluated at the start check)."""
+    return jnp.concatenate([_push.start_state(p), jnp.asarray(_u0)])
+
 
 task = Task(
     potential,
-    z0=_z0,
+    z0=start_state,
     u0=_u0,
     u_low=_push.task.u_low,
     u_high=_push.task.u_high,

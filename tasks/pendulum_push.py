@@ -53,8 +53,8 @@ towards ``k_min``),
 and where the rod is about to slip off the finger past its tip.
 """
 
-import jax
 import jax.numpy as jnp
+import numpy as np
 
 from hapticrrt_jax import Goal, Task
 from hapticrrt_jax.contact import closest_gamma, proxy_energy, to_world
@@ -78,29 +78,35 @@ def potential(z, u, p):
     return grav + contact
 
 
-@jax.jit
+THETA0 = -np.pi / 2  # hanging
+
+
+def start_control(p) -> np.ndarray:
+    """The start control (numpy): the finger on the rod's left face (body -y side), 2/3 of the
+    way from the hinge, the rod hanging (``theta = -pi/2``: body x points down, body y to +x)."""
+    q = np.array([2.0 * p["L"] / 3 - 0.5 * p["L"], -(0.5 * p["w"] + p["r"])])
+    c, s = np.cos(THETA0), np.sin(THETA0)
+    centre = 0.5 * p["L"] * np.array([c, s])
+    return np.array([c * q[0] - s * q[1], s * q[0] + c * q[1]]) + centre
+
+
 def start_state(p):
-    """Start ``(z0 = [theta, gamma], u0)``: hanging, the finger touching the left face.
-
-    One compiled program (not dozens of eager ops at import).
-    """
-    theta0 = -jnp.pi / 2
-    pose = rod_pose(theta0, p)
+    """Start guess ``z0 = [theta, gamma]`` (``jax.numpy``; the proxy by a dense search): hanging,
+    the proxy at the surface point nearest the finger. The task evaluates it at its start check."""
+    pose = rod_pose(THETA0, p)
     a1, a2 = 0.5 * p["L"] + p["r"], 0.5 * p["w"] + p["r"]
-    # on the rod's left face (body -y side), 2/3 of the way from the hinge
-    u0 = to_world(jnp.array([2.0 * p["L"] / 3 - 0.5 * p["L"], -a2]), pose)
-    gamma0 = closest_gamma(u0, pose, a1, a2, p["shape"])
-    return jnp.stack([jnp.asarray(theta0), gamma0]), u0
+    u0 = to_world(jnp.stack([2.0 * p["L"] / 3 - 0.5 * p["L"], -a2]), pose)
+    return jnp.stack([jnp.asarray(THETA0), closest_gamma(u0, pose, a1, a2, p["shape"])])
 
 
-_z0, _u0 = start_state({k: jnp.asarray(v, dtype=jnp.float64) for k, v in PARAMS.items()})
+_u0 = start_control(PARAMS)
 
 task = Task(
     potential,
-    z0=_z0,
+    z0=start_state,
     u0=_u0,
-    u_low=jnp.array([-0.45, -0.45]),
-    u_high=jnp.array([0.45, 0.45]),
+    u_low=np.array([-0.45, -0.45]),
+    u_high=np.array([0.45, 0.45]),
     goal=Goal.around(z=[THETA_GOAL, float("nan")], z_tol=[THETA_TOL, 0.0], K=2),
     params=PARAMS,
     name="pendulum_push",

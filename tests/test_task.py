@@ -126,3 +126,55 @@ def test_start_check_first_read_inside_a_traced_function():
     outside = np.asarray(t_out.z0) * t_out.force_scale
     np.testing.assert_allclose(np.asarray(inside), outside, rtol=1e-12)
     assert t_in.haptic_threshold == pytest.approx(t_out.haptic_threshold, rel=1e-12)
+
+
+NO_COMPILE = """
+from jax import monitoring
+compiles = []
+monitoring.register_event_duration_secs_listener(
+    lambda ev, d, **kw: compiles.append(1) if ev == "/jax/core/compile/backend_compile_duration" else None)
+import hapticrrt_jax as h
+from hapticrrt_jax._registry import BUILTIN
+for name, (_, variants) in BUILTIN.items():
+    for v in (None,) + tuple(variants):
+        h.load_task(name, v)
+print(len(compiles))
+"""
+
+
+def test_importing_the_package_and_every_built_in_task_compiles_nothing():
+    """A fresh process: import, then load_task of every built-in task and variant, compiles no XLA program
+    (not even a conversion: host values go to the device by device_put)."""
+    import os
+    import subprocess
+    import sys
+
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    env = dict(os.environ, PYTHONPATH=root + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    out = subprocess.run([sys.executable, "-c", NO_COMPILE], capture_output=True, text=True, env=env, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.strip().splitlines()[-1] == "0"
+
+
+def test_a_callable_start_guess_is_evaluated_at_the_start_check_and_follows_params():
+    calls = []
+
+    def W(z, u, p):
+        return 0.5 * p["k"] * (z[0] - u[0]) ** 2 + 0.5 * z[0] ** 2
+
+    def z0(p):
+        calls.append(1)
+        return jnp.stack([p["k"] * 0.01])
+
+    t = h.Task(W, z0=z0, u0=[0.0, 0.0], params={"k": 2.0}, **BOX2)
+    assert calls == [1] and t.N == 1          # traced once for its shape (eval_shape), not run
+    np.testing.assert_allclose(t.z0_given, [0.02])
+    assert float(t.z0[0]) == pytest.approx(0.0, abs=1e-12)     # projected: the equilibrium at u = 0
+    t2 = t.with_params(k=4.0)
+    np.testing.assert_allclose(t2.z0_given, [0.04])          # re-evaluated for the new params
+    same = h.Task(W, z0=[0.02], u0=[0.0, 0.0], params={"k": 2.0}, **BOX2)
+    np.testing.assert_array_equal(same.z0, t.z0)
+    with pytest.raises(ValueError, match=r"z0\(params\)"):
+        h.Task(W, z0=lambda p: jnp.zeros((2, 2)), u0=[0.0, 0.0], params={"k": 2.0}, **BOX2)
+    with pytest.raises(ValueError, match=r"z0\(params\) failed"):
+        h.Task(W, z0=lambda p: p["missing"], u0=[0.0, 0.0], params={"k": 2.0}, **BOX2)
