@@ -229,8 +229,11 @@ def plan_many(task: Task, keys, *, params=None, settings: Settings | None = None
                            is_leaf=lambda x: x is None)
     mesh = Mesh(np.asarray(devs), (AXIS,))
     sharding = NamedSharding(mesh, PartitionSpec(AXIS))
-    args = jax.tree.map(lambda a: jax.make_array_from_callback(a.shape, sharding, lambda idx, a=a: a[idx]),
-                        stacked)
+    if jax.process_count() == 1:
+        args = jax.device_put(stacked, sharding)      # one call for every leaf
+    else:  # each process puts the rows of its own devices
+        args = jax.tree.map(lambda a: jax.make_array_from_callback(a.shape, sharding, lambda idx, a=a: a[idx]),
+                            stacked)
 
     def one(z0, u0, W0, logdet0, J0, pp, kd, params):
         state = prog.init_fn(z0, u0, W0, logdet0, J0, pp, jax.random.wrap_key_data(kd, impl=impl))

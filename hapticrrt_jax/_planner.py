@@ -60,11 +60,13 @@ class PlanParams(NamedTuple):
 
 
 def _plan_params(task: Task, s: Resolved, stop_at_goal: bool, max_nodes: int | None = None) -> PlanParams:
-    f = lambda x: jnp.asarray(x, dtype=jnp.float64)  # noqa: E731
+    # host values, put on the device in one call at the end (a jnp.asarray per field was one
+    # dispatched conversion each: ~5 ms of a 6 ms pendulum plan)
+    f = lambda x: np.asarray(x, dtype=np.float64)  # noqa: E731
     g = task.goal
     inf = np.full(task.N, np.inf), np.full(task.K, np.inf)
     has_u = g is not None and bool(np.all(np.isfinite(g.u_target)))
-    return PlanParams(
+    return jax.device_put(PlanParams(
         ext=ExtendParams(epsilon=f(s.epsilon), eta=f(s.eta), log_lambda=f(math.log(s.lam)),
                          max_length=f(s.max_length), u_low=task.u_low, u_high=task.u_high,
                          rtol=f(s.rtol), atol=f(s.atol), res_tol=f(_task.MANIFOLD_TOL * task.force_scale),
@@ -75,12 +77,12 @@ def _plan_params(task: Task, s: Resolved, stop_at_goal: bool, max_nodes: int | N
         goal_u=f(g.u_target if has_u else np.zeros(task.K)),
         goal_z_low=f(g.z_low if g is not None else -inf[0]), goal_z_high=f(g.z_high if g is not None else inf[0]),
         goal_u_low=f(g.u_low if g is not None else -inf[1]), goal_u_high=f(g.u_high if g is not None else inf[1]),
-        stop_at_goal=jnp.asarray(bool(stop_at_goal and g is not None)),
-        max_iterations=jnp.asarray(s.max_iterations, jnp.int32),
-        max_nodes=jnp.asarray(np.iinfo(np.int32).max if max_nodes is None else max_nodes, jnp.int32),
+        stop_at_goal=np.asarray(bool(stop_at_goal and g is not None)),
+        max_iterations=np.asarray(s.max_iterations, np.int32),
+        max_nodes=np.asarray(np.iinfo(np.int32).max if max_nodes is None else max_nodes, np.int32),
         domain_radius2=f(s.domain_radius ** 2),
-        goal_steer=f(s.goal_steer), connect=jnp.asarray(s.connect, jnp.int32),
-    )
+        goal_steer=f(s.goal_steer), connect=np.asarray(s.connect, np.int32),
+    ))
 
 
 #: The smallest tree capacity the planner compiles for.
