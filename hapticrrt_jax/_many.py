@@ -59,7 +59,13 @@ class PlanBatch(Sequence):
     compile_s: float
     devices: int
     lanes_per_device: int
-    state_bytes: int
+    _state_bytes: object      # an int, or a function computing it (traced on first read)
+
+    @property
+    def state_bytes(self) -> int:
+        if callable(self._state_bytes):
+            self._state_bytes = int(self._state_bytes())
+        return self._state_bytes
 
     def __len__(self) -> int:
         return len(self.results)
@@ -81,6 +87,18 @@ class PlanBatch(Sequence):
                 "plans_per_s": float(self.size / self.run_s) if self.run_s > 0 else None,
                 "devices": self.devices, "lanes_per_device": self.lanes_per_device,
                 "state_bytes": self.state_bytes}
+
+
+_STATE_BYTES: dict = {}
+
+
+def _state_bytes(prog, key) -> int:
+    """Bytes of one plan's loop state (its shapes traced once per program)."""
+    k = (prog.static, prog.start[0].shape, prog.start[1].shape)
+    if k not in _STATE_BYTES:
+        shapes = jax.eval_shape(prog.init_fn, *prog.start, prog.pp, key)
+        _STATE_BYTES[k] = int(sum(x.size * x.dtype.itemsize for x in jax.tree.leaves(shapes)))
+    return _STATE_BYTES[k]
 
 
 def _key_batch(keys) -> tuple[np.ndarray | None, object]:
@@ -164,7 +182,9 @@ def plan_many(task: Task, keys, *, params=None, settings: Settings | None = None
       times its slowest lane's iterations), and the trees agree with
       :func:`plan`'s to rounding (~1e-13 on the pendulum), not bit for bit.
 
-    **Returns:** a :class:`PlanBatch` of the plans this process holds.
+    **Returns:** a :class:`PlanBatch` of the plans this process holds. A batch
+    of one plan in one process, on the default devices, runs :func:`plan`'s own
+    program (no padding lanes, no program of its own to compile).
 
     **Devices:** the batch is padded with idle lanes (a budget of one node:
     they stop at once) to a multiple of the device count, under ``"map"`` to
@@ -198,6 +218,15 @@ def plan_many(task: Task, keys, *, params=None, settings: Settings | None = None
     impl = jax.random.key_impl(jax.random.wrap_key_data(key_data[0]))
 
     tasks = [task] if lanes is None else [task.replace(params=p) for p in lanes]
+    if P == 1 and jax.process_count() == 1 and devices is None:
+        # a batch of one is plan()'s program: the same tree, no padding lane, no program of its own
+        key = jax.random.wrap_key_data(key_data[0], impl=impl)
+        r = _planner.plan(tasks[0], key=key, settings=settings, max_nodes=max_nodes, stop_at_goal=stop_at_goal,
+                          **overrides)
+        r.config["batch"] = {"size": 1, "index": 0, "run_s": r.run_s, "devices": 1, "lanes_per_device": 1}
+        return PlanBatch(results=[r], indices=np.zeros(1, np.int64), size=1, run_s=r.run_s, compile_s=r.compile_s,
+                         devices=1, lanes_per_device=1, _state_bytes=lambda: _state_bytes(
+                             _planner.program(tasks[0], max_nodes, stop_at_goal, settings, overrides), key))
     progs = [_planner.program(t, max_nodes, stop_at_goal, settings, overrides) for t in tasks]
     for i, pr in enumerate(progs[1:], 1):
         if pr.static != progs[0].static:
@@ -279,7 +308,7 @@ def plan_many(task: Task, keys, *, params=None, settings: Settings | None = None
             results.append(res)
             indices.append(i)
     return PlanBatch(results=results, indices=np.asarray(indices, dtype=np.int64), size=P, run_s=run_s,
-                     compile_s=compile_s, devices=D, lanes_per_device=per, state_bytes=state_bytes)
+                     compile_s=compile_s, devices=D, lanes_per_device=per, _state_bytes=state_bytes)
 
 
 __all__ = ["PlanBatch", "plan_many", "AXIS"]
