@@ -21,7 +21,8 @@ import numpy as np
 
 import hapticrrt_jax as h
 from hapticrrt_jax import _task
-from hapticrrt_jax._extend import OBSTACLE_SLACK, Status
+from hapticrrt_jax._extend import OBSTACLE_SLACK
+from hapticrrt_jax._status import Status
 
 
 def count(spec: str, seeds, nodes: int) -> dict:

@@ -22,8 +22,8 @@ from ._derivatives import haptic_metric as haptic_metric  # noqa: E402
 from ._derivatives import is_stable as is_stable  # noqa: E402
 from ._derivatives import stability_margin as stability_margin  # noqa: E402
 from ._derivatives import Wz as Wz  # noqa: E402
-from ._extend import Status as Status  # noqa: E402
-from ._extend import status_name as status_name  # noqa: E402
+from ._status import Status as Status  # noqa: E402
+from ._status import status_name as status_name  # noqa: E402
 from ._settings import Settings as Settings  # noqa: E402
 from ._planner import plan as plan  # noqa: E402
 from ._many import PlanBatch as PlanBatch  # noqa: E402

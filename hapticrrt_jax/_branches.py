@@ -20,7 +20,7 @@ import math
 
 import numpy as np
 
-from ._extend import status_name
+from ._status import status_name
 from ._rollout import rollout
 from ._task import Task
 

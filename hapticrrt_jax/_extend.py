@@ -69,7 +69,6 @@ every node the planner may extend is on the manifold (the returned
 
 from __future__ import annotations
 
-import enum
 import math
 from typing import NamedTuple
 
@@ -80,27 +79,7 @@ from equinox.internal import unvmap_any
 
 from . import _derivatives as _d
 from . import _linalg as _la
-
-
-class Status(enum.IntEnum):
-    """How an extension (or a rollout segment) ended. Stored as ``int32``."""
-
-    REACHED_EPSILON = 0
-    HAPTIC_OBSTACLE = 1
-    LEFT_BOX = 2
-    MAX_LENGTH = 3
-    NONFINITE = 4
-    SOLVER_LIMIT = 5
-    FORCE_LIMIT = 6
-
-    @property
-    def is_dead_end(self) -> bool:
-        return self in (Status.HAPTIC_OBSTACLE, Status.NONFINITE, Status.SOLVER_LIMIT, Status.FORCE_LIMIT)
-
-
-def status_name(code) -> str:
-    """Name of an integer status code."""
-    return Status(int(code)).name
+from ._status import Status
 
 
 class ExtendParams(NamedTuple):

@@ -29,7 +29,9 @@ import numpy as np
 from . import _linalg as _la
 from . import _task
 from . import _xla
-from ._extend import ExtendConfig, ExtendParams, Status, extend
+from ._extend import ExtendConfig, ExtendParams, extend
+from ._nearest import nearest, nearest_goal, rows
+from ._status import Status
 from ._settings import Resolved, Settings, budget, settings_for
 from ._task import Task
 from ._tree import Tree
@@ -130,141 +132,12 @@ class LoopState(NamedTuple):
     steer_d2: Any = None
 
 
-_NEAREST_BLOCK = 256
-
-
-def _rows(x):
-    """``x`` as a function of a block of rows ``(start, size)``: a callable as it is, an array sliced."""
-    if callable(x):
-        return x
-    return lambda start, size: jax.lax.dynamic_slice_in_dim(x, start, size, axis=0)
-
-
-def _blocks(C: int, n):
-    """Block size, number of blocks covering the first ``n`` of ``C`` rows, and each block's first row
-    (the last block may overlap its neighbour, so that every block is whole)."""
-    blk = min(_NEAREST_BLOCK, C)
-    return blk, (n + blk - 1) // blk, lambda b: jnp.minimum(b * blk, C - blk)
-
-
-def _nearest(tree: Tree, u_rand, sigma_inv, weight, expandable, extra=None):
-    """Index of the expandable node minimising ``weight * |u - u_rand|_Sigma``, per sample.
-
-    ``weight``, ``expandable``: per node, ``(C,)`` arrays or functions of a
-    block of rows ``(start, size)`` returning that block's values (the
-    planner's, so that the search computes nothing the size of the tree's
-    capacity per iteration: such passes, whitened controls, weights and
-    state coordinates of every row, cost the clip ~0.13 ms per iteration
-    at 6144 rows, 8 % of its run). ``extra``: optional ``(X, X_rand (B, D))`` of
-    further coordinates, already scaled, whose squared differences add to
-    the squared distance; ``X`` a ``(C, D)`` array or a function of a block.
-
-    Minimises the equivalent ``weight^2 * |u - u_rand|^2_Sigma`` (no square
-    root), in coordinates whitened by the Cholesky factor of ``Sigma^-1`` (so
-    the distance is a sum over the K coordinates of squared differences: one
-    fused elementwise loop; a matmul with inner dimension K = 2 or 3 was 8x
-    slower on XLA:CPU), non-expandable nodes excluded by an ``inf`` weight.
-    Two passes, so that the index search touches one block only:
-
-    1. a ``fori_loop`` over blocks of ``_NEAREST_BLOCK`` nodes up to ``tree.n``
-       (a traced trip count: the cost grows with the tree, not its capacity)
-       keeps each sample's minimum per block;
-    2. per sample, the winning block is re-evaluated and the index taken there
-       (``argmin`` over a whole row is several times slower than ``min``).
-
-    Ties go to the lowest index.
-    """
-    C, K = tree.u.shape
-    blk, n_blocks, start_of = _blocks(C, tree.n)
-    max_blocks = -(-C // blk)
-    Lw = jnp.linalg.cholesky(sigma_inv)            # sigma_inv = Lw Lw^T
-    R = u_rand @ Lw                                  # (B, K) whitened samples
-    u_of, w_of, ok_of = _rows(tree.u), _rows(weight), _rows(expandable)
-    x_of = None
-    if extra is not None:
-        x_of = _rows(extra[0])
-        R = jnp.concatenate([R, extra[1]], axis=1)
-    D = R.shape[1]
-
-    def block_cost(start, rows):
-        U = u_of(start, blk) @ Lw                                            # (blk, K) whitened
-        cols = [U[:, k] for k in range(K)]
-        if x_of is not None:
-            X = x_of(start, blk)
-            cols += [X[:, k] for k in range(D - K)]
-        w = w_of(start, blk)
-        w2 = jnp.where(ok_of(start, blk), w * w, jnp.inf)
-        d2 = sum((rows[..., k, None] - cols[k]) ** 2 for k in range(D))
-        return w2 * d2
-
-    def body(b, mins):
-        m = jnp.min(block_cost(start_of(b), R), axis=-1)                    # (B,)
-        return jax.lax.dynamic_update_slice_in_dim(mins, m[:, None], b, axis=1)
-
-    mins = jax.lax.fori_loop(0, n_blocks, body, jnp.full((u_rand.shape[0], max_blocks), jnp.inf))
-    best_block = jnp.argmin(mins, axis=1)
-
-    def within(b, r):
-        start = start_of(b)
-        return (start + jnp.argmin(block_cost(start, r))).astype(jnp.int32)
-
-    return jax.vmap(within)(best_block, R)
-
-
 def _in_goal(pp: PlanParams, predicate, z, u):
     inside = (jnp.all(z >= pp.goal_z_low) & jnp.all(z <= pp.goal_z_high)
               & jnp.all(u >= pp.goal_u_low) & jnp.all(u <= pp.goal_u_high))
     if predicate is not None:
         inside = inside & jnp.asarray(predicate(z, u), dtype=bool)
     return inside
-
-
-def _nearest_goal(pp: PlanParams, z, u, expandable, n=None, active=True):
-    """The expandable node whose state is nearest the goal, ties broken by its control.
-
-    Lexicographic: first the state's distance to the goal's ``z`` box, then,
-    among the nodes that share the least, the control's distance to the
-    goal's ``u`` box (both :func:`~hapticrrt_jax._task.box_sq_distance`). The
-    robot commands ``u``; ``z`` is what it must bring about, so a node whose
-    object is where the goal wants it but whose control is not (the clip:
-    inserted, the finger still pressing) is nearer than one at the goal's
-    controls with its object stuck.
-
-    ``z``, ``u``, ``expandable``: arrays over the rows, or (``expandable``)
-    a function of a block of rows (:func:`_rows`). Two scans over the blocks
-    of the first ``n`` rows (default all), as :func:`_nearest`, none where
-    ``active`` is false (then 0): the planner calls it every iteration
-    and only its greedy lanes use it, and a ``lax.cond`` around a pass over
-    every row cost the clip ~6 % of its run at 6144 rows. Ties go to the
-    lowest index; 0 when no row is expandable.
-    """
-    C = z.shape[0]
-    blk, n_blocks, start_of = _blocks(C, C if n is None else n)
-    n_blocks = jnp.where(active, n_blocks, 0)
-    z_of, u_of, ok_of = _rows(z), _rows(u), _rows(expandable)
-
-    def d_z_of(start, ok):
-        return jnp.where(ok, _task.box_sq_distance(z_of(start, blk), pp.goal_z_low, pp.goal_z_high), jnp.inf)
-
-    def least(b, m):
-        start = start_of(b)
-        return jnp.minimum(m, jnp.min(d_z_of(start, ok_of(start, blk))))
-
-    best = jax.lax.fori_loop(0, n_blocks, least, jnp.asarray(jnp.inf, z.dtype))
-
-    def body(b, carry):
-        val, idx = carry
-        start = start_of(b)
-        ok = ok_of(start, blk)
-        d_z = d_z_of(start, ok)
-        tie = ok & (d_z <= best * (1.0 + 1e-9) + 1e-300)
-        d_u = jnp.where(tie, _task.box_sq_distance(u_of(start, blk), pp.goal_u_low, pp.goal_u_high), jnp.inf)
-        i = jnp.argmin(d_u)
-        better = d_u[i] < val
-        return jnp.where(better, d_u[i], val), jnp.where(better, (start + i).astype(jnp.int32), idx)
-
-    _, idx = jax.lax.fori_loop(0, n_blocks, body, (jnp.asarray(jnp.inf, z.dtype), jnp.asarray(0, jnp.int32)))
-    return idx
 
 
 #: Relative Levenberg damping of the steering's least squares: singular values of the scaled
@@ -431,11 +304,11 @@ def _grow(W3, predicate, batch, cfg: ExtendConfig, has_goal, bz, state: LoopStat
         # Nearest expandable node by W~^beta * |u - u_rand|_Sigma, every per-node quantity
         # computed on the blocks of rows the search visits (functions of (start, size)).
         def weight(start, size):
-            W_rel = 1.0 + jnp.maximum(_rows(t.W)(start, size) - st.W_min, 0.0) / pp.energy_scale
+            W_rel = 1.0 + jnp.maximum(rows(t.W)(start, size) - st.W_min, 0.0) / pp.energy_scale
             return jnp.where(pp.beta == 0, 1.0, W_rel ** pp.beta)
 
         def expandable_rows(start, size):
-            return (start + jnp.arange(size) < t.n) & ~_rows(t.dead_end)(start, size)
+            return (start + jnp.arange(size) < t.n) & ~rows(t.dead_end)(start, size)
         # State targets in the tree's bounding box (goal-biased lanes: within the
         # goal's finite z bounds), coordinates scaled by the box widths.
         width = st.z_hi - st.z_lo
@@ -445,8 +318,8 @@ def _grow(W3, predicate, batch, cfg: ExtendConfig, has_goal, bz, state: LoopStat
         g_lo, g_hi = pp.goal_z_low[bz], pp.goal_z_high[bz]
         z_rand = jnp.where(biased[:, None], jnp.clip(z_rand, g_lo, g_hi), z_rand)  # unbounded: +-inf
         x_rand = (z_rand - st.z_lo) * scale
-        extra = (lambda start, size: (_rows(t.z)(start, size)[:, bz] - st.z_lo) * scale, x_rand)
-        near = _nearest(t, u_rand, pp.sigma_inv, weight, expandable_rows, extra)
+        extra = (lambda start, size: (rows(t.z)(start, size)[:, bz] - st.z_lo) * scale, x_rand)
+        near = nearest(t, u_rand, pp.sigma_inv, weight, expandable_rows, extra)
         near = jnp.minimum(near, capacity - 1)  # cond guarantees a candidate exists
         active = jnp.ones((batch,), bool)
         if dynamic_domain:
@@ -461,7 +334,7 @@ def _grow(W3, predicate, batch, cfg: ExtendConfig, has_goal, bz, state: LoopStat
             # Greedy lanes: from the expandable node nearest the goal, towards the goal's controls.
             greedy = jax.random.uniform(jax.random.fold_in(k_d, 2), (batch,)) < pp.goal_connect
             # scans of the filled rows, only in iterations with a greedy lane (none at goal_connect = 0)
-            g_near = _nearest_goal(pp, t.z, t.u, expandable_rows, t.n, jnp.any(greedy))
+            g_near = nearest_goal(pp, t.z, t.u, expandable_rows, t.n, jnp.any(greedy))
             u_g = t.u[g_near]
             lo_g, hi_g = pp.goal_u_low, pp.goal_u_high
             both = jnp.isfinite(lo_g) & jnp.isfinite(hi_g)

@@ -10,7 +10,7 @@ import jax
 import numpy as np
 
 from ._derivatives import control_forces_along
-from ._extend import Status
+from ._status import Status
 
 
 #: What :meth:`PlanResult.save` writes: these arrays, and the scalars below as one JSON "meta" entry.

@@ -18,7 +18,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._extend import ExtendConfig, ExtendParams, Status, extend
+from ._extend import ExtendConfig, ExtendParams, extend
+from ._status import Status
 from ._settings import ETA_REL, Settings, force_limit_vector
 from ._xla import compiled as _compiled
 from ._task import MANIFOLD_TOL, Task, newton_steps

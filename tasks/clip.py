@@ -111,7 +111,6 @@ hinge, pressing it horizontally, ``e_L = (1, 0)``, instead of pressing a
 lever down).
 """
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 

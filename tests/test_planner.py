@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 import hapticrrt_jax as h
+from hapticrrt_jax import _nearest
 from hapticrrt_jax._settings import DEFAULT_MAX_NODES, Resolved, settings_for
 from hapticrrt_jax import _planner, _xla
 from conftest import BEAM_K2, BEAM_K3, LAMBDA_FOLD, beam_ab, check_tree_invariants as _check_tree_invariants, cusp_wedge, fold_dead_u0, nan_region
@@ -343,12 +344,12 @@ def test_nearest_with_state_coordinates_picks_by_state_where_controls_tie():
     u_rand = jnp.array([[0.5, 0.5], [0.5, 0.5]])
     sig = jnp.eye(2)
     # control only: a tie, the lowest index wins
-    np.testing.assert_array_equal(_planner._nearest(t, u_rand, sig, jnp.ones(8), expandable), [0, 0])
+    np.testing.assert_array_equal(_nearest.nearest(t, u_rand, sig, jnp.ones(8), expandable), [0, 0])
     extra = (t.z[:, :1], jnp.array([[2.2], [2.9]]))
-    np.testing.assert_array_equal(_planner._nearest(t, u_rand, sig, jnp.ones(8), expandable, extra), [2, 3])
+    np.testing.assert_array_equal(_nearest.nearest(t, u_rand, sig, jnp.ones(8), expandable, extra), [2, 3])
     # the dead-end / empty slots stay excluded whatever their state
     extra = (jnp.where(expandable[:, None], t.z[:, :1], 2.9), jnp.array([[2.9], [2.9]]))
-    assert set(np.asarray(_planner._nearest(t, u_rand, sig, jnp.ones(8), expandable, extra))) == {3}
+    assert set(np.asarray(_nearest.nearest(t, u_rand, sig, jnp.ones(8), expandable, extra))) == {3}
 
 
 def test_nearest_reads_blocks_of_rows_as_the_whole_arrays_would():
@@ -369,9 +370,9 @@ def test_nearest_reads_blocks_of_rows_as_the_whole_arrays_would():
     X = 0.7 * t.z
     u_rand, x_rand = jnp.asarray(rng.normal(size=(5, 3))), jnp.asarray(rng.normal(size=(5, 2)))
     sig = jnp.asarray(np.diag([1.0, 4.0, 0.25]))
-    rows = _planner._rows
-    a = _planner._nearest(t, u_rand, sig, weight, expandable, (X, x_rand))
-    b = _planner._nearest(t, u_rand, sig, lambda s, m: 1.0 + rows(t.W)(s, m) ** 1.5,
+    rows = _nearest.rows
+    a = _nearest.nearest(t, u_rand, sig, weight, expandable, (X, x_rand))
+    b = _nearest.nearest(t, u_rand, sig, lambda s, m: 1.0 + rows(t.W)(s, m) ** 1.5,
                           lambda s, m: (rows(jnp.arange(C))(s, m) < t.n) & ~rows(t.dead_end)(s, m),
                           (lambda s, m: 0.7 * rows(t.z)(s, m), x_rand))
     np.testing.assert_array_equal(a, b)
@@ -617,7 +618,7 @@ def test_nearest_goal_scans_the_filled_blocks_lexicographically():
     ok = np.arange(C) < n
     ok[650] = False                                   # the best of the ties, but a dead end
     zj, uj, okj = jnp.asarray(z), jnp.asarray(u), jnp.asarray(ok)
-    got = int(_planner._nearest_goal(pp, zj, uj, okj, jnp.asarray(n, jnp.int32), jnp.asarray(True)))
+    got = int(_nearest.nearest_goal(pp, zj, uj, okj, jnp.asarray(n, jnp.int32), jnp.asarray(True)))
 
     def box(x, lo, hi):
         from hapticrrt_jax._task import box_sq_distance
@@ -629,12 +630,12 @@ def test_nearest_goal_scans_the_filled_blocks_lexicographically():
     # 680 ties with 650 in u (the third coordinate is unbounded), and 650 is a dead end
     assert got == want and got == 680
     rows = lambda s, m: jax.lax.dynamic_slice_in_dim(okj, s, m)  # noqa: E731
-    assert int(_planner._nearest_goal(pp, zj, uj, rows, jnp.asarray(n, jnp.int32), jnp.asarray(True))) == 680
-    assert int(_planner._nearest_goal(pp, zj, uj, okj, jnp.asarray(n, jnp.int32), jnp.asarray(False))) == 0
+    assert int(_nearest.nearest_goal(pp, zj, uj, rows, jnp.asarray(n, jnp.int32), jnp.asarray(True))) == 680
+    assert int(_nearest.nearest_goal(pp, zj, uj, okj, jnp.asarray(n, jnp.int32), jnp.asarray(False))) == 0
     ok[650] = True                                    # equal in both distances: the lower index
-    assert int(_planner._nearest_goal(pp, zj, uj, jnp.asarray(ok), jnp.asarray(n, jnp.int32), True)) == 650
+    assert int(_nearest.nearest_goal(pp, zj, uj, jnp.asarray(ok), jnp.asarray(n, jnp.int32), True)) == 650
     ok[[650, 680]] = False
-    assert int(_planner._nearest_goal(pp, zj, uj, jnp.asarray(ok), jnp.asarray(n, jnp.int32), True)) == 300
+    assert int(_nearest.nearest_goal(pp, zj, uj, jnp.asarray(ok), jnp.asarray(n, jnp.int32), True)) == 300
 
 
 def test_the_node_budget_defaults_to_the_tasks_max_nodes_option(fold_task):
