@@ -59,13 +59,7 @@ class PlanBatch(Sequence):
     compile_s: float
     devices: int
     lanes_per_device: int
-    _state_bytes: object      # an int, or a function computing it (traced on first read)
-
-    @property
-    def state_bytes(self) -> int:
-        if callable(self._state_bytes):
-            self._state_bytes = int(self._state_bytes())
-        return self._state_bytes
+    state_bytes: int
 
     def __len__(self) -> int:
         return len(self.results)
@@ -89,37 +83,28 @@ class PlanBatch(Sequence):
                 "state_bytes": self.state_bytes}
 
 
-_STATE_BYTES: dict = {}
-
-
-def _state_bytes(prog, key) -> int:
-    """Bytes of one plan's loop state (its shapes traced once per program)."""
-    k = (prog.static, prog.start[0].shape, prog.start[1].shape)
-    if k not in _STATE_BYTES:
-        shapes = jax.eval_shape(prog.init_fn, *prog.start, prog.pp, key)
-        _STATE_BYTES[k] = int(sum(x.size * x.dtype.itemsize for x in jax.tree.leaves(shapes)))
-    return _STATE_BYTES[k]
-
-
-def _key_batch(keys) -> tuple[np.ndarray | None, object]:
-    """``(key data (P, ...) or None for a single key, the single key or None)``, validated."""
+def _key_batch(keys) -> tuple[np.ndarray | None, object, object]:
+    """``(key data (P, ...) or None for a single key, the single key or None, the keys' PRNG impl)``,
+    validated."""
     if isinstance(keys, (int, np.integer)):
-        return None, _planner.as_key(keys)
+        k = _planner.as_key(keys)
+        return None, k, jax.random.key_impl(k)
     if isinstance(keys, jax.Array) and jnp.issubdtype(keys.dtype, jax.dtypes.prng_key):
         if keys.ndim == 0:
-            return None, keys
+            return None, keys, jax.random.key_impl(keys)
         if keys.ndim != 1:
             raise ValueError(f"keys must be one key or a 1-D batch of keys, got shape {keys.shape}")
-        return np.asarray(jax.random.key_data(keys)), None
+        return np.asarray(jax.random.key_data(keys)), None, jax.random.key_impl(keys)
     arr = np.asarray(keys)
+    default = jax.random.key_impl(jax.random.key(0))
     if arr.dtype == np.uint32 and arr.ndim == 2 and arr.shape[1] == 2:   # legacy PRNGKeys (P, 2)
-        return arr, None
+        return arr, None, default
     if arr.dtype.kind in "iu" and arr.shape == (0,):
         raise ValueError("keys is an empty batch")
     if arr.dtype.kind not in "iu" or arr.ndim != 1:
         raise ValueError("keys must be an int seed, a sequence of int seeds, a batch of jax.random.key(...) "
                          f"(shape (P,)) or of legacy PRNGKeys (shape (P, 2)); got {arr.dtype} of shape {arr.shape}")
-    return np.stack([np.asarray(jax.random.key_data(jax.random.key(int(s)))) for s in arr]), None
+    return np.stack([np.asarray(jax.random.key_data(jax.random.key(int(s)))) for s in arr]), None, default
 
 
 def _params_lanes(task: Task, params) -> list | None:
@@ -182,12 +167,11 @@ def plan_many(task: Task, keys, *, params=None, settings: Settings | None = None
       times its slowest lane's iterations), and the trees agree with
       :func:`plan`'s to rounding (~1e-13 on the pendulum), not bit for bit.
 
-    **Returns:** a :class:`PlanBatch` of the plans this process holds. A batch
-    of one plan in one process, on the default devices, runs :func:`plan`'s own
-    program (no padding lanes, no program of its own to compile).
+    **Returns:** a :class:`PlanBatch` of the plans this process holds.
 
-    **Devices:** the batch is padded with idle lanes (a budget of one node:
-    they stop at once) to a multiple of the device count, under ``"map"`` to
+    **Devices:** in one process a batch uses at most ``P`` devices. The batch
+    is padded with idle lanes (a budget of one node: they stop at once) to a
+    multiple of the device count, under ``"map"`` to
     blocks of a power of two (so that batch sizes share compiled programs),
     and split into equal contiguous blocks, one per device, by ``jax.shard_map`` over a one-axis
     :class:`~jax.sharding.Mesh`. Devices do not communicate: a device whose block
@@ -203,7 +187,7 @@ def plan_many(task: Task, keys, *, params=None, settings: Settings | None = None
         batching = "map" if jax.default_backend() == "cpu" else "vmap"
     if batching not in ("vmap", "map"):
         raise ValueError(f"batching must be 'vmap' or 'map', got {batching!r}")
-    key_data, one_key = _key_batch(keys)
+    key_data, one_key, impl = _key_batch(keys)
     lanes = _params_lanes(task, params)
     if key_data is None and lanes is None:
         raise ValueError("plan_many needs a batch: a sequence of keys, or params with a batch axis")
@@ -215,18 +199,8 @@ def plan_many(task: Task, keys, *, params=None, settings: Settings | None = None
     P = int(key_data.shape[0])
     if P < 1:
         raise ValueError("keys is an empty batch")
-    impl = jax.random.key_impl(jax.random.wrap_key_data(key_data[0]))
 
     tasks = [task] if lanes is None else [task.replace(params=p) for p in lanes]
-    if P == 1 and jax.process_count() == 1 and devices is None:
-        # a batch of one is plan()'s program: the same tree, no padding lane, no program of its own
-        key = jax.random.wrap_key_data(key_data[0], impl=impl)
-        r = _planner.plan(tasks[0], key=key, settings=settings, max_nodes=max_nodes, stop_at_goal=stop_at_goal,
-                          **overrides)
-        r.config["batch"] = {"size": 1, "index": 0, "run_s": r.run_s, "devices": 1, "lanes_per_device": 1}
-        return PlanBatch(results=[r], indices=np.zeros(1, np.int64), size=1, run_s=r.run_s, compile_s=r.compile_s,
-                         devices=1, lanes_per_device=1, _state_bytes=lambda: _state_bytes(
-                             _planner.program(tasks[0], max_nodes, stop_at_goal, settings, overrides), key))
     progs = [_planner.program(t, max_nodes, stop_at_goal, settings, overrides) for t in tasks]
     for i, pr in enumerate(progs[1:], 1):
         if pr.static != progs[0].static:
@@ -238,6 +212,10 @@ def plan_many(task: Task, keys, *, params=None, settings: Settings | None = None
     devs = list(jax.devices() if devices is None else devices)
     if not devs:
         raise ValueError("devices is empty")
+    if jax.process_count() == 1:
+        # no device holds padding alone: a program split over more devices costs more to launch
+        # (a pendulum plan on 2 devices took 12 ms against 4.4 ms on one)
+        devs = devs[:P]
     D = len(devs)
     per = -(-P // D)
     if batching == "map":
@@ -245,7 +223,7 @@ def plan_many(task: Task, keys, *, params=None, settings: Settings | None = None
         per = 1 << (per - 1).bit_length()
     P_pad = per * D
     # padding lanes: copies of lane 0 with a budget of one node (the root): they stop at once
-    pad_pp = prog.pp._replace(max_nodes=jnp.asarray(1, jnp.int32))
+    pad_pp = prog.pp._replace(max_nodes=np.asarray(1, np.int32))
 
     def lane_args(i):
         if i >= P:
@@ -308,7 +286,7 @@ def plan_many(task: Task, keys, *, params=None, settings: Settings | None = None
             results.append(res)
             indices.append(i)
     return PlanBatch(results=results, indices=np.asarray(indices, dtype=np.int64), size=P, run_s=run_s,
-                     compile_s=compile_s, devices=D, lanes_per_device=per, _state_bytes=state_bytes)
+                     compile_s=compile_s, devices=D, lanes_per_device=per, state_bytes=state_bytes)
 
 
 __all__ = ["PlanBatch", "plan_many", "AXIS"]

@@ -32,7 +32,7 @@ from . import _xla
 from ._extend import ExtendConfig, ExtendParams, extend
 from ._nearest import nearest, nearest_goal, rows
 from ._status import Status
-from ._settings import Resolved, Settings, budget, settings_for
+from ._settings import Resolved, Settings, budget, resolve
 from ._task import Task
 from ._tree import Tree
 
@@ -62,15 +62,15 @@ class PlanParams(NamedTuple):
 
 
 def _plan_params(task: Task, s: Resolved, stop_at_goal: bool, max_nodes: int | None = None) -> PlanParams:
-    # host values, put on the device in one call at the end (a jnp.asarray per field was one
-    # dispatched conversion each: ~5 ms of a 6 ms pendulum plan)
+    """The traced arguments, as host (numpy) values: the caller puts them on the device in one call
+    (a jnp.asarray per field was one dispatched conversion each: ~5 ms of a 6 ms pendulum plan)."""
     f = lambda x: np.asarray(x, dtype=np.float64)  # noqa: E731
     g = task.goal
     inf = np.full(task.N, np.inf), np.full(task.K, np.inf)
     has_u = g is not None and bool(np.all(np.isfinite(g.u_target)))
-    return jax.device_put(PlanParams(
+    return PlanParams(
         ext=ExtendParams(epsilon=f(s.epsilon), eta=f(s.eta), log_lambda=f(math.log(s.lam)),
-                         max_length=f(s.max_length), u_low=task.u_low, u_high=task.u_high,
+                         max_length=f(s.max_length), u_low=f(task.u_low), u_high=f(task.u_high),
                          rtol=f(s.rtol), atol=f(s.atol), res_tol=f(_task.MANIFOLD_TOL * task.force_scale),
                          stall_rejections=f(s.stall_rejections), phi_atol=f(s.phi_tol * s.epsilon)),
         beta=f(s.beta), sigma_inv=f(np.linalg.inv(np.asarray(s.sigma))),
@@ -84,7 +84,7 @@ def _plan_params(task: Task, s: Resolved, stop_at_goal: bool, max_nodes: int | N
         max_nodes=np.asarray(np.iinfo(np.int32).max if max_nodes is None else max_nodes, np.int32),
         domain_radius2=f(s.domain_radius ** 2),
         goal_steer=f(s.goal_steer), connect=np.asarray(s.connect, np.int32),
-    ))
+    )
 
 
 #: The smallest tree capacity the planner compiles for.
@@ -500,11 +500,11 @@ class Program(NamedTuple):
     arguments and the static parts that select a program (:func:`program`)."""
 
     settings: Resolved
-    pp: PlanParams
+    pp: PlanParams       # host values
     max_nodes: int
     has_goal: bool
     static: tuple        # everything that selects a compiled program (part of its cache key)
-    start: tuple         # (z0, u0, W0, logdet0, J0): the root, from the task's start check
+    start: tuple         # (z0, u0, W0, logdet0, J0): the root, from the task's start check (host values)
     init_fn: Callable    # (z0, u0, W0, logdet0, J0, pp, key) -> LoopState
     grow_fn: Callable    # (state, target_n, params, pp) -> LoopState
 
@@ -520,7 +520,7 @@ def program(task: Task, max_nodes, stop_at_goal: bool, settings: Settings | None
         raise TypeError(f"settings must be a hapticrrt_jax.Settings, got {type(settings).__name__}")
     user = (task.settings if settings is None else settings).replace(**overrides)
     max_nodes = budget(task, max_nodes, user)
-    s = settings_for(task, max_nodes, stop_at_goal=stop_at_goal, settings=user)
+    s = resolve(user, task, max_nodes, stop_at_goal=stop_at_goal)
     if math.log(s.lam) >= task.logdet_start:
         raise ValueError(f"the start lies on the haptic obstacle for lam={s.lam:g} "
                          "(det Wzz(start) <= lam)")
@@ -548,8 +548,8 @@ def program(task: Task, max_nodes, stop_at_goal: bool, settings: Settings | None
                      dynamic, greedy_lanes, steering)
 
     static = (task.W3, predicate, capacity, cfg, has_goal, s.static)
-    start = (task.z0, task.u0, jnp.asarray(task.W_start), jnp.asarray(task.logdet_start),
-             jnp.asarray(task.J_start) if steering else None)
+    f = lambda x: np.asarray(x, dtype=np.float64)  # noqa: E731
+    start = (f(task.z0), f(task.u0), f(task.W_start), f(task.logdet_start), f(task.J_start) if steering else None)
     return Program(s, pp, max_nodes, has_goal, static, start, init_fn, grow_fn)
 
 
@@ -587,9 +587,9 @@ def plan(task: Task, *, key, settings: Settings | None = None, max_nodes: int | 
     from ._result import PlanResult  # result sits above the planner
 
     prog = program(task, max_nodes, stop_at_goal, settings, overrides)
-    s, pp, max_nodes, has_goal = prog.settings, prog.pp, prog.max_nodes, prog.has_goal
+    s, max_nodes, has_goal = prog.settings, prog.max_nodes, prog.has_goal
     key = as_key(key)
-    start = prog.start
+    start, pp = jax.device_put((prog.start, prog.pp))   # host values, one call
     init_c, c1 = _xla.compiled("init", prog.static, prog.init_fn, *start, pp, key)
     target = jnp.asarray(max_nodes, jnp.int32)
     # the loop state is donated: its tree's buffers are grown in place, not copied in per call

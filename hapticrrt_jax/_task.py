@@ -91,6 +91,12 @@ def _f64_vector(name: str, x) -> jnp.ndarray:
     return _device(arr)
 
 
+@functools.partial(jax.jit, static_argnums=0)
+def _call_jit(fn, params):
+    """``fn(params)`` compiled once per function (a task's start guess)."""
+    return fn(params)
+
+
 def _device(x):
     """A float64 host value on the default device (``device_put``: no compiled conversion)."""
     return jax.device_put(np.asarray(x, dtype=np.float64))
@@ -443,7 +449,7 @@ class Task:
     def z0_given(self):
         """``(N,)`` the start guess as given (a callable ``z0`` evaluated for ``params``: a small program)."""
         if self._z0_given is None:
-            self._z0_given = _f64_vector("z0(params)", jax.jit(self._z0_fn)(self.params))
+            self._z0_given = _f64_vector("z0(params)", _call_jit(self._z0_fn, self.params))
         return self._z0_given
 
     @property

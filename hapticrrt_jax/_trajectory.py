@@ -10,7 +10,6 @@ branch trace each answer with a path; :func:`as_trajectory` turns any of them
 from __future__ import annotations
 
 import dataclasses
-import math
 
 import numpy as np
 
@@ -60,10 +59,6 @@ class Trajectory:
     def to_trajectory(self) -> "Trajectory":
         return self
 
-    def executed_on(self, task) -> "Trajectory":
-        """This path's controls executed on ``task`` (:func:`~hapticrrt_jax.execute`): ``executed`` is True."""
-        return as_trajectory(self.control_path, task)
-
 
 def as_trajectory(path, task=None) -> Trajectory:
     """Any planner's or baseline's answer as a :class:`Trajectory`.
@@ -93,11 +88,6 @@ def as_trajectory(path, task=None) -> Trajectory:
         return execute(task, u).to_trajectory()
     raise TypeError(f"cannot make a Trajectory of a {type(path).__name__}: give a result of this package, "
                     "a Trajectory or an (M, K) control path")
-
-
-def empty(N: int, K: int, method: str, executed: bool = False) -> Trajectory:
-    """The trajectory of an answer that found no path."""
-    return Trajectory(np.zeros((0, K)), np.zeros((0, N)), np.zeros((0, K)), math.nan, False, executed, method)
 
 
 __all__ = ["Trajectory", "as_trajectory"]

@@ -10,6 +10,7 @@ import pytest
 
 import hapticrrt_jax as h
 from hapticrrt_jax._extend import ExtendConfig, ExtendParams, extend
+from hapticrrt_jax._settings import settings_for
 from conftest import LAMBDA_FOLD, fold_dead_u0, nan_region
 
 S = h.Status
@@ -63,11 +64,11 @@ def test_phi_is_controlled_relative_to_epsilon(pendulum_task):
     for a, b in zip(below, tight):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     P = h._planner
-    assert float(P._plan_params(t, P.settings_for(t, 100), True).ext.phi_atol) == 0.0  # the default
-    s = P.settings_for(t, 100, phi_tol=1e-5)
+    assert float(P._plan_params(t, settings_for(t, 100), True).ext.phi_atol) == 0.0  # the default
+    s = settings_for(t, 100, phi_tol=1e-5)
     assert float(P._plan_params(t, s, True).ext.phi_atol) == 1e-5 * s.epsilon
     with pytest.raises(ValueError, match="phi_tol"):
-        P.settings_for(t, 100, phi_tol=-1.0)
+        settings_for(t, 100, phi_tol=-1.0)
 
 
 def test_max_length_and_left_box(pendulum_task):

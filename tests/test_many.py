@@ -54,10 +54,11 @@ def test_plan_many_grows_plans_trees_bit_for_bit_pendulum(pendulum_task):
         assert_same_tree(r, q)
 
 
-def test_a_batch_of_one_is_plans_own_run(pendulum_task):
+def test_a_batch_of_one_grows_plans_tree(pendulum_task):
     q = h.plan(pendulum_task, key=9, max_nodes=200, **PAPER)
     b = h.plan_many(pendulum_task, [9], max_nodes=200, **PAPER)
-    assert len(b) == 1 and b.size == 1 and b.compile_s == 0.0     # plan()'s program, compiled above
+    assert len(b) == 1 and b.size == 1 and b.lanes_per_device == 1
+    assert h.plan_many(pendulum_task, [9], max_nodes=200, **PAPER).compile_s == 0.0   # its program, compiled once
     assert_same_tree(b[0], q)
     assert b.state_bytes == h.plan_many(pendulum_task, [9, 10], max_nodes=200, **PAPER).state_bytes > 0
 

@@ -6,6 +6,7 @@ import pytest
 
 import hapticrrt_jax as h
 from hapticrrt_jax import _extend, _planner
+from hapticrrt_jax._settings import settings_for
 from hapticrrt_jax.tasks import pendulum as pend
 
 from conftest import check_tree_invariants
@@ -30,7 +31,7 @@ def test_start_sensitivity_matches_finite_differences_of_the_closed_form():
 
 def test_extension_sensitivity_matches_finite_differences_and_changes_nothing_else():
     t = pend.task
-    s = _planner.settings_for(t, 100)
+    s = settings_for(t, 100)
     ep = _planner._plan_params(t, s, True).ext
     rng = np.random.default_rng(0)
     for _ in range(5):
