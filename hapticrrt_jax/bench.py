@@ -136,6 +136,32 @@ def run_hapticrrt_shortcut(task, seed: int, *, budget: int = 5000, **_) -> dict:
     return out
 
 
+def run_hapticrrt_opt(task, seed: int, *, budget: int = 5000, **_) -> dict:
+    """HapticRRT, then :func:`hapticrrt_jax.refine` on its path (its defaults), timed end to end.
+
+    ``run_s`` and ``compile_s`` are the plan's plus the refinement's;
+    ``haptic_distance`` is the refined path's, executed like every method's;
+    ``planned_haptic_distance`` the plan's path's, resampled to the
+    refinement's knots and executed (where the refinement starts).
+    """
+    from . import refine
+
+    r, out = _planned(task, seed, budget)
+    if not r.goal_reached:
+        out.update(_executed(task, None))
+        return out
+    try:
+        f = refine(task, r)
+    except ValueError:                     # the plan's path does not pass the goal test when executed
+        out.update(_executed(task, r.control_path))
+        return out
+    out.update(run_s=float(r.run_s + f.run_s), compile_s=float(r.compile_s + f.compile_s),
+               refine_s=float(f.run_s), refine_steps=int(f.steps), refine_rounds=int(f.rounds),
+               refine_kept=int(f.kept), planned_haptic_distance=float(f.haptic_distance_before))
+    out.update(_executed(task, f))
+    return out
+
+
 def run_atlas(task, seed: int, *, atlas_time: float = 10.0, **_) -> dict:
     from .baselines import atlas
 
@@ -231,7 +257,7 @@ def run_hapticrrt_batched(task, seeds, *, budget: int = 5000, **_) -> list:
 
 
 METHODS: dict[str, Callable] = {"hapticrrt": run_hapticrrt, "hapticrrt-batched": run_hapticrrt_batched, "hapticrrt-paper": run_hapticrrt_paper,
-                                "hapticrrt-shortcut": run_hapticrrt_shortcut,
+                                "hapticrrt-shortcut": run_hapticrrt_shortcut, "hapticrrt-opt": run_hapticrrt_opt,
                                 "atlas-rrt": run_atlas, "dmp-bbo": run_dmp_bbo,
                                 "dmp-bbo-batched": run_dmp_bbo_batched, "dmp-bbo-demo": run_dmp_bbo_demo,
                                 "dmp-bbo-demo-batched": run_dmp_bbo_demo_batched}
@@ -583,7 +609,7 @@ def format_table(rows) -> str:
 # ----------------------------------------------------------------------------
 
 
-def anytime_hapticrrt(task, seed: int, *, budget: int = 5000, chunks: int = 20) -> dict:
+def anytime_hapticrrt(task, seed: int, *, budget: int = 5000, chunks: int = 20, **_) -> dict:
     """HapticRRT's best haptic distance to the goal so far against run time, over a full tree.
 
     The tree grows all ``budget`` nodes (``stop_at_goal=False``) in ``chunks``
@@ -609,8 +635,32 @@ def anytime_hapticrrt(task, seed: int, *, budget: int = 5000, chunks: int = 20) 
     return {"t": t, "hd": hd, "compile_s": float(r.compile_s), "nodes": [n for _, n in stamps[1:]]}
 
 
-def anytime_dmp_bbo(task, seed: int, **_) -> dict:
+def anytime_hapticrrt_opt(task, seed: int, *, budget: int = 5000, **_) -> dict:
+    """Plan, then refine: the executed haptic distance of the current answer against run time.
+
+    The refinement's :attr:`~hapticrrt_jax.RefineResult.history` offset by the
+    plan's run time: first the plan's path, resampled and executed (where the
+    refinement starts), then one point per round. Compilation excluded;
+    ``hd`` empty when the plan failed.
+    """
+    import jax
+
+    from . import plan, refine
+
+    r = plan(task, key=jax.random.key(int(seed)), max_nodes=budget)
+    if not r.goal_reached:
+        return {"t": [], "hd": [], "compile_s": float(r.compile_s), "nodes": int(r.n)}
+    f = refine(task, r)
+    t = [float(r.run_s + ts) for ts in f.history[:, 0]]
+    return {"t": t, "hd": [float(h) for h in f.history[:, 1]], "compile_s": float(r.compile_s + f.compile_s),
+            "nodes": int(r.n), "refine_s": float(f.run_s)}
+
+
+def anytime_dmp_bbo(task, seed: int, *, demo=None, dmp_sigma=None, **_) -> dict:
     """DMP-BBO's current answer against run time: the mean's pure haptic distance after each update.
+
+    ``demo``: a demonstrated control path to start from (``dmp-bbo-demo``); ``dmp_sigma`` as
+    :func:`run_dmp_bbo`'s.
 
     One compiled loop gives no per-update clock: update ``k`` is placed at
     ``run_s * (k + 1) / updates`` (every update costs the same K + 1
@@ -618,18 +668,29 @@ def anytime_dmp_bbo(task, seed: int, **_) -> dict:
     """
     from .baselines import dmp_bbo
 
-    r = dmp_bbo.optimize(task, key=int(seed))
+    r = dmp_bbo.optimize(task, key=int(seed), demo=demo, **dmp_options(dmp_sigma))
     n = max(int(r.updates), 1)
     t = [float(r.run_s) * (k + 1) / n for k in range(int(r.updates))]
     hd = [float(h) if ok else None for h, ok in zip(r.haptic_curve, r.reached_curve)]
     return {"t": t, "hd": hd, "compile_s": float(r.compile_s), "updates": int(r.updates)}
 
 
-ANYTIME: dict[str, Callable] = {"hapticrrt": anytime_hapticrrt, "dmp-bbo": anytime_dmp_bbo}
+def anytime_dmp_bbo_demo(task, seed: int, *, demo=None, dmp_sigma=None, **_) -> dict:
+    """:func:`anytime_dmp_bbo` from a demonstration (required)."""
+    if demo is None:
+        raise ValueError("dmp-bbo-demo needs a demonstration for this task")
+    return anytime_dmp_bbo(task, seed, demo=demo, dmp_sigma=dmp_sigma)
 
 
-def anytime(tasks, methods, seeds, *, budget: int = 5000) -> list[dict]:
-    """Anytime curves ``{task, variant, method, seed, t, hd, ...}`` for every task, method and seed."""
+ANYTIME: dict[str, Callable] = {"hapticrrt": anytime_hapticrrt, "hapticrrt-opt": anytime_hapticrrt_opt,
+                                "dmp-bbo": anytime_dmp_bbo, "dmp-bbo-demo": anytime_dmp_bbo_demo}
+
+
+def anytime(tasks, methods, seeds, *, budget: int = 5000, demos=None, dmp_sigma=None) -> list[dict]:
+    """Anytime curves ``{task, variant, method, seed, t, hd, ...}`` for every task, method and seed.
+
+    ``demos``: ``{spec: path or (M, K) array}`` as :func:`run`'s (``dmp-bbo-demo`` needs one per task).
+    """
     unknown = [m for m in methods if m not in ANYTIME]
     if unknown:
         raise ValueError(f"no anytime curve for {unknown}; available: {sorted(ANYTIME)}")
@@ -638,7 +699,9 @@ def anytime(tasks, methods, seeds, *, budget: int = 5000) -> list[dict]:
         task, name, variant = load_spec(spec)
         for m in methods:
             for seed in seeds:
-                c = ANYTIME[m](task, seed, budget=budget)
+                demo = (demos or {}).get(spec)
+                demo = load_demo(demo) if isinstance(demo, str) else demo
+                c = ANYTIME[m](task, seed, budget=budget, demo=demo, dmp_sigma=dmp_sigma)
                 out.append({"task": task.name, "variant": variant, "method": m, "seed": int(seed), **c})
     return out
 

@@ -83,28 +83,42 @@ def _cmd_plan(args) -> int:
     result.config["source"] = {"task": task_source(args.task), "variant": args.variant}
     if args.out:
         result.save(args.out)
-    if args.plot:
-        from .plot import plot_tree
-
-        fig = plot_tree(result)
-        fig.savefig(args.plot, dpi=120)
     summary = result.summary()
     summary["seed"] = args.seed
     path = result.control_path
+    improved = []   # paths drawn beside the plan's
     if args.shortcut and result.goal_reached:
         from . import shortcut
 
         sc = shortcut(task, result.control_path, tries=args.shortcut, moves=args.shortcut, seed=args.seed)
         path = sc.control_path
+        improved.append(sc)
         summary["shortcut"] = {"haptic_distance": sc.haptic_distance, "planned_haptic_distance":
                                sc.haptic_distance_before, "path_nodes": int(sc.kept.size), "tries": sc.tries,
                                "accepted": sc.accepted, "moved": sc.moved, "run_s": sc.run_s,
                                "compile_s": sc.compile_s}
+    if args.refine and result.goal_reached:
+        from . import refine
+
+        if not args.json:
+            print(f"refining the path on {task.name} (compiling the descent the first time) ...", file=sys.stderr)
+        rf = refine(task, path)
+        path = rf.control_path
+        improved.append(rf)
+        summary["refine"] = {"haptic_distance": rf.haptic_distance, "start_haptic_distance":
+                             rf.haptic_distance_before, "knots": int(len(rf.control_path)), "steps": rf.steps,
+                             "rounds": rf.rounds, "kept": rf.kept, "run_s": rf.run_s, "compile_s": rf.compile_s}
+    if args.plot:
+        from .plot import plot_tree
+
+        fig = plot_tree(result, paths=improved)
+        fig.savefig(args.plot, dpi=120)
     if args.path_out:
         if not result.goal_reached:
             print(f"hapticrrt: goal not reached, no control path written to {args.path_out}", file=sys.stderr)
         else:
             header = ("control path of HapticRRT" + (" after shortcuts" if "shortcut" in summary else "")
+                      + (" refined" if "refine" in summary else "")
                       + f", task {task.name}, seed {args.seed}; columns: "
                       + ", ".join(task.u_names or [f"u{k}" for k in range(task.K)]))
             import numpy as np
@@ -130,6 +144,11 @@ def _cmd_plan(args) -> int:
                   f"over {sc['path_nodes'] - 1} edges ({sc['accepted']} of {sc['tries']} tries and "
                   f"{sc['moved']} moves kept, "
                   f"{sc['run_s']:.2f} s, compile {sc['compile_s']:.2f} s)")
+        if "refine" in summary:
+            rf = summary["refine"]
+            print(f"refined: haptic distance {rf['start_haptic_distance']:.4g} -> {rf['haptic_distance']:.4g} "
+                  f"over {rf['knots'] - 1} segments ({rf['steps']} descent steps, {rf['kept']} of {rf['rounds']} "
+                  f"rounds kept, {rf['run_s']:.2f} s, compile {rf['compile_s']:.2f} s)")
         if args.out:
             print(f"tree saved to {args.out}")
         if "path_out" in summary:
@@ -176,7 +195,8 @@ def _cmd_bench(args) -> int:
         from .plot import plot_anytime
 
         methods = [m for m in _csv(args.methods) if m in bench.ANYTIME]
-        curves = bench.anytime(_csv(args.tasks), methods, seeds, budget=args.budget)
+        curves = bench.anytime(_csv(args.tasks), methods, seeds, budget=args.budget, demos=demos,
+                               dmp_sigma=args.dmp_sigma)
         for c in curves:
             done = [(t, h) for t, h in zip(c["t"], c["hd"]) if h is not None]
             print(f"anytime {c['task']} {c['method']} seed {c['seed']}: "
@@ -386,8 +406,11 @@ def build_parser() -> argparse.ArgumentParser:
     pp.add_argument("--shortcut", type=_nonnegative_int, default=0, metavar="TRIES",
                     help="shorten the path by this many random shortcuts, then as many vertex moves "
                          "(hapticrrt_jax.shortcut; default 0: none)")
+    pp.add_argument("--refine", action="store_true",
+                    help="then shorten the path by gradient descent through the equilibrium map (hapticrrt_jax.refine; "
+                         "after --shortcut if both); --plot draws it beside the planned path")
     pp.add_argument("--path-out", default=None,
-                    help="save the control path (after --shortcut) as CSV, one control per row")
+                    help="save the control path (after --shortcut / --refine) as CSV, one control per row")
     pp.add_argument("--out", default=None, help="save the tree as .npz")
     pp.add_argument("--plot", default=None, help="save a picture of the tree (PNG)")
     pp.add_argument("--json", action="store_true", help="print one JSON object on stdout")
@@ -417,7 +440,8 @@ def build_parser() -> argparse.ArgumentParser:
     pb.add_argument("--tasks", required=True, help="comma-separated task[:variant] names")
     pb.add_argument("--methods", default="hapticrrt",
                     help="comma-separated: hapticrrt, hapticrrt-paper (no goal steering), hapticrrt-shortcut (its "
-                         "path shortened by random shortcuts, hapticrrt_jax.shortcut), atlas-rrt, dmp-bbo, dmp-bbo-batched (all seeds as one "
+                         "path shortened by random shortcuts, hapticrrt_jax.shortcut), hapticrrt-opt (its path refined by "
+                         "gradient descent, hapticrrt_jax.refine), atlas-rrt, dmp-bbo, dmp-bbo-batched (all seeds as one "
                          "vmap), dmp-bbo-demo and dmp-bbo-demo-batched (from a DMP fitted to --dmp-demo)")
     pb.add_argument("--seeds", type=_positive_int, default=10, help="number of seeds (default 10)")
     pb.add_argument("--seed0", type=int, default=0, help="first seed (default 0)")
@@ -429,7 +453,8 @@ def build_parser() -> argparse.ArgumentParser:
     pb.add_argument("--plot", default=None, help="save haptic distance vs run time (PNG)")
     pb.add_argument("--anytime", default=None,
                     help="also grow full trees / full DMP-BBO runs and save haptic distance of the current "
-                         "answer against run time (PNG); hapticrrt and dmp-bbo only")
+                         "answer against run time (PNG); hapticrrt, hapticrrt-opt (plan, then refine), dmp-bbo and "
+                         "dmp-bbo-demo only")
     pb.add_argument("--dmp-demo", action="append", default=None, metavar="TASK=FILE",
                     help="demonstrated control path for dmp-bbo-demo[-batched] on TASK[:VARIANT] (as optimize --demo); "
                          "repeat per task")

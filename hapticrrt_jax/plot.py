@@ -69,13 +69,16 @@ def _labels(result, kind: str, n: int) -> list[str]:
 
 
 def plot_tree(result, *, ax=None, u_dims=(0, 1), color_by: int = 0, show_path: bool = True,
-              title: str | None = None):
+              title: str | None = None, paths=()):
     """The tree over the control space, nodes coloured by ``z[color_by]``.
 
     Edges are grey segments from parent to child control, dead ends are red
     crosses, the best path (if a goal was reached) a thick blue line. For a
     one-dimensional control, the horizontal axis is ``u[0]`` and the vertical
-    ``z[color_by]``.
+    ``z[color_by]``. ``paths``: more paths drawn over the tree, dashed, each
+    labelled with its method and haptic distance (anything with
+    ``to_trajectory()``, e.g. a :class:`~hapticrrt_jax.RefineResult` or a
+    :class:`~hapticrrt_jax.ShortcutResult`).
     """
     z, u, parent = np.asarray(result.z), np.asarray(result.u), np.asarray(result.parent)
     K = u.shape[1]
@@ -110,6 +113,14 @@ def plot_tree(result, *, ax=None, u_dims=(0, 1), color_by: int = 0, show_path: b
     if show_path and path.size:
         ax.plot(X[path], Y[path], color=STYLE["path"], lw=2.5, zorder=5, label="path to goal")
         ax.scatter(X[path[-1:]], Y[path[-1:]], marker="*", s=140, c=STYLE["goal"], zorder=6, label="goal node")
+    for i, extra in enumerate(paths):
+        from ._trajectory import as_trajectory
+
+        t = as_trajectory(extra)
+        px = t.control_path[:, u_dims[0]] if K >= 2 else t.control_path[:, 0]
+        py = t.control_path[:, u_dims[1]] if K >= 2 else t.object_path[:, color_by]
+        ax.plot(px, py, ls="--", lw=2.2, color=STYLE["methods"][(i + 1) % len(STYLE["methods"])], zorder=7,
+                label=f"{t.method} path (haptic distance {t.haptic_distance:.3g})")
     ax.autoscale_view()
     ax.legend(loc="best", fontsize=8)
     name = (result.config.get("task", {}) or {}).get("name", "")

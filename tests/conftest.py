@@ -301,3 +301,23 @@ def closed_form_trees(request):
                             for s in range(10)]
         return cache[which]
     return get
+
+
+# A potential whose haptic distance is known in closed form for any path: the shortest path is straight.
+G_DIAG = np.array([0.3, 0.6])
+
+
+def linear(z, u):
+    """Quadratic W (shortcut and refine tests), N = 1, K = 2: z*(u) = u0 + u1 / 2 and a constant haptic matrix G = diag(0.3, 0.6)."""
+    return 0.5 * (z[0] - u[0] - 0.5 * u[1]) ** 2 + 0.5 * (0.3 * u[0] ** 2 + 0.6 * u[1] ** 2)
+
+
+ZIGZAG = np.array([[0.0, 0.0], [0.5, 0.6], [0.2, -0.5], [0.9, 0.4], [0.6, 0.1]])
+
+
+@pytest.fixture(scope="session")
+def linear_task():
+    end = ZIGZAG[-1]
+    return h.Task(linear, z0=jnp.array([0.0]), u0=jnp.array([0.0, 0.0]), name="linear",
+                  u_low=jnp.array([-1.0, -1.0]), u_high=jnp.array([1.0, 1.0]),
+                  goal=h.Goal.around(z=[end[0] + 0.5 * end[1]], z_tol=[0.01], u=end, u_tol=[0.01, 0.01]))

@@ -55,6 +55,24 @@ def test_shortcut_method_reports_the_shortened_executed_path_and_adds_its_time()
     assert b["run_s"] > b["shortcut_s"] > 0
 
 
+def test_opt_method_reports_the_refined_executed_path_and_its_anytime_curve():
+    import numpy as np
+
+    import hapticrrt_jax as h
+
+    a, b = bench.run(["pendulum"], ["hapticrrt", "hapticrrt-opt"], [0], budget=1000, progress=lambda i, n: None)
+    assert b["method"] == "hapticrrt-opt" and a["goal_reached"] and b["goal_reached"] and b["nodes"] == a["nodes"]
+    assert b["haptic_distance"] < b["planned_haptic_distance"] and b["refine_rounds"] >= b["refine_kept"] >= 1
+    assert b["run_s"] > b["refine_s"] > 0 and b["refine_steps"] >= 10
+    # the record's distance is the refined path's, executed: the same refinement run again
+    task = h.load_task("pendulum")
+    rf = h.refine(task, h.plan(task, key=__import__("jax").random.key(0), max_nodes=1000))
+    assert b["haptic_distance"] == pytest.approx(rf.haptic_distance, rel=1e-9)
+    (c,) = bench.anytime(["pendulum"], ["hapticrrt-opt"], [0], budget=1000)
+    assert len(c["t"]) == len(c["hd"]) == rf.rounds + 1 and np.all(np.diff(c["t"]) >= 0) and c["t"][0] > 0
+    assert np.all(np.diff(c["hd"]) <= 0) and c["hd"][-1] == pytest.approx(rf.haptic_distance, rel=1e-9)
+
+
 def test_torn_last_line_is_skipped(tmp_path):
     f = tmp_path / "x.jsonl"
     f.write_text(json.dumps({"task": "t", "method": "m", "seed": 0}) + "\n{\"task\": \"t\", \"meth")

@@ -46,6 +46,24 @@ def test_plan_shortcut_and_path_out(tmp_path, capsys):
     assert "shortcuts: haptic distance" in capsys.readouterr().out
 
 
+def test_plan_refine_plot_and_path_out(tmp_path, capsys):
+    from hapticrrt_jax.bench import load_demo
+
+    csv, png = tmp_path / "path.csv", tmp_path / "refined.png"
+    assert main(["plan", "pendulum", "--json", "--no-progress", "--refine", "--path-out", str(csv),
+                 "--plot", str(png)]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    rf = summary["refine"]
+    assert rf["haptic_distance"] < rf["start_haptic_distance"] and rf["knots"] == 32 and rf["rounds"] >= rf["kept"]
+    u = load_demo(str(csv))                                 # the file is the refined path, re-executable
+    assert u.shape == (32, 2) and "refined" in csv.read_text().splitlines()[0]
+    ex = h.execute(h.load_task("pendulum"), u)
+    assert ex.goal_reached and abs(ex.haptic_distance / rf["haptic_distance"] - 1) < 1e-9
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert main(["plan", "pendulum", "--no-progress", "--refine"]) == 0
+    assert "refined: haptic distance" in capsys.readouterr().out
+
+
 def test_plan_human_summary_and_variant(capsys, tmp_path):
     out = tmp_path / "heavy.npz"
     assert main(["plan", "pendulum", "--variant", "heavy", "--nodes", "400", "--no-progress"]) == 0

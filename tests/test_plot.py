@@ -32,6 +32,15 @@ def test_tree_picture(pendulum_tree):
     assert x0 <= r.u[:, 0].min() and x1 >= r.u[:, 0].max()
 
 
+def test_tree_picture_with_a_refined_path_beside_the_planned(pendulum_task, pendulum_tree):
+    rf = h.refine(pendulum_task, pendulum_tree, rounds=2)
+    ax = plot_tree(pendulum_tree, paths=[rf]).axes[0]
+    (line,) = [ln for ln in ax.get_lines() if ln.get_linestyle() == "--"]
+    np.testing.assert_array_equal(np.asarray(line.get_xydata()), rf.control_path[:, :2])
+    labels = [t.get_text() for t in ax.get_legend().get_texts()]
+    assert "path to goal" in labels and f"refine path (haptic distance {rf.haptic_distance:.3g})" in labels
+
+
 def test_dead_ends_marked(fold_tree):
     fig = plot_tree(fold_tree)
     ax = fig.axes[0]

@@ -1,0 +1,348 @@
+"""Refining a control path to a shorter haptic distance by gradient descent through the equilibrium map.
+
+A control path is a polyline of ``M`` knots ``U (M, K)``. Executed
+quasi-statically it has one equilibrium ``z_i = z*(u_i)`` per knot, on the
+branch its execution tracks, and a haptic distance. :func:`refine` lowers that
+distance over the knots with an optax optimiser (Adam's scaling,
+``optax.scale_by_adam``), by the exact gradient of a discrete haptic length
+
+    ``D(U) = sum_i 1/2 (|G_i (u_{i+1} - u_i)| + |G_{i+1} (u_{i+1} - u_i)|)``,
+    ``G_i = G(z*(u_i), u_i)`` (the haptic matrix, paper Eq. 5),
+
+plus two penalties: a barrier on the stability margin ``m_i = log det Wzz_i -
+log lambda`` (``softplus(margin - m_i)`` per knot, so that descent keeps away
+from the haptic obstacle) and the squared distance of the last knot's state to
+the goal box shrunk by :data:`GOAL_SHRINK` of its half-widths (the knot ends
+inside the goal, not on its edge). Knots stay in the control box (each step is
+clipped to it); the first knot is the start.
+
+**The gradient** is taken through ``z*(u)`` by the implicit function theorem,
+``dz*/du = -Wzz^-1 Wzu``, with reverse-mode differentiation of ``G`` and
+``log det Wzz`` at each knot: never through a solver's iterations. Reverse
+mode because the cost is one scalar of ``M K`` inputs; ``G``'s derivative
+needs the potential's third derivatives, once per knot (``vmap``), in one
+call site of one compiled program. Between two steps the knots' equilibria
+are followed by a first-order predictor (``z + dz*/du du``) and
+:data:`NEWTON_STEPS` Newton corrections, all knots at once.
+
+**Every reported number is executed.** After each round of ``steps`` descent
+steps the knots are redistributed evenly along the path's control arc length
+(the haptic length does not see where knots sit along a segment; left alone
+they bunch up), and the path is executed whole with
+:func:`~hapticrrt_jax.execute` (the rollout's ODE, the branch test, the force
+limit, the goal test). The round is kept only if that execution reaches the
+goal with a shorter haptic distance than the best kept so far; otherwise the
+descent restarts from the best path with half the step size. What is returned
+is the best executed path and its pure haptic distance (never the penalised
+cost), with the anytime curve ``history``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from . import _derivatives as _d
+from . import _equilibrium as _eq
+from . import _linalg as _la
+from ._rollout import Execution, execute
+from ._task import Task
+from ._trajectory import as_trajectory
+from ._xla import compiled as _compiled
+
+#: Newton corrections of each knot's equilibrium after each descent step (after the
+#: first-order predictor; the step moves a knot by at most ``learning_rate`` of the box).
+NEWTON_STEPS = 2
+#: The goal box the last knot is pulled into is the task's shrunk by this fraction of each
+#: half-width (coordinates bounded on both sides), so that the executed path ends inside it.
+GOAL_SHRINK = 0.2
+#: Stability margin (log units, ``log det Wzz - log lambda``) below which the barrier starts
+#: to pay; ``e`` times the threshold.
+MARGIN = 1.0
+#: A kept round's step size grows by this factor for the next (up to 4x ``learning_rate``); a
+#: rejected one halves it.
+GROW = 1.25
+#: Momentum of the descent (``optax.trace``'s decay).
+MOMENTUM = 0.5
+
+
+@dataclasses.dataclass
+class RefineResult:
+    """What :func:`refine` returns (arrays numpy).
+
+    ``control_path (M, K)``, ``object_path (M, N)``, ``forces (M, K)``
+    (``-Wu``) of the best path, as executed; ``haptic_distance`` its haptic
+    distance (executed from the start) and ``haptic_distance_before`` that of
+    the input path, executed; ``steps`` descent steps taken, ``rounds`` rounds
+    executed, ``kept`` of them improving the best path; ``history (r + 1, 2)``
+    seconds since the call started against the best executed haptic distance
+    then (the input's first), the anytime curve; ``run_s`` seconds of the
+    whole call less ``compile_s`` (compiling the descent program and the
+    rollout, 0 when compiled before); ``execution`` the best path's
+    :class:`~hapticrrt_jax.Execution`.
+    """
+
+    control_path: np.ndarray
+    object_path: np.ndarray
+    forces: np.ndarray
+    haptic_distance: float
+    haptic_distance_before: float
+    steps: int
+    rounds: int
+    kept: int
+    history: np.ndarray
+    run_s: float
+    compile_s: float
+    execution: Execution
+
+    def to_trajectory(self):
+        """The refined path as a :class:`~hapticrrt_jax.Trajectory` (executed)."""
+        from ._trajectory import Trajectory
+
+        return Trajectory(self.control_path, self.object_path, self.forces, self.haptic_distance,
+                          self.execution.goal_reached, True, "refine")
+
+
+def resample(u, m: int):
+    """``m`` knots evenly spaced in control arc length along the polyline ``u (q, K)``, ends kept."""
+    u = np.asarray(u, dtype=np.float64)
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(u, axis=0), axis=1))])
+    if s[-1] == 0.0:
+        return np.repeat(u[:1], m, axis=0)
+    t = np.linspace(0.0, s[-1], m)
+    return np.stack([np.interp(t, s, u[:, k]) for k in range(u.shape[1])], axis=1)
+
+
+def _goal_box(lo, hi, along):
+    """The goal bounds ``[lo, hi]`` pulled inwards, and the scale each coordinate is measured in.
+
+    ``along (q, n)``: the coordinate's values along the input path. Scale: the half-width where
+    both sides are finite, else the coordinate's range along the input path (its magnitude
+    where it does not vary, else 1). The bounds move inwards by :data:`GOAL_SHRINK` times the
+    scale (one-sided bounds by a quarter of that).
+    """
+    lo, hi = np.asarray(lo, dtype=np.float64), np.asarray(hi, dtype=np.float64)
+    both = np.isfinite(lo) & np.isfinite(hi)
+    half = np.where(both, 0.5 * (np.where(both, hi, 0.0) - np.where(both, lo, 0.0)), 0.0)
+    rng = np.ptp(along, axis=0) if along.shape[0] else np.zeros_like(lo)
+    mag = np.max(np.abs(along), axis=0) if along.shape[0] else np.zeros_like(lo)
+    other = np.where(rng > 0, rng, np.where(mag > 0, mag, 1.0))
+    scale = np.where(both & (half > 0), half, other)
+    inset = np.where(both, GOAL_SHRINK, 0.25 * GOAL_SHRINK) * scale
+    return lo + inset, hi - inset, scale
+
+
+def _outside_sq(x, lo, hi, scale):
+    """Squared distance of ``x`` outside ``[lo, hi]`` (``+-inf``: no bound), in units of ``scale``."""
+    below = jnp.where(jnp.isfinite(lo), jnp.maximum(jnp.where(jnp.isfinite(lo), lo, 0.0) - x, 0.0), 0.0)
+    above = jnp.where(jnp.isfinite(hi), jnp.maximum(x - jnp.where(jnp.isfinite(hi), hi, 0.0), 0.0), 0.0)
+    return jnp.sum(((below + above) / scale) ** 2)
+
+
+def _knot_terms(W3, params, z, u):
+    """``G``, ``log det Wzz`` and ``dz*/du = -Wzz^-1 Wzu`` at one knot."""
+    loc = _d.split_hessian(W3, z, u, params)
+    L, logdet = _d.cholesky_logdet(loc.Wzz)
+    return _d.haptic_from_local(loc, L), logdet, -_la.cho_solve(L, loc.Wzu)
+
+
+def haptic_length(G, U):
+    """The discrete haptic length of knots ``U (M, K)`` with haptic matrices ``G (M, K, K)``: trapezoidal."""
+    dU = U[1:] - U[:-1]
+    seg = lambda g, d: _d.safe_norm(g @ d)  # noqa: E731
+    return 0.5 * jnp.sum(jax.vmap(seg)(G[:-1], dU) + jax.vmap(seg)(G[1:], dU))
+
+
+def objective(W3, params, Z, U, hyper):
+    """The penalised cost of knots ``U`` with equilibria ``Z`` held fixed: ``(cost, (length, margins, S))``.
+
+    Its gradient in ``Z`` and ``U`` is chained through ``dz*/du`` by :func:`cost_and_grad`.
+    """
+    G, logdet, S = jax.vmap(lambda z, u: _knot_terms(W3, params, z, u))(Z, U)
+    length = haptic_length(G, U)
+    m = logdet - hyper["log_lambda"]
+    barrier = hyper["mu"] * jnp.sum(jax.nn.softplus(MARGIN - m))
+    goal = (_outside_sq(Z[-1], hyper["gz_low"], hyper["gz_high"], hyper["gz_scale"])
+            + _outside_sq(U[-1], hyper["gu_low"], hyper["gu_high"], hyper["gu_scale"]))
+    return length + barrier + hyper["rho"] * goal, (length, m, jax.lax.stop_gradient(S))
+
+
+def cost_and_grad(W3, params, Z, U, hyper):
+    """``(cost, length, margins, S, dcost/dU)``: the total derivative of :func:`objective` in the knots.
+
+    ``dcost/du_i = d/du_i + (dz*/du_i)^T d/dz_i`` (the equilibria follow the knots), ``S (M, N, K)``.
+    """
+    (cost, (length, m, S)), (gZ, gU) = jax.value_and_grad(
+        lambda Z, U: objective(W3, params, Z, U, hyper), argnums=(0, 1), has_aux=True)(Z, U)
+    return cost, length, m, S, gU + jnp.einsum("mnk,mn->mk", S, gZ)
+
+
+def _optimizer():
+    """The optax transformation of the normalised gradient: heavy-ball momentum."""
+    return optax.trace(decay=MOMENTUM)
+
+
+def _descent_round(W3, Z, U, state, n_steps, free, lr, params, hyper):
+    """``n_steps`` (traced) descent steps from knots ``U (M, K)`` with equilibria ``Z (M, N)``.
+
+    Returns ``(Z, U, state)``. Each step: the total gradient (:func:`cost_and_grad`), made a
+    steepest-descent direction in box-normalised controls whose largest knot step is 1,
+    through ``optax.trace`` (momentum), scaled by ``lr`` (a fraction of the box per coordinate),
+    clipped into the box; then every knot's equilibrium followed (predictor, guarded Newton).
+    """
+    tx = _optimizer()
+    w = hyper["u_high"] - hyper["u_low"]
+
+    def follow(z_pred, z_old, u):
+        # the predictor where it balances the forces better than the old state, then guarded Newton
+        _, r_pred = _eq._residual(W3, z_pred, u, params)
+        _, r_old = _eq._residual(W3, z_old, u, params)
+        z = jnp.where(r_pred <= r_old, z_pred, z_old)
+        return _eq.newton_project(W3, z, u, params, iters=NEWTON_STEPS, halvings=4)[0]
+
+    def step(_, carry):
+        Z, U, state = carry
+        _, _, _, S, g = cost_and_grad(W3, params, Z, U, hyper)
+        gn = g * free * w
+        gn = gn / jnp.maximum(jnp.max(jnp.sqrt(jnp.sum(gn * gn, axis=1))), 1e-300)
+        upd, state = tx.update(gn, state)
+        U_new = jnp.clip(U - lr * upd * w * free, hyper["u_low"], hyper["u_high"])
+        Z_new = jax.vmap(follow)(Z + jnp.einsum("mnk,mk->mn", S, U_new - U), Z, U_new)
+        return Z_new, U_new, state
+
+    return jax.lax.fori_loop(0, n_steps, step, (Z, U, state))
+
+
+def refine(task: Task, path, *, knots: int = 32, steps: int = 10, rounds: int = 16,
+           learning_rate: float = 0.01, min_improvement: float = 1e-3, z0=None) -> RefineResult:
+    """Shorten ``path`` in the haptic metric by gradient descent through the equilibrium map.
+
+    **Arguments:**
+
+    - ``task``: the :class:`Task` (it needs a goal: every kept path passes its test).
+    - ``path``: a plan (:class:`~hapticrrt_jax.PlanResult`), a
+      :class:`~hapticrrt_jax.ShortcutResult`, any result with
+      ``to_trajectory()``, or a ``(q, K)`` control path. It must reach the
+      goal when executed from ``z0`` (default the task's start); otherwise
+      ``ValueError``.
+    - ``knots``: knots of the refined polyline (default 32): the path is
+      resampled to them evenly in control arc length (to its own vertices
+      where that resampled path fails the goal test). More knots: a finer
+      path and a closer discrete length, each step costlier.
+    - ``steps``: descent steps of the first round (default 10); a kept round
+      doubles the next round's (up to ``4 * steps``), a rejected one resets it.
+    - ``rounds``: most rounds (default 16); each ends with one execution of
+      the whole path. The call stops earlier once a kept round improved the
+      best executed haptic distance by less than ``min_improvement``
+      (relative, default 1e-3) or the step size fell below 1/16 of
+      ``learning_rate``.
+    - ``learning_rate``: the largest knot step of the first round, as a
+      fraction of the control box's side in each coordinate (default 0.01).
+      A kept round multiplies it by :data:`GROW` (up to 8x), a rejected one
+      halves it.
+    - ``z0``: the start state (default the task's).
+
+    The barrier weight is 1 % of the input's haptic distance per knot and the
+    goal weight the input's haptic distance per squared goal scale, so both
+    scale with the task's units. The first knot stays at the start; the last
+    is free where the goal bounds ``z`` or ``u`` (pulled into it by the
+    penalty) and fixed where the goal is a predicate alone.
+
+    **Returns:** a :class:`RefineResult`; its path is the resampled input
+    when no round improved on it.
+    """
+    t_start = time.perf_counter()
+    if task.goal is None:
+        raise ValueError(f"task {task.name!r} has no goal: refine keeps only paths that reach one")
+    knots, steps, rounds = int(knots), int(steps), int(rounds)
+    if knots < 2 or steps < 1 or rounds < 1:
+        raise ValueError(f"knots must be >= 2 and steps, rounds >= 1; got {knots}, {steps}, {rounds}")
+    for name, v in (("learning_rate", learning_rate), ("min_improvement", min_improvement)):
+        if not (v >= 0 and math.isfinite(v)) or (name == "learning_rate" and v == 0):
+            raise ValueError(f"{name} must be {'positive' if name == 'learning_rate' else 'non-negative'}, "
+                             f"got {v}")
+    u_in = (np.asarray(path, dtype=np.float64) if isinstance(path, (np.ndarray, list, tuple))
+            else as_trajectory(path).control_path)
+    if u_in.ndim != 2 or u_in.shape[1] != task.K or u_in.shape[0] < 2:
+        raise ValueError(f"path must have shape (q, {task.K}) with q >= 2, got {u_in.shape}")
+    if not np.all(np.isfinite(u_in)):
+        raise ValueError("path must be finite")
+    compile_s = 0.0
+
+    def run(U):
+        nonlocal compile_s
+        ex = execute(task, U, z0)
+        compile_s += ex.rollout.compile_s
+        return ex
+
+    U = resample(u_in, knots)
+    ex = run(U)
+    if not ex.goal_reached:   # resampling cut a corner that mattered: descend from the input's vertices
+        U = u_in
+        ex = run(U)
+        if not ex.goal_reached:
+            raise ValueError("the path does not reach the goal when executed: nothing to refine")
+    m = U.shape[0]
+    ex_in = best_ex = ex
+    best_U = U
+
+    g = task.goal
+    zs = ex.rollout.z[np.all(np.isfinite(ex.rollout.z), axis=1)]
+    gz, gu = _goal_box(g.z_low, g.z_high, zs), _goal_box(g.u_low, g.u_high, U)
+    free = np.ones((m, 1))
+    free[0] = 0.0
+    if not any(np.any(np.isfinite(b)) for b in (g.z_low, g.z_high, g.u_low, g.u_high)):
+        free[-1] = 0.0
+    scale = max(ex.haptic_distance, 1e-12)
+    f = lambda x: jnp.asarray(x, dtype=jnp.float64)  # noqa: E731
+    hyper = {"log_lambda": math.log(task.haptic_threshold), "mu": 0.01 * scale / m, "rho": scale,
+             "gz_low": gz[0], "gz_high": gz[1], "gz_scale": gz[2], "gu_low": gu[0], "gu_high": gu[1],
+             "gu_scale": gu[2], "u_low": task.u_low, "u_high": task.u_high}
+    hyper, free = jax.device_put(({k: np.asarray(v, dtype=np.float64) for k, v in hyper.items()}, free))
+    tx = _optimizer()
+
+    def fn(Z, U, state, n_steps, lr, free, params, hyper):
+        return _descent_round(task.W3, Z, U, state, n_steps, free, lr, params, hyper)
+
+    def args(U, Z, state, n, lr):
+        return f(Z), f(U), state, jnp.asarray(n, jnp.int32), f(lr), free, task.params, hyper
+
+    state = tx.init(f(U))
+    prog, c = _compiled("refine", (task.W3,), fn, *args(U, ex.rollout.z, state, steps, learning_rate))
+    compile_s += c
+    history = [(time.perf_counter() - t_start - compile_s, ex.haptic_distance)]
+    lr, n, done_steps, done_rounds, kept = learning_rate, steps, 0, 0, 0
+    for _ in range(rounds):
+        _, U_r, state = prog(*args(best_U, best_ex.rollout.z, state, n, lr))
+        done_steps, done_rounds = done_steps + n, done_rounds + 1
+        U_r = np.asarray(U_r)
+        ex = run(resample(U_r, m)) if np.all(np.isfinite(U_r)) else None
+        if ex is not None and ex.goal_reached and ex.haptic_distance < best_ex.haptic_distance:
+            gain = 1.0 - ex.haptic_distance / best_ex.haptic_distance
+            best_ex, best_U = ex, ex.rollout.u
+            kept += 1
+            lr, n = min(lr * GROW, 8 * learning_rate), min(2 * n, 4 * steps)
+            history.append((time.perf_counter() - t_start - compile_s, ex.haptic_distance))
+            if gain < min_improvement:
+                break
+        else:   # lost the branch, missed the goal or got longer: back to the best, smaller steps
+            history.append((time.perf_counter() - t_start - compile_s, best_ex.haptic_distance))
+            lr, n = 0.5 * lr, steps
+            if lr < learning_rate / 16:
+                break
+            state = tx.init(f(best_U))
+    r = best_ex.rollout
+    return RefineResult(control_path=np.asarray(best_U), object_path=np.asarray(r.z), forces=np.asarray(r.forces),
+                        haptic_distance=float(best_ex.haptic_distance),
+                        haptic_distance_before=float(ex_in.haptic_distance), steps=done_steps, rounds=done_rounds,
+                        kept=kept, history=np.asarray(history), run_s=time.perf_counter() - t_start - compile_s,
+                        compile_s=compile_s, execution=best_ex)
+
+
+__all__ = ["RefineResult", "refine", "resample"]

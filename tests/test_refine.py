@@ -1,0 +1,180 @@
+"""Refining control paths by gradient descent through the equilibrium map (hapticrrt_jax.refine)."""
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import hapticrrt_jax as h
+from hapticrrt_jax import _refine as R
+from hapticrrt_jax._equilibrium import newton_project
+from conftest import G_DIAG, LAMBDA_CUSP, ZIGZAG
+
+
+def _hyper(task, U, Z, *, rho=1.0, mu=0.01):
+    g = task.goal
+    gz, gu = R._goal_box(g.z_low, g.z_high, Z), R._goal_box(g.u_low, g.u_high, U)
+    hy = {"log_lambda": math.log(task.haptic_threshold), "mu": mu, "rho": rho, "gz_low": gz[0],
+          "gz_high": gz[1], "gz_scale": gz[2], "gu_low": gu[0], "gu_high": gu[1], "gu_scale": gu[2],
+          "u_low": task.u_low, "u_high": task.u_high}
+    return {k: jnp.asarray(v, dtype=jnp.float64) for k, v in hy.items()}
+
+
+def _equilibria(task, U, Z_guess):
+    """Every knot's equilibrium, Newton to convergence from a guess on the same branch."""
+    proj = jax.jit(jax.vmap(lambda z, u: newton_project(task.W3, z, u, task.params, iters=30)))
+    Z, r = proj(jnp.asarray(Z_guess), jnp.asarray(U))
+    assert float(jnp.max(r)) < 1e-9 * task.force_scale
+    return Z
+
+
+def _check_total_gradient(task, U, Z, hyper, coords, h_fd):
+    """The implicit total gradient of the cost against central differences of cost(z*(U), U)."""
+    _, _, _, S, g = jax.jit(lambda Z, U: R.cost_and_grad(task.W3, task.params, Z, U, hyper))(Z, U)
+    cost = jax.jit(lambda Z, U: R.objective(task.W3, task.params, Z, U, hyper)[0])
+    for (i, k) in coords:
+        e = np.zeros(U.shape)
+        e[i, k] = h_fd
+        Up, Um = U + e, U - e
+        fd = (float(cost(_equilibria(task, Up, Z), Up)) - float(cost(_equilibria(task, Um, Z), Um))) / (2 * h_fd)
+        assert float(g[i, k]) == pytest.approx(fd, rel=2e-5, abs=1e-7 * max(1.0, abs(fd))), (i, k)
+    # dz*/du at the knots: the columns of S against differences of the equilibria
+    e = np.zeros(U.shape)
+    i, k = coords[0]
+    e[i, k] = h_fd
+    dZ = (np.asarray(_equilibria(task, U + e, Z)) - np.asarray(_equilibria(task, U - e, Z)))[i] / (2 * h_fd)
+    np.testing.assert_allclose(np.asarray(S)[i, :, k], dZ, rtol=1e-5, atol=1e-8)
+
+
+def test_total_gradient_matches_finite_differences_on_the_pendulum(pendulum_task):
+    task = pendulum_task
+    r = h.plan(task, key=0)
+    U = R.resample(r.control_path, 12)
+    ex = h.execute(task, U)
+    Z = jnp.asarray(ex.rollout.z)
+    # a goal weight and a barrier large enough to matter; the goal box moved past the last knot's
+    # state, so that the goal term is active there and its chain through dz*/du is checked too
+    hyper = _hyper(task, U, np.asarray(Z), rho=5.0, mu=0.5)
+    hyper["gz_low"] = Z[-1] + 0.05
+    hyper["gz_high"] = Z[-1] + 0.2
+    assert float(R._outside_sq(Z[-1], hyper["gz_low"], hyper["gz_high"], hyper["gz_scale"])) > 0
+    coords = [(1, 0), (4, 1), (7, 0), (10, 1), (11, 0), (11, 1)]
+    _check_total_gradient(task, U, Z, hyper, coords, 1e-6)
+
+
+@pytest.mark.slow
+def test_total_gradient_matches_finite_differences_on_a_contact_task():
+    task = h.load_task("pendulum_push")
+    r = h.plan(task, key=0)
+    assert r.goal_reached
+    U = R.resample(r.control_path, 10)
+    ex = h.execute(task, U)
+    assert ex.goal_reached
+    Z = jnp.asarray(ex.rollout.z)
+    hyper = _hyper(task, U, np.asarray(Z), rho=1.0, mu=0.1)
+    # knots in contact (the finger pushes the rod: G is not the free-space one) among those checked
+    G = np.stack([np.asarray(h.haptic_matrix(task, z, u)) for z, u in zip(np.asarray(Z), U)])
+    in_contact = np.flatnonzero(np.abs(G[:, 0, 0] - G[0, 0, 0]) > 1e-3 * np.abs(G).max())
+    assert in_contact.size >= 2
+    coords = [(int(in_contact[0]), 0), (int(in_contact[len(in_contact) // 2]), 1), (int(in_contact[-1]), 0), (3, 1)]
+    _check_total_gradient(task, U, Z, hyper, coords, 1e-7)
+
+
+def test_refine_straightens_a_zigzag_to_the_analytic_bound(linear_task):
+    # constant G: every path's haptic distance is at least |G (u_end - u_start)|, the straight segment's
+    task = linear_task
+    before = sum(np.linalg.norm(G_DIAG * d) for d in np.diff(ZIGZAG, axis=0))
+    bound = np.linalg.norm(G_DIAG * (ZIGZAG[-1] - ZIGZAG[0]))
+    rf = h.refine(task, ZIGZAG, knots=16, rounds=40)
+    # the zigzag resampled to 16 knots: its corners cut, shorter, never below the bound
+    assert bound < rf.haptic_distance_before < before
+    # the end may move inside the goal box (u within 0.01): the bound less that much
+    slack = np.linalg.norm(G_DIAG * 0.01) * 2
+    assert bound - slack <= rf.haptic_distance < bound + 0.05 * (before - bound)
+    assert rf.execution.goal_reached and rf.kept >= 1 and rf.rounds >= rf.kept
+    np.testing.assert_array_equal(rf.control_path[0], ZIGZAG[0])
+    assert rf.control_path.shape == (16, 2) and rf.object_path.shape == (16, 1) and rf.forces.shape == (16, 2)
+    hd = sum(np.linalg.norm(G_DIAG * d) for d in np.diff(rf.control_path, axis=0))
+    assert rf.haptic_distance == pytest.approx(hd, rel=1e-3)                # pure haptic distance, no penalty
+    # the anytime curve: times increasing, best distance never increasing, from before to the answer
+    t, d = rf.history[:, 0], rf.history[:, 1]
+    assert rf.history.shape == (rf.rounds + 1, 2) and np.all(np.diff(t) >= 0) and np.all(np.diff(d) <= 0)
+    assert d[0] == pytest.approx(rf.haptic_distance_before) and d[-1] == rf.haptic_distance
+    assert rf.to_trajectory().method == "refine" and rf.to_trajectory().executed
+
+
+def test_refined_pendulum_path_is_shorter_executed_and_deterministic(pendulum_task, pendulum_tree):
+    task, r = pendulum_task, pendulum_tree
+    rf = h.refine(task, r)
+    assert rf.haptic_distance < 0.7 * rf.haptic_distance_before
+    assert rf.haptic_distance_before == pytest.approx(h.execute(task, R.resample(r.control_path, 32)).haptic_distance)
+    again = h.execute(task, rf.control_path)
+    assert again.goal_reached and not again.lost
+    assert again.haptic_distance == pytest.approx(rf.haptic_distance, rel=1e-12)
+    np.testing.assert_allclose(again.rollout.z, rf.object_path, atol=1e-12)
+    lo, hi = np.asarray(task.u_low), np.asarray(task.u_high)
+    assert np.all(rf.control_path >= lo) and np.all(rf.control_path <= hi)
+    np.testing.assert_array_equal(rf.control_path[0], np.asarray(task.u0))
+    # every node of the executed path on the manifold and clear of the haptic obstacle
+    for z, u in zip(rf.object_path, rf.control_path):
+        assert float(jnp.max(jnp.abs(h.Wz(task, z, u)))) < 1e-6 * task.force_scale
+        assert bool(h.is_stable(task, z, u))
+    rf2 = h.refine(task, r.control_path)
+    np.testing.assert_array_equal(rf2.control_path, rf.control_path)
+    assert rf2.compile_s == 0.0 and rf2.haptic_distance == rf.haptic_distance
+    # one round, fewer steps: no better than the full call, and still a valid answer
+    rf1 = h.refine(task, r, rounds=1)
+    assert rf1.rounds == 1 and rf.haptic_distance <= rf1.haptic_distance <= rf1.haptic_distance_before
+
+
+def test_refine_keeps_to_its_branch_round_a_cusp(cusp_task):
+    # the only way from the upper sheet to the lower one goes round the cusp point (tests/test_shortcut.py):
+    # the straight way runs off a fold. Every kept round was executed: the answer still goes round.
+    path = np.array([[1.0, 0.6], [-0.5, 0.6], [-0.5, -0.6], [1.0, -0.6]])
+    z_goal = min(np.roots([1.0, 0.0, -1.0, 0.6]).real)
+    z_start = max(np.roots([1.0, 0.0, -1.0, -0.6]).real)
+    task = h.Task(cusp_task.potential, z0=jnp.array([z_start]), u0=jnp.asarray(path[0]), u_low=cusp_task.u_low,
+                  u_high=cusp_task.u_high, haptic_threshold=LAMBDA_CUSP, name="cusp-refine",
+                  goal=h.Goal.around(z=[z_goal], z_tol=[0.01], u=path[-1], u_tol=[0.01, 0.01]))
+    rf = h.refine(task, path, knots=24)
+    assert rf.haptic_distance <= rf.haptic_distance_before
+    ex = h.execute(task, rf.control_path)
+    assert ex.goal_reached and not ex.lost
+    assert np.min(rf.control_path[:, 0]) < 0.0       # still round the cusp point (u0 < 0 there)
+
+
+def test_refine_bad_input(linear_task, pendulum_task):
+    with pytest.raises(ValueError, match="shape"):
+        h.refine(linear_task, np.zeros((3, 3)))
+    with pytest.raises(ValueError, match="shape"):
+        h.refine(linear_task, np.zeros((1, 2)))
+    with pytest.raises(ValueError, match="finite"):
+        h.refine(linear_task, np.array([[0.0, 0.0], [np.inf, 0.0]]))
+    with pytest.raises(ValueError, match="goal"):
+        h.refine(linear_task, ZIGZAG[:3])                      # does not end in the goal
+    with pytest.raises(ValueError, match="knots"):
+        h.refine(linear_task, ZIGZAG, knots=1)
+    with pytest.raises(ValueError, match="knots"):
+        h.refine(linear_task, ZIGZAG, rounds=0)
+    with pytest.raises(ValueError, match="learning_rate"):
+        h.refine(linear_task, ZIGZAG, learning_rate=0.0)
+    with pytest.raises(ValueError, match="min_improvement"):
+        h.refine(linear_task, ZIGZAG, min_improvement=-1.0)
+    no_goal = h.Task(lambda z, u: 0.5 * (z[0] - u[0]) ** 2, z0=jnp.array([0.0]), u0=jnp.array([0.0]),
+                     u_low=jnp.array([-1.0]), u_high=jnp.array([1.0]), name="no-goal")
+    with pytest.raises(ValueError, match="no goal"):
+        h.refine(no_goal, np.array([[0.0], [0.5]]))
+    with pytest.raises(TypeError):
+        h.refine(pendulum_task, "not a path")
+
+
+def test_resample_is_even_in_arc_length_and_keeps_the_ends():
+    u = R.resample(ZIGZAG, 9)
+    np.testing.assert_array_equal(u[[0, -1]], ZIGZAG[[0, -1]])
+    steps = np.linalg.norm(np.diff(u, axis=0), axis=1)
+    total = np.linalg.norm(np.diff(ZIGZAG, axis=0), axis=1).sum()
+    # on the polyline: straight pieces the same length; across a corner the chord is shorter
+    assert np.all(steps <= total / 8 + 1e-12) and steps.sum() > 0.8 * total
+    assert R.resample(np.zeros((3, 2)), 4).shape == (4, 2)
