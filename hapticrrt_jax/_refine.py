@@ -58,16 +58,13 @@ from ._xla import compiled as _compiled
 
 #: Newton corrections of each knot's equilibrium after each descent step (after the
 #: first-order predictor; the step moves a knot by at most ``learning_rate`` of the box).
-NEWTON_STEPS = 2
+NEWTON_STEPS = 1
 #: The goal box the last knot is pulled into is the task's shrunk by this fraction of each
 #: half-width (coordinates bounded on both sides), so that the executed path ends inside it.
 GOAL_SHRINK = 0.2
 #: Stability margin (log units, ``log det Wzz - log lambda``) below which the barrier starts
 #: to pay; ``e`` times the threshold.
 MARGIN = 1.0
-#: A kept round's step size grows by this factor for the next (up to 4x ``learning_rate``); a
-#: rejected one halves it.
-GROW = 1.25
 #: Momentum of the descent (``optax.trace``'s decay).
 MOMENTUM = 0.5
 
@@ -204,7 +201,7 @@ def _descent_round(W3, Z, U, state, n_steps, free, lr, params, hyper):
         _, r_pred = _eq._residual(W3, z_pred, u, params)
         _, r_old = _eq._residual(W3, z_old, u, params)
         z = jnp.where(r_pred <= r_old, z_pred, z_old)
-        return _eq.newton_project(W3, z, u, params, iters=NEWTON_STEPS, halvings=4)[0]
+        return _eq.newton_project(W3, z, u, params, iters=NEWTON_STEPS, halvings=2)[0]
 
     def step(_, carry):
         Z, U, state = carry
@@ -219,7 +216,7 @@ def _descent_round(W3, Z, U, state, n_steps, free, lr, params, hyper):
     return jax.lax.fori_loop(0, n_steps, step, (Z, U, state))
 
 
-def refine(task: Task, path, *, knots: int = 32, steps: int = 10, rounds: int = 16,
+def refine(task: Task, path, *, knots: int = 16, steps: int = 10, rounds: int = 16,
            learning_rate: float = 0.01, min_improvement: float = 1e-3, z0=None) -> RefineResult:
     """Shorten ``path`` in the haptic metric by gradient descent through the equilibrium map.
 
@@ -231,21 +228,20 @@ def refine(task: Task, path, *, knots: int = 32, steps: int = 10, rounds: int = 
       ``to_trajectory()``, or a ``(q, K)`` control path. It must reach the
       goal when executed from ``z0`` (default the task's start); otherwise
       ``ValueError``.
-    - ``knots``: knots of the refined polyline (default 32): the path is
+    - ``knots``: knots of the refined polyline (default 16): the path is
       resampled to them evenly in control arc length (to its own vertices
       where that resampled path fails the goal test). More knots: a finer
-      path and a closer discrete length, each step costlier.
-    - ``steps``: descent steps of the first round (default 10); a kept round
-      doubles the next round's (up to ``4 * steps``), a rejected one resets it.
+      path and a closer discrete length, each step and each execution
+      costlier (an execution, the dearer, integrates every segment).
+    - ``steps``: descent steps per round (default 10), one compiled call.
     - ``rounds``: most rounds (default 16); each ends with one execution of
       the whole path. The call stops earlier once a kept round improved the
       best executed haptic distance by less than ``min_improvement``
       (relative, default 1e-3) or the step size fell below 1/16 of
       ``learning_rate``.
-    - ``learning_rate``: the largest knot step of the first round, as a
-      fraction of the control box's side in each coordinate (default 0.01).
-      A kept round multiplies it by :data:`GROW` (up to 8x), a rejected one
-      halves it.
+    - ``learning_rate``: the largest knot step, as a fraction of the control
+      box's side in each coordinate (default 0.01: a round moves a knot at
+      most 10 % of the box). A rejected round halves it.
     - ``z0``: the start state (default the task's).
 
     The barrier weight is 1 % of the input's haptic distance per knot and the
@@ -317,23 +313,22 @@ def refine(task: Task, path, *, knots: int = 32, steps: int = 10, rounds: int = 
     prog, c = _compiled("refine", (task.W3,), fn, *args(U, ex.rollout.z, state, steps, learning_rate))
     compile_s += c
     history = [(time.perf_counter() - t_start - compile_s, ex.haptic_distance)]
-    lr, n, done_steps, done_rounds, kept = learning_rate, steps, 0, 0, 0
+    lr, done_steps, done_rounds, kept = learning_rate, 0, 0, 0
     for _ in range(rounds):
-        _, U_r, state = prog(*args(best_U, best_ex.rollout.z, state, n, lr))
-        done_steps, done_rounds = done_steps + n, done_rounds + 1
+        _, U_r, state = prog(*args(best_U, best_ex.rollout.z, state, steps, lr))
+        done_steps, done_rounds = done_steps + steps, done_rounds + 1
         U_r = np.asarray(U_r)
         ex = run(resample(U_r, m)) if np.all(np.isfinite(U_r)) else None
         if ex is not None and ex.goal_reached and ex.haptic_distance < best_ex.haptic_distance:
             gain = 1.0 - ex.haptic_distance / best_ex.haptic_distance
             best_ex, best_U = ex, ex.rollout.u
             kept += 1
-            lr, n = min(lr * GROW, 8 * learning_rate), min(2 * n, 4 * steps)
             history.append((time.perf_counter() - t_start - compile_s, ex.haptic_distance))
             if gain < min_improvement:
                 break
         else:   # lost the branch, missed the goal or got longer: back to the best, smaller steps
             history.append((time.perf_counter() - t_start - compile_s, best_ex.haptic_distance))
-            lr, n = 0.5 * lr, steps
+            lr = 0.5 * lr
             if lr < learning_rate / 16:
                 break
             state = tx.init(f(best_U))

@@ -54,9 +54,9 @@ def test_plan_refine_plot_and_path_out(tmp_path, capsys):
                  "--plot", str(png)]) == 0
     summary = json.loads(capsys.readouterr().out)
     rf = summary["refine"]
-    assert rf["haptic_distance"] < rf["start_haptic_distance"] and rf["knots"] == 32 and rf["rounds"] >= rf["kept"]
+    assert rf["haptic_distance"] < rf["start_haptic_distance"] and rf["knots"] == 16 and rf["rounds"] >= rf["kept"]
     u = load_demo(str(csv))                                 # the file is the refined path, re-executable
-    assert u.shape == (32, 2) and "refined" in csv.read_text().splitlines()[0]
+    assert u.shape == (16, 2) and "refined" in csv.read_text().splitlines()[0]
     ex = h.execute(h.load_task("pendulum"), u)
     assert ex.goal_reached and abs(ex.haptic_distance / rf["haptic_distance"] - 1) < 1e-9
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -109,7 +109,7 @@ def test_refined_pendulum_path_is_shorter_executed_and_deterministic(pendulum_ta
     task, r = pendulum_task, pendulum_tree
     rf = h.refine(task, r)
     assert rf.haptic_distance < 0.7 * rf.haptic_distance_before
-    assert rf.haptic_distance_before == pytest.approx(h.execute(task, R.resample(r.control_path, 32)).haptic_distance)
+    assert rf.haptic_distance_before == pytest.approx(h.execute(task, R.resample(r.control_path, 16)).haptic_distance)
     again = h.execute(task, rf.control_path)
     assert again.goal_reached and not again.lost
     assert again.haptic_distance == pytest.approx(rf.haptic_distance, rel=1e-12)
