@@ -68,6 +68,10 @@ def _labels(result, kind: str, n: int) -> list[str]:
     return [f"{kind}[{i}]" for i in range(n)]
 
 
+#: How plot_tree labels a path drawn beside the plan's, by the method that made it.
+_PATH_LABEL = {"refine": "refined path", "shortcut": "shortcut path"}
+
+
 def plot_tree(result, *, ax=None, u_dims=(0, 1), color_by: int = 0, show_path: bool = True,
               title: str | None = None, paths=()):
     """The tree over the control space, nodes coloured by ``z[color_by]``.
@@ -120,7 +124,7 @@ def plot_tree(result, *, ax=None, u_dims=(0, 1), color_by: int = 0, show_path: b
         px = t.control_path[:, u_dims[0]] if K >= 2 else t.control_path[:, 0]
         py = t.control_path[:, u_dims[1]] if K >= 2 else t.object_path[:, color_by]
         ax.plot(px, py, ls="--", lw=2.2, color=STYLE["methods"][(i + 1) % len(STYLE["methods"])], zorder=7,
-                label=f"{t.method} path (haptic distance {t.haptic_distance:.3g})")
+                label=f"{_PATH_LABEL.get(t.method, t.method + ' path')} (haptic distance {t.haptic_distance:.3g})")
     ax.autoscale_view()
     ax.legend(loc="best", fontsize=8)
     name = (result.config.get("task", {}) or {}).get("name", "")

@@ -38,7 +38,7 @@ def test_tree_picture_with_a_refined_path_beside_the_planned(pendulum_task, pend
     (line,) = [ln for ln in ax.get_lines() if ln.get_linestyle() == "--"]
     np.testing.assert_array_equal(np.asarray(line.get_xydata()), rf.control_path[:, :2])
     labels = [t.get_text() for t in ax.get_legend().get_texts()]
-    assert "path to goal" in labels and f"refine path (haptic distance {rf.haptic_distance:.3g})" in labels
+    assert "path to goal" in labels and f"refined path (haptic distance {rf.haptic_distance:.3g})" in labels
 
 
 def test_dead_ends_marked(fold_tree):
