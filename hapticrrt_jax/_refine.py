@@ -3,8 +3,9 @@
 A control path is a polyline of ``M`` knots ``U (M, K)``. Executed
 quasi-statically it has one equilibrium ``z_i = z*(u_i)`` per knot, on the
 branch its execution tracks, and a haptic distance. :func:`refine` lowers that
-distance over the knots with an optax optimiser (Adam's scaling,
-``optax.scale_by_adam``), by the exact gradient of a discrete haptic length
+distance over the knots with an optax optimiser (heavy-ball momentum,
+``optax.trace``, on a box-normalised steepest-descent direction), by the exact
+gradient of a discrete haptic length
 
     ``D(U) = sum_i 1/2 (|G_i (u_{i+1} - u_i)| + |G_{i+1} (u_{i+1} - u_i)|)``,
     ``G_i = G(z*(u_i), u_i)`` (the haptic matrix, paper Eq. 5),
@@ -52,7 +53,7 @@ from . import _derivatives as _d
 from . import _equilibrium as _eq
 from . import _linalg as _la
 from ._rollout import Execution, execute
-from ._task import Task
+from ._task import Task, box_sq_distance
 from ._trajectory import as_trajectory
 from ._xla import compiled as _compiled
 
@@ -135,13 +136,6 @@ def _goal_box(lo, hi, along):
     return lo + inset, hi - inset, scale
 
 
-def _outside_sq(x, lo, hi, scale):
-    """Squared distance of ``x`` outside ``[lo, hi]`` (``+-inf``: no bound), in units of ``scale``."""
-    below = jnp.where(jnp.isfinite(lo), jnp.maximum(jnp.where(jnp.isfinite(lo), lo, 0.0) - x, 0.0), 0.0)
-    above = jnp.where(jnp.isfinite(hi), jnp.maximum(x - jnp.where(jnp.isfinite(hi), hi, 0.0), 0.0), 0.0)
-    return jnp.sum(((below + above) / scale) ** 2)
-
-
 def _knot_terms(W3, params, z, u):
     """``G``, ``log det Wzz`` and ``dz*/du = -Wzz^-1 Wzu`` at one knot."""
     loc = _d.split_hessian(W3, z, u, params)
@@ -165,8 +159,8 @@ def objective(W3, params, Z, U, hyper):
     length = haptic_length(G, U)
     m = logdet - hyper["log_lambda"]
     barrier = hyper["mu"] * jnp.sum(jax.nn.softplus(MARGIN - m))
-    goal = (_outside_sq(Z[-1], hyper["gz_low"], hyper["gz_high"], hyper["gz_scale"])
-            + _outside_sq(U[-1], hyper["gu_low"], hyper["gu_high"], hyper["gu_scale"]))
+    goal = (box_sq_distance(Z[-1], hyper["gz_low"], hyper["gz_high"], hyper["gz_scale"])
+            + box_sq_distance(U[-1], hyper["gu_low"], hyper["gu_high"], hyper["gu_scale"]))
     return length + barrier + hyper["rho"] * goal, (length, m, jax.lax.stop_gradient(S))
 
 
@@ -259,10 +253,10 @@ def refine(task: Task, path, *, knots: int = 16, steps: int = 10, rounds: int = 
     knots, steps, rounds = int(knots), int(steps), int(rounds)
     if knots < 2 or steps < 1 or rounds < 1:
         raise ValueError(f"knots must be >= 2 and steps, rounds >= 1; got {knots}, {steps}, {rounds}")
-    for name, v in (("learning_rate", learning_rate), ("min_improvement", min_improvement)):
-        if not (v >= 0 and math.isfinite(v)) or (name == "learning_rate" and v == 0):
-            raise ValueError(f"{name} must be {'positive' if name == 'learning_rate' else 'non-negative'}, "
-                             f"got {v}")
+    if not (0 < learning_rate < math.inf):
+        raise ValueError(f"learning_rate must be positive, got {learning_rate}")
+    if not (0 <= min_improvement < math.inf):
+        raise ValueError(f"min_improvement must be non-negative, got {min_improvement}")
     u_in = (np.asarray(path, dtype=np.float64) if isinstance(path, (np.ndarray, list, tuple))
             else as_trajectory(path).control_path)
     if u_in.ndim != 2 or u_in.shape[1] != task.K or u_in.shape[0] < 2:
@@ -296,20 +290,21 @@ def refine(task: Task, path, *, knots: int = 16, steps: int = 10, rounds: int = 
     if not any(np.any(np.isfinite(b)) for b in (g.z_low, g.z_high, g.u_low, g.u_high)):
         free[-1] = 0.0
     scale = max(ex.haptic_distance, 1e-12)
-    f = lambda x: jnp.asarray(x, dtype=jnp.float64)  # noqa: E731
+    f = lambda x: np.asarray(x, dtype=np.float64)  # noqa: E731
     hyper = {"log_lambda": math.log(task.haptic_threshold), "mu": 0.01 * scale / m, "rho": scale,
              "gz_low": gz[0], "gz_high": gz[1], "gz_scale": gz[2], "gu_low": gu[0], "gu_high": gu[1],
              "gu_scale": gu[2], "u_low": task.u_low, "u_high": task.u_high}
-    hyper, free = jax.device_put(({k: np.asarray(v, dtype=np.float64) for k, v in hyper.items()}, free))
+    hyper, free = jax.device_put(({k: f(v) for k, v in hyper.items()}, free))
     tx = _optimizer()
 
     def fn(Z, U, state, n_steps, lr, free, params, hyper):
         return _descent_round(task.W3, Z, U, state, n_steps, free, lr, params, hyper)
 
-    def args(U, Z, state, n, lr):
-        return f(Z), f(U), state, jnp.asarray(n, jnp.int32), f(lr), free, task.params, hyper
+    def args(U, Z, state, n, lr):   # the round's host values put on the device in one call
+        Z, U, n, lr = jax.device_put((f(Z), f(U), np.int32(n), np.float64(lr)))
+        return Z, U, state, n, lr, free, task.params, hyper
 
-    state = tx.init(f(U))
+    state = tx.init(jax.device_put(f(U)))
     prog, c = _compiled("refine", (task.W3,), fn, *args(U, ex.rollout.z, state, steps, learning_rate))
     compile_s += c
     history = [(time.perf_counter() - t_start - compile_s, ex.haptic_distance)]
@@ -331,7 +326,7 @@ def refine(task: Task, path, *, knots: int = 16, steps: int = 10, rounds: int = 
             lr = 0.5 * lr
             if lr < learning_rate / 16:
                 break
-            state = tx.init(f(best_U))
+            state = tx.init(jax.device_put(f(best_U)))
     r = best_ex.rollout
     return RefineResult(control_path=np.asarray(best_U), object_path=np.asarray(r.z), forces=np.asarray(r.forces),
                         haptic_distance=float(best_ex.haptic_distance),

@@ -206,16 +206,17 @@ class Goal:
         }
 
 
-def box_sq_distance(x, lo, hi):
+def box_sq_distance(x, lo, hi, scale=None):
     """Squared distance of ``x`` to the box ``[lo, hi]``, each coordinate in units of its half-width.
 
     Bounds are NumPy or traced arrays, ``+-inf`` for no bound; a coordinate
-    with an unbounded side counts in its own units.
+    with an unbounded side counts in its own units. ``scale``: the units of
+    each coordinate instead (same shape as the bounds).
     """
     lo, hi = jnp.asarray(lo), jnp.asarray(hi)
     f_lo, f_hi = jnp.isfinite(lo), jnp.isfinite(hi)
     lo0, hi0 = jnp.where(f_lo, lo, 0.0), jnp.where(f_hi, hi, 0.0)
-    half = jnp.where(f_lo & f_hi & (hi > lo), 0.5 * (hi0 - lo0), 1.0)
+    half = jnp.where(f_lo & f_hi & (hi > lo), 0.5 * (hi0 - lo0), 1.0) if scale is None else scale
     below = jnp.where(f_lo, jnp.maximum(lo0 - x, 0.0), 0.0)
     above = jnp.where(f_hi, jnp.maximum(x - hi0, 0.0), 0.0)
     return jnp.sum(((below + above) / half) ** 2, axis=-1)

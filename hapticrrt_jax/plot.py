@@ -117,9 +117,9 @@ def plot_tree(result, *, ax=None, u_dims=(0, 1), color_by: int = 0, show_path: b
     if show_path and path.size:
         ax.plot(X[path], Y[path], color=STYLE["path"], lw=2.5, zorder=5, label="path to goal")
         ax.scatter(X[path[-1:]], Y[path[-1:]], marker="*", s=140, c=STYLE["goal"], zorder=6, label="goal node")
-    for i, extra in enumerate(paths):
-        from ._trajectory import as_trajectory
+    from ._trajectory import as_trajectory
 
+    for i, extra in enumerate(paths):
         t = as_trajectory(extra)
         px = t.control_path[:, u_dims[0]] if K >= 2 else t.control_path[:, 0]
         py = t.control_path[:, u_dims[1]] if K >= 2 else t.object_path[:, color_by]

@@ -10,6 +10,7 @@ import pytest
 import hapticrrt_jax as h
 from hapticrrt_jax import _refine as R
 from hapticrrt_jax._equilibrium import newton_project
+from hapticrrt_jax._task import box_sq_distance
 from conftest import G_DIAG, LAMBDA_CUSP, ZIGZAG
 
 
@@ -59,7 +60,7 @@ def test_total_gradient_matches_finite_differences_on_the_pendulum(pendulum_task
     hyper = _hyper(task, U, np.asarray(Z), rho=5.0, mu=0.5)
     hyper["gz_low"] = Z[-1] + 0.05
     hyper["gz_high"] = Z[-1] + 0.2
-    assert float(R._outside_sq(Z[-1], hyper["gz_low"], hyper["gz_high"], hyper["gz_scale"])) > 0
+    assert float(box_sq_distance(Z[-1], hyper["gz_low"], hyper["gz_high"], hyper["gz_scale"])) > 0
     coords = [(1, 0), (4, 1), (7, 0), (10, 1), (11, 0), (11, 1)]
     _check_total_gradient(task, U, Z, hyper, coords, 1e-6)
 
