@@ -26,10 +26,15 @@ call site of one compiled program. Between two steps the knots' equilibria
 are followed by a first-order predictor (``z + dz*/du du``) and
 :data:`NEWTON_STEPS` Newton corrections, all knots at once.
 
+**Knot spacing.** The haptic length does not see where a knot sits along its
+segment; left alone, knots bunch up. Each step therefore also moves every
+interior knot along its path's tangent by half the difference of its two
+segments' lengths (:func:`even_spacing`, at most the step size). The path is
+never resampled between rounds: resampling cuts its corners, and where a
+corner skirts a haptic obstacle (the book) the cut path loses its branch.
+
 **Every reported number is executed.** After each round of ``steps`` descent
-steps the knots are redistributed evenly along the path's control arc length
-(the haptic length does not see where knots sit along a segment; left alone
-they bunch up), and the path is executed whole with
+steps the path is executed whole, as it is, with
 :func:`~hapticrrt_jax.execute` (the rollout's ODE, the branch test, the force
 limit, the goal test). The round is kept only if that execution reaches the
 goal with a shorter haptic distance than the best kept so far; otherwise the
@@ -117,6 +122,35 @@ def resample(u, m: int):
     return np.stack([np.interp(t, s, u[:, k]) for k in range(u.shape[1])], axis=1)
 
 
+def subdivide(u, m: int):
+    """``m`` knots on the polyline ``u (q, K)`` that keep its vertices: its segments split evenly.
+
+    The same path as ``u`` (executed, the same equilibria to the rollout's tolerances), unlike
+    :func:`resample`, which cuts its corners. Each of the ``q - 1`` segments (repeated vertices
+    dropped first) is split into pieces of equal length, their numbers about proportional to the
+    segments' lengths, at least one each; ``m`` must be at least the number of distinct vertices.
+    """
+    u = np.asarray(u, dtype=np.float64)
+    keep = np.concatenate([[True], np.any(np.diff(u, axis=0) != 0.0, axis=1)])
+    u = u[keep]
+    q = u.shape[0]
+    if q == 1:
+        return np.repeat(u, m, axis=0)
+    if m < q:
+        raise ValueError(f"subdivide needs m >= {q} (the path's distinct vertices), got {m}")
+    L = np.linalg.norm(np.diff(u, axis=0), axis=1)
+    # pieces per segment: one each, the rest by largest remainder of the length-proportional share
+    share = (m - 1 - (q - 1)) * L / L.sum()
+    n = 1 + np.floor(share).astype(int)
+    rest = (m - 1) - int(n.sum())
+    n[np.argsort(-(share - np.floor(share)), kind="stable")[:rest]] += 1
+    out = [u[:1]]
+    for a, b, k in zip(u[:-1], u[1:], n):
+        t = np.arange(1, k + 1)[:, None] / k
+        out.append(a + t * (b - a))
+    return np.concatenate(out, axis=0)
+
+
 def _goal_box(lo, hi, along):
     """The goal bounds ``[lo, hi]`` pulled inwards, and the scale each coordinate is measured in.
 
@@ -179,13 +213,27 @@ def _optimizer():
     return optax.trace(decay=MOMENTUM)
 
 
+def even_spacing(v, lr):
+    """The move ``(M, K)`` of each interior knot of ``v (M, K)`` along the tangent of its path
+    (the chord of its two neighbours) by half the difference of its two segments' lengths, at
+    most ``lr``: one Jacobi step towards knots evenly spaced in arc length. The ends stay."""
+    t = v[2:] - v[:-2]
+    tau = t / jnp.maximum(jnp.sqrt(jnp.sum(t * t, axis=1, keepdims=True)), 1e-300)
+    seg = jnp.sqrt(jnp.sum(jnp.square(v[1:] - v[:-1]), axis=1))
+    d = 0.5 * (seg[1:] - seg[:-1])
+    d = jnp.clip(d, -lr, lr)
+    z = jnp.zeros_like(v[:1])
+    return jnp.concatenate([z, d[:, None] * tau, z], axis=0)
+
+
 def _descent_round(W3, Z, U, state, n_steps, free, lr, params, hyper):
     """``n_steps`` (traced) descent steps from knots ``U (M, K)`` with equilibria ``Z (M, N)``.
 
     Returns ``(Z, U, state)``. Each step: the total gradient (:func:`cost_and_grad`), made a
     steepest-descent direction in box-normalised controls whose largest knot step is 1,
     through ``optax.trace`` (momentum), scaled by ``lr`` (a fraction of the box per coordinate),
-    clipped into the box; then every knot's equilibrium followed (predictor, guarded Newton).
+    plus the spacing move (:func:`even_spacing`), clipped into the box; then every knot's
+    equilibrium followed (predictor, guarded Newton).
     """
     tx = _optimizer()
     w = hyper["u_high"] - hyper["u_low"]
@@ -203,7 +251,10 @@ def _descent_round(W3, Z, U, state, n_steps, free, lr, params, hyper):
         gn = g * free * w
         gn = gn / jnp.maximum(jnp.max(jnp.sqrt(jnp.sum(gn * gn, axis=1))), 1e-300)
         upd, state = tx.update(gn, state)
-        U_new = jnp.clip(U - lr * upd * w * free, hyper["u_low"], hyper["u_high"])
+        # the haptic length does not see where a knot sits along its segment: left alone knots
+        # bunch up; the spacing move keeps them spread without changing the path's corners much
+        U_new = jnp.clip(U - lr * upd * w * free + w * free * even_spacing(U / w, lr), hyper["u_low"],
+                         hyper["u_high"])
         Z_new = jax.vmap(follow)(Z + jnp.einsum("mnk,mk->mn", S, U_new - U), Z, U_new)
         return Z_new, U_new, state
 
@@ -223,8 +274,10 @@ def refine(task: Task, path, *, knots: int = 16, steps: int = 10, rounds: int = 
       goal when executed from ``z0`` (default the task's start); otherwise
       ``ValueError``.
     - ``knots``: knots of the refined polyline (default 16): the path is
-      resampled to them evenly in control arc length (to its own vertices
-      where that resampled path fails the goal test). More knots: a finer
+      resampled to them evenly in control arc length (:func:`resample`);
+      where that path, its corners cut, fails the goal test, the input's own
+      path is split to them (:func:`subdivide`, its vertices kept), or taken
+      as it is where it has more vertices than ``knots``. More knots: a finer
       path and a closer discrete length, each step and each execution
       costlier (an execution, the dearer, integrates every segment).
     - ``steps``: descent steps per round (default 10), one compiled call.
@@ -244,8 +297,8 @@ def refine(task: Task, path, *, knots: int = 16, steps: int = 10, rounds: int = 
     is free where the goal bounds ``z`` or ``u`` (pulled into it by the
     penalty) and fixed where the goal is a predicate alone.
 
-    **Returns:** a :class:`RefineResult`; its path is the resampled input
-    when no round improved on it. :func:`refine_many` refines several paths
+    **Returns:** a :class:`RefineResult`; its path is the resampled (or split)
+    input when no round improved on it. :func:`refine_many` refines several paths
     at once.
     """
     return refine_many(task, [path], knots=knots, steps=steps, rounds=rounds, learning_rate=learning_rate,
@@ -374,10 +427,13 @@ def _start(task: Task, path, knots: int, run, learning_rate: float) -> _Run:
         raise ValueError(f"path must have shape (q, {task.K}) with q >= 2, got {u_in.shape}")
     if not np.all(np.isfinite(u_in)):
         raise ValueError("path must be finite")
+    # evenly in arc length first (it cuts corners, often a shorter path for free); where a cut
+    # corner mattered, the input's own path: split to `knots` knots where it has no more vertices
     U = resample(u_in, knots)
     ex = run(U)
-    if not ex.goal_reached:   # resampling cut a corner that mattered: descend from the input's vertices
-        U = u_in
+    if not ex.goal_reached:
+        distinct = 1 + int(np.sum(np.any(np.diff(u_in, axis=0) != 0.0, axis=1)))
+        U = subdivide(u_in, knots) if distinct <= knots else u_in
         ex = run(U)
         if not ex.goal_reached:
             raise ValueError("the path does not reach the goal when executed: nothing to refine")
@@ -400,9 +456,8 @@ def _start(task: Task, path, knots: int, run, learning_rate: float) -> _Run:
 def _round_done(r: _Run, U_r, run, now, steps: int, learning_rate: float, min_improvement: float) -> bool:
     """Execute a path's round ``U_r``: kept if it reaches the goal shorter, else the step halves.
     Returns whether the next round starts without momentum (this one was rejected)."""
-    m = r.U.shape[0]
     r.steps, r.rounds = r.steps + steps, r.rounds + 1
-    ex = run(resample(U_r, m)) if np.all(np.isfinite(U_r)) else None
+    ex = run(U_r) if np.all(np.isfinite(U_r)) else None
     if ex is not None and ex.goal_reached and ex.haptic_distance < r.ex.haptic_distance:
         gain = 1.0 - ex.haptic_distance / r.ex.haptic_distance
         r.ex, r.U = ex, ex.rollout.u
@@ -419,4 +474,4 @@ def _round_done(r: _Run, U_r, run, now, steps: int, learning_rate: float, min_im
     return True
 
 
-__all__ = ["RefineResult", "refine", "refine_many", "resample"]
+__all__ = ["RefineResult", "even_spacing", "refine", "refine_many", "resample", "subdivide"]

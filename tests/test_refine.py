@@ -148,12 +148,17 @@ def test_refine_many_refines_each_path_as_refine_does(pendulum_task, pendulum_tr
         assert ex.goal_reached and ex.haptic_distance == pytest.approx(rf.haptic_distance, rel=1e-12)
         assert rf.history.shape == (rf.rounds + 1, 2) and np.all(np.diff(rf.history[:, 1]) <= 0)
     np.testing.assert_array_equal(many[0].control_path, many[2].control_path)  # the same path, the same answer
-    # a path whose resampled knots miss the goal descends from its own vertices: a second batch of
+    # a path whose resampled knots miss the goal is split to the knots, its vertices kept (the same
+    # path, executed); one with more vertices than knots descends from its own: a second batch of
     # another knot count, in the same rounds
     real, five = R.resample, R.resample(pendulum_tree.control_path, 5)
     monkeypatch.setattr(R, "resample", lambda u, m: real(u, m) + (1.0 if u is five else 0.0))
-    mixed = h.refine_many(task, [pendulum_tree.control_path, five], rounds=2)
-    assert mixed[0].control_path.shape == (16, 2) and mixed[1].control_path.shape[0] == 5
+    split = h.refine(task, five, rounds=1)
+    assert split.control_path.shape == (16, 2)
+    assert split.haptic_distance_before == pytest.approx(h.execute(task, R.subdivide(five, 16)).haptic_distance,
+                                                         rel=1e-12)
+    mixed = h.refine_many(task, [pendulum_tree.control_path, five], knots=4, rounds=2)
+    assert mixed[0].control_path.shape == (4, 2) and mixed[1].control_path.shape[0] == 5
     assert all(h.execute(task, rf.control_path).goal_reached for rf in mixed)
     with pytest.raises(ValueError, match="empty"):
         h.refine_many(task, [])
@@ -207,3 +212,40 @@ def test_resample_is_even_in_arc_length_and_keeps_the_ends():
     # on the polyline: straight pieces the same length; across a corner the chord is shorter
     assert np.all(steps <= total / 8 + 1e-12) and steps.sum() > 0.8 * total
     assert R.resample(np.zeros((3, 2)), 4).shape == (4, 2)
+
+
+def test_subdivide_keeps_the_vertices_and_splits_each_segment_evenly():
+    u = np.array([[0.0, 0.0], [3.0, 0.0], [3.0, 0.0], [3.0, 1.0]])   # a repeated vertex, lengths 3 and 1
+    v = R.subdivide(u, 9)
+    assert v.shape == (9, 2)
+    # the distinct vertices are knots, in order; 8 pieces shared 6 : 2 (proportional to the lengths)
+    np.testing.assert_array_equal(v[[0, 6, 8]], u[[0, 1, 3]])
+    np.testing.assert_allclose(np.diff(v[:7, 0]), 0.5)
+    np.testing.assert_allclose(np.diff(v[6:, 1]), 0.5)
+    # every segment split at least once: a short one keeps its own knot
+    w = R.subdivide(np.array([[0.0], [10.0], [10.001]]), 4)
+    np.testing.assert_array_equal(w[[0, -1]], [[0.0], [10.001]])
+    assert 10.0 in w[:, 0]
+    np.testing.assert_array_equal(R.subdivide(u[:2], 2), u[:2])
+    assert R.subdivide(np.zeros((3, 2)), 4).shape == (4, 2)
+    with pytest.raises(ValueError, match="m >= 3"):
+        R.subdivide(u, 2)
+
+
+def test_even_spacing_moves_knots_along_the_path_towards_even_arc_length():
+    v = jnp.array([[0.0, 0.0], [0.1, 0.1], [0.2, 0.2], [1.0, 1.0]])     # uneven, on a straight line
+    d = np.asarray(R.even_spacing(v, 1.0))
+    np.testing.assert_array_equal(d[[0, -1]], 0.0)                        # the ends stay
+    np.testing.assert_allclose(d[:, 0], d[:, 1])                           # along the line
+    assert d[2, 0] > 0 and d[1, 0] == pytest.approx(0.0, abs=1e-15)        # towards the longer side
+    seg = lambda x: np.linalg.norm(np.diff(x, axis=0), axis=1)             # noqa: E731
+    spread = lambda x: np.ptp(seg(x))                                      # noqa: E731
+    x = np.asarray(v)
+    for _ in range(40):                                                    # Jacobi steps: even spacing
+        x = x + np.asarray(R.even_spacing(jnp.asarray(x), 1.0))
+    assert spread(x) < 1e-3 * spread(np.asarray(v))
+    np.testing.assert_allclose(x[:, 0], x[:, 1])
+    # an even polyline does not move; a move never exceeds the step size
+    even = jnp.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [2.0, 1.0]])
+    np.testing.assert_allclose(R.even_spacing(even, 1.0), 0.0, atol=1e-15)
+    assert np.max(np.abs(np.asarray(R.even_spacing(v, 0.01)))) <= 0.01
