@@ -24,7 +24,9 @@ mode because the cost is one scalar of ``M K`` inputs; ``G``'s derivative
 needs the potential's third derivatives, once per knot (``vmap``), in one
 call site of one compiled program. Between two steps the knots' equilibria
 are followed by a first-order predictor (``z + dz*/du du``) and
-:data:`NEWTON_STEPS` Newton corrections, all knots at once.
+:data:`NEWTON_STEPS` guarded chord-Newton corrections (with ``Wzz``'s factor at
+the knot's previous point, which the gradient computed already), all knots at
+once.
 
 **Knot spacing.** The haptic length does not see where a knot sits along its
 segment; left alone, knots bunch up. Each step therefore also moves every
@@ -55,7 +57,6 @@ import numpy as np
 import optax
 
 from . import _derivatives as _d
-from . import _equilibrium as _eq
 from . import _linalg as _la
 from ._rollout import Execution, execute
 from ._task import Task, box_sq_distance
@@ -63,7 +64,8 @@ from ._trajectory import as_trajectory
 from ._xla import compiled as _compiled
 
 #: Newton corrections of each knot's equilibrium after each descent step (after the
-#: first-order predictor; the step moves a knot by at most ``learning_rate`` of the box).
+#: first-order predictor; the step moves a knot by at most ``learning_rate`` of the box, so
+#: the previous point's ``Wzz`` serves as the Newton matrix).
 NEWTON_STEPS = 1
 #: The goal box the last knot is pulled into is the task's shrunk by this fraction of each
 #: half-width (coordinates bounded on both sides), so that the executed path ends inside it.
@@ -171,10 +173,10 @@ def _goal_box(lo, hi, along):
 
 
 def _knot_terms(W3, params, z, u):
-    """``G``, ``log det Wzz`` and ``dz*/du = -Wzz^-1 Wzu`` at one knot."""
+    """``G``, ``log det Wzz``, ``dz*/du = -Wzz^-1 Wzu`` and ``Wzz``'s Cholesky factor at one knot."""
     loc = _d.split_hessian(W3, z, u, params)
     L, logdet = _d.cholesky_logdet(loc.Wzz)
-    return _d.haptic_from_local(loc, L), logdet, -_la.cho_solve(L, loc.Wzu)
+    return _d.haptic_from_local(loc, L), logdet, -_la.cho_solve(L, loc.Wzu), L
 
 
 def haptic_length(G, U):
@@ -185,27 +187,30 @@ def haptic_length(G, U):
 
 
 def objective(W3, params, Z, U, hyper):
-    """The penalised cost of knots ``U`` with equilibria ``Z`` held fixed: ``(cost, (length, margins, S))``.
+    """The penalised cost of knots ``U`` with equilibria ``Z`` held fixed: ``(cost, (length, margins, S, L))``.
 
-    Its gradient in ``Z`` and ``U`` is chained through ``dz*/du`` by :func:`cost_and_grad`.
+    ``S (M, N, K)``: ``dz*/du`` per knot, ``L (M, N, N)``: ``Wzz``'s Cholesky factors (both
+    without gradient). Its gradient in ``Z`` and ``U`` is chained through ``dz*/du`` by
+    :func:`cost_and_grad`.
     """
-    G, logdet, S = jax.vmap(lambda z, u: _knot_terms(W3, params, z, u))(Z, U)
+    G, logdet, S, L = jax.vmap(lambda z, u: _knot_terms(W3, params, z, u))(Z, U)
     length = haptic_length(G, U)
     m = logdet - hyper["log_lambda"]
     barrier = hyper["mu"] * jnp.sum(jax.nn.softplus(MARGIN - m))
     goal = (box_sq_distance(Z[-1], hyper["gz_low"], hyper["gz_high"], hyper["gz_scale"])
             + box_sq_distance(U[-1], hyper["gu_low"], hyper["gu_high"], hyper["gu_scale"]))
-    return length + barrier + hyper["rho"] * goal, (length, m, jax.lax.stop_gradient(S))
+    return length + barrier + hyper["rho"] * goal, (length, m, jax.lax.stop_gradient(S), jax.lax.stop_gradient(L))
 
 
 def cost_and_grad(W3, params, Z, U, hyper):
-    """``(cost, length, margins, S, dcost/dU)``: the total derivative of :func:`objective` in the knots.
+    """``(cost, length, margins, S, dcost/dU, L)``: the total derivative of :func:`objective` in the knots.
 
-    ``dcost/du_i = d/du_i + (dz*/du_i)^T d/dz_i`` (the equilibria follow the knots), ``S (M, N, K)``.
+    ``dcost/du_i = d/du_i + (dz*/du_i)^T d/dz_i`` (the equilibria follow the knots); ``S`` and
+    ``L`` as :func:`objective` returns them.
     """
-    (cost, (length, m, S)), (gZ, gU) = jax.value_and_grad(
+    (cost, (length, m, S, L)), (gZ, gU) = jax.value_and_grad(
         lambda Z, U: objective(W3, params, Z, U, hyper), argnums=(0, 1), has_aux=True)(Z, U)
-    return cost, length, m, S, gU + jnp.einsum("mnk,mn->mk", S, gZ)
+    return cost, length, m, S, gU + jnp.einsum("mnk,mn->mk", S, gZ), L
 
 
 def _optimizer():
@@ -238,16 +243,29 @@ def _descent_round(W3, Z, U, state, n_steps, free, lr, params, hyper):
     tx = _optimizer()
     w = hyper["u_high"] - hyper["u_low"]
 
-    def follow(z_pred, z_old, u):
-        # the predictor where it balances the forces better than the old state, then guarded Newton
-        _, r_pred = _eq._residual(W3, z_pred, u, params)
-        _, r_old = _eq._residual(W3, z_old, u, params)
-        z = jnp.where(r_pred <= r_old, z_pred, z_old)
-        return _eq.newton_project(W3, z, u, params, iters=NEWTON_STEPS, halvings=2)[0]
+    def follow(z_pred, z_old, u, L):
+        # Two candidates per pass, their forces in one call: first the predictor and the old
+        # state, then a Newton step from the better one and its half, chord Newton with the
+        # old knot's factor L (no Hessian here: its call site cost as much compile time as the
+        # whole descent's gradient). A candidate is taken only where it balances the forces
+        # better and is finite; the first pass always takes one.
+        def one(i, c):
+            cand, z, g, r = c
+            gs = jax.vmap(lambda zc: jax.grad(W3, argnums=0)(zc, u, params))(cand)
+            rs = jnp.max(jnp.abs(gs), axis=1)
+            rs = jnp.where(jnp.isfinite(rs) & jnp.all(jnp.isfinite(cand), axis=1), rs, jnp.inf)
+            j = jnp.argmin(rs)
+            take = (rs[j] < r) | (i == 0)
+            z, g, r = jnp.where(take, cand[j], z), jnp.where(take, gs[j], g), jnp.where(take, rs[j], r)
+            dz = _la.cho_solve(L, g)
+            return jnp.stack([z - dz, z - 0.5 * dz]), z, g, r
+
+        c0 = (jnp.stack([z_pred, z_old]), z_old, jnp.zeros_like(z_old), jnp.asarray(jnp.inf, z_old.dtype))
+        return jax.lax.fori_loop(0, 1 + NEWTON_STEPS, one, c0)[1]
 
     def step(_, carry):
         Z, U, state = carry
-        _, _, _, S, g = cost_and_grad(W3, params, Z, U, hyper)
+        _, _, _, S, g, L = cost_and_grad(W3, params, Z, U, hyper)
         gn = g * free * w
         gn = gn / jnp.maximum(jnp.max(jnp.sqrt(jnp.sum(gn * gn, axis=1))), 1e-300)
         upd, state = tx.update(gn, state)
@@ -255,7 +273,7 @@ def _descent_round(W3, Z, U, state, n_steps, free, lr, params, hyper):
         # bunch up; the spacing move keeps them spread without changing the path's corners much
         U_new = jnp.clip(U - lr * upd * w * free + w * free * even_spacing(U / w, lr), hyper["u_low"],
                          hyper["u_high"])
-        Z_new = jax.vmap(follow)(Z + jnp.einsum("mnk,mk->mn", S, U_new - U), Z, U_new)
+        Z_new = jax.vmap(follow)(Z + jnp.einsum("mnk,mk->mn", S, U_new - U), Z, U_new, L)
         return Z_new, U_new, state
 
     return jax.lax.fori_loop(0, n_steps, step, (Z, U, state))
@@ -370,8 +388,12 @@ def refine_many(task: Task, paths, *, knots: int = 16, steps: int = 10, rounds: 
     f = lambda x: np.asarray(x, dtype=np.float64)  # noqa: E731
 
     def fn(Z, U, state, n_steps, lr, free, params, hyper):
-        return jax.vmap(lambda Z, U, state, n, lr, free, hyper: _descent_round(
-            task.W3, Z, U, state, n, free, lr, params, hyper))(Z, U, state, n_steps, lr, free, hyper)
+        one = lambda Z, U, state, n, lr, free, hyper: _descent_round(  # noqa: E731
+            task.W3, Z, U, state, n, free, lr, params, hyper)
+        if Z.shape[0] == 1:   # one path (refine): no batching transform to trace and compile
+            out = one(*jax.tree.map(lambda x: x[0], (Z, U, state, n_steps, lr, free, hyper)))
+            return jax.tree.map(lambda x: x[None], out)
+        return jax.vmap(one)(Z, U, state, n_steps, lr, free, hyper)
 
     # paths with the same number of knots descend as one batch, with one optimiser state
     groups: dict = {}

@@ -33,7 +33,7 @@ def _equilibria(task, U, Z_guess):
 
 def _check_total_gradient(task, U, Z, hyper, coords, h_fd):
     """The implicit total gradient of the cost against central differences of cost(z*(U), U)."""
-    _, _, _, S, g = jax.jit(lambda Z, U: R.cost_and_grad(task.W3, task.params, Z, U, hyper))(Z, U)
+    _, _, _, S, g, _ = jax.jit(lambda Z, U: R.cost_and_grad(task.W3, task.params, Z, U, hyper))(Z, U)
     cost = jax.jit(lambda Z, U: R.objective(task.W3, task.params, Z, U, hyper)[0])
     for (i, k) in coords:
         e = np.zeros(U.shape)
