@@ -15,7 +15,9 @@ log lambda`` (``softplus(margin - m_i)`` per knot, so that descent keeps away
 from the haptic obstacle) and the squared distance of the last knot's state to
 the goal box shrunk by :data:`GOAL_SHRINK` of its half-widths (the knot ends
 inside the goal, not on its edge). Knots stay in the control box (each step is
-clipped to it); the first knot is the start.
+clipped to it), the last one also in the goal's bounds on ``u`` (shrunk the same
+way; the robot commands them, so they are kept by projection, not a penalty);
+the first knot is the start.
 
 **The gradient** is taken through ``z*(u)`` by the implicit function theorem,
 ``dz*/du = -Wzz^-1 Wzu``, with reverse-mode differentiation of ``G`` and
@@ -273,6 +275,9 @@ def _descent_round(W3, Z, U, state, n_steps, free, lr, params, hyper):
         # bunch up; the spacing move keeps them spread without changing the path's corners much
         U_new = jnp.clip(U - lr * upd * w * free + w * free * even_spacing(U / w, lr), hyper["u_low"],
                          hyper["u_high"])
+        # the goal's bounds on u are the robot's own to keep: the last knot is projected into them
+        # (shrunk), not pulled by the penalty, which the haptic gradient can outweigh
+        U_new = U_new.at[-1].set(jnp.clip(U_new[-1], hyper["gu_low"], hyper["gu_high"]))
         Z_new = jax.vmap(follow)(Z + jnp.einsum("mnk,mk->mn", S, U_new - U), Z, U_new, L)
         return Z_new, U_new, state
 
@@ -312,8 +317,9 @@ def refine(task: Task, path, *, knots: int = 16, steps: int = 10, rounds: int = 
     The barrier weight is 1 % of the input's haptic distance per knot and the
     goal weight the input's haptic distance per squared goal scale, so both
     scale with the task's units. The first knot stays at the start; the last
-    is free where the goal bounds ``z`` or ``u`` (pulled into it by the
-    penalty) and fixed where the goal is a predicate alone.
+    is free where the goal bounds ``z`` or ``u`` (its state pulled into the
+    goal by the penalty, its control projected into the goal's bounds) and
+    fixed where the goal is a predicate alone.
 
     **Returns:** a :class:`RefineResult`; its path is the resampled (or split)
     input when no round improved on it. :func:`refine_many` refines several paths

@@ -106,6 +106,22 @@ def test_refine_straightens_a_zigzag_to_the_analytic_bound(linear_task):
     assert rf.to_trajectory().method == "refine" and rf.to_trajectory().executed
 
 
+def test_refine_keeps_the_last_knot_in_the_goals_bounds_on_u(linear_task):
+    # a one-sided goal on u0 alone: the shortest path runs straight to the bound. The last knot is
+    # projected into the bound shrunk by GOAL_SHRINK / 4 of u0's range along the input (0.8),
+    # where a penalty let the haptic gradient pull it back to the bound's edge
+    inf = np.inf
+    path = np.array([[0.0, 0.0], [0.3, 0.5], [0.5, -0.4], [0.8, 0.2]])
+    task = h.Task(linear_task.potential, z0=jnp.array([0.0]), u0=jnp.array([0.0, 0.0]), name="linear-u0",
+                  u_low=linear_task.u_low, u_high=linear_task.u_high,
+                  goal=h.Goal(z_low=[-inf], z_high=[inf], u_low=[0.6, -inf], u_high=[inf, inf]))
+    rf = h.refine(task, path, rounds=40)
+    edge = 0.6 + 0.25 * R.GOAL_SHRINK * 0.8
+    assert edge - 1e-12 <= rf.control_path[-1, 0] <= edge + 0.01
+    bound = np.linalg.norm(G_DIAG * np.array([edge, 0.0]))
+    assert rf.execution.goal_reached and bound <= rf.haptic_distance < 1.05 * bound
+
+
 def test_refined_pendulum_path_is_shorter_executed_and_deterministic(pendulum_task, pendulum_tree):
     task, r = pendulum_task, pendulum_tree
     rf = h.refine(task, r)
