@@ -408,7 +408,9 @@ def refine_many(task: Task, paths, *, knots: int = 16, steps: int = 10, rounds: 
     fixed = {m: jax.device_put((f(np.stack([runs[i].free for i in ix])),
                                 {k: f(np.stack([runs[i].hyper[k] for i in ix])) for k in runs[ix[0]].hyper}))
              for m, ix in groups.items()}
-    states = {m: tx.init(jax.device_put(f(np.stack([runs[i].U for i in ix])))) for m, ix in groups.items()}
+    # momentum state as host zeros (optax.trace's init, by shape: an eager init compiled in run time)
+    zeros = lambda x: jax.tree.map(lambda s: np.zeros(s.shape, s.dtype), jax.eval_shape(tx.init, x))  # noqa: E731
+    states = {m: zeros(f(np.stack([runs[i].U for i in ix]))) for m, ix in groups.items()}
     for _ in range(rounds):
         if not any(r.active for r in runs):
             break
@@ -431,9 +433,8 @@ def refine_many(task: Task, paths, *, knots: int = 16, steps: int = 10, rounds: 
                 if go[j]:
                     reset[j] = _round_done(runs[i], U_r[j], run, now, steps, learning_rate, min_improvement)
             if reset.any():   # a rejected round starts its next one without momentum
-                fresh = tx.init(U)
-                state = jax.tree.map(lambda cur, new: jnp.where(
-                    jnp.asarray(reset).reshape((-1,) + (1,) * (cur.ndim - 1)), new, cur), state, fresh)
+                state = jax.tree.map(lambda cur: np.where(reset.reshape((-1,) + (1,) * (cur.ndim - 1)), 0.0,
+                                                          np.asarray(cur)).astype(cur.dtype), state)
             states[m] = state
     run_s = time.perf_counter() - t_start - compile_s
     out = []

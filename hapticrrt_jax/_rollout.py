@@ -158,7 +158,7 @@ def rollout(task: Task, u_path, z0=None, *, eta: float | None = None, lam: float
     z_all, forces, Ws, phi, status, lost, z_end, u_end = jax.device_get(compiled(*args))
     z_all, forces, Ws = z_all[:M], forces[:M], Ws[:M]
     phi, status = phi[:M - 1], status[:M - 1]
-    res0 = float(jnp.max(jnp.abs(task.Wz(jnp.asarray(z_all[0]), jnp.asarray(u_path[0]))))) \
+    res0 = float(np.max(np.abs(np.asarray(task.Wz(jnp.asarray(z_all[0]), jnp.asarray(u_path[0])))))) \
         if np.all(np.isfinite(z_all[0])) else math.inf
     if not res0 <= MANIFOLD_TOL * task.force_scale * 1e3:
         raise ValueError("z0 could not be projected onto the equilibrium manifold at u_path[0] "
@@ -214,18 +214,19 @@ class Execution:
 FORCE_LIMIT_RTOL = 1e-6
 
 
-def vertex_forces_within(forces, limit):
+def vertex_forces_within(forces, limit, xp=jnp):
     """``(peak (K,), within, executed (p,))`` of a rollout's vertex forces ``(p, K)`` against ``limit (K,)``.
 
     ``executed``: the vertices with finite forces (those before a loss); ``peak``: the largest
     ``|-Wu_k|`` over them (0 if none); ``within``: none beyond ``limit`` by more than
     :data:`FORCE_LIMIT_RTOL`. The one test of the limit, for :func:`execute` and DMP-BBO's
-    traced cost alike.
+    traced cost alike; ``xp`` the array module (``jax.numpy`` where traced, ``numpy`` on the
+    host, as :func:`execute` calls it).
     """
-    F = jnp.abs(jnp.asarray(forces))
-    executed = jnp.all(jnp.isfinite(F), axis=1)
-    peak = jnp.max(jnp.where(executed[:, None], F, 0.0), axis=0, initial=0.0)
-    return peak, jnp.all(peak <= limit * (1.0 + FORCE_LIMIT_RTOL)), executed
+    F = xp.abs(xp.asarray(forces))
+    executed = xp.all(xp.isfinite(F), axis=1)
+    peak = xp.max(xp.where(executed[:, None], F, 0.0), axis=0, initial=0.0)
+    return peak, xp.all(peak <= limit * (1.0 + FORCE_LIMIT_RTOL)), executed
 
 
 def execute(task: Task, u_path, z0=None, *, force_limit=None, **rollout_kw) -> Execution:
@@ -250,9 +251,16 @@ def execute(task: Task, u_path, z0=None, *, force_limit=None, **rollout_kw) -> E
         raise ValueError(f"force_limit must be positive (inf: no limit), got {limit}")
     r = rollout(task, u_path, z0, **rollout_kw)
     g = task.goal
-    peak, within, _ = vertex_forces_within(r.forces, limit)
-    peak, within = np.asarray(peak), bool(within)
-    reached = (not r.lost) and within and bool(g.contains(jnp.asarray(r.z_end), jnp.asarray(r.u_end)))
+    # on the host in numpy: eager jax ops here compiled ~40 ms each per new path length, counted
+    # as run time (the predicate, if any, is the task's own jax function)
+    peak, within, _ = vertex_forces_within(r.forces, limit, xp=np)
+    within = bool(within)
+    z_end, u_end = np.asarray(r.z_end), np.asarray(r.u_end)
+    reached = (not r.lost) and within and bool(
+        np.all(z_end >= g.z_low) and np.all(z_end <= g.z_high) and np.all(u_end >= g.u_low)
+        and np.all(u_end <= g.u_high))
+    if reached and g.predicate is not None:
+        reached = bool(g.contains(jnp.asarray(z_end), jnp.asarray(u_end)))
     both = np.isfinite(g.z_low) & np.isfinite(g.z_high)
     if np.any(both):
         centre = 0.5 * (g.z_low[both] + g.z_high[both])

@@ -47,6 +47,19 @@ def test_execute_judges_the_force_limit_at_every_vertex(pendulum_task, pendulum_
         h.execute(pendulum_task, r.control_path, force_limit=[1.0, 2.0, 3.0])
 
 
+def test_execute_compiles_nothing_for_a_new_path_length_in_a_compiled_bucket(pendulum_task, caplog):
+    # the judge's own tests (force limit, goal box) run in numpy: only the rollout program compiles,
+    # once per bucket of lengths, so that its run time holds no compile time
+    from hapticrrt_jax._refine import subdivide
+    u = np.array([[0.0, 0.0], [0.02, 0.01], [0.05, -0.01]]) + np.asarray(pendulum_task.u0)
+    h.execute(pendulum_task, subdivide(u, 9))                   # the bucket of 9-16 vertices
+    with jax.log_compiles(True), caplog.at_level("WARNING"):
+        caplog.clear()
+        ex = h.execute(pendulum_task, subdivide(u, 13))
+    assert ex.rollout.compile_s == 0.0
+    assert not [r for r in caplog.records if "Compiling" in r.getMessage()]
+
+
 def test_analytic_pendulum_along_a_circle(pendulum_task):
     p = {k: float(v) for k, v in pendulum_task.params.items()}
     ang = np.linspace(-np.pi / 2, np.pi / 3, 25)
