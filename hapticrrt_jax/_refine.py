@@ -40,7 +40,8 @@ corner skirts a haptic obstacle (the book) the cut path loses its branch.
 **Every reported number is executed.** After each round of ``steps`` descent
 steps the path is executed whole, as it is, with
 :func:`~hapticrrt_jax.execute` (the rollout's ODE, the branch test, the force
-limit, the goal test). The round is kept only if that execution reaches the
+limit, the goal test; the planner's ``stall_rejections`` rule too, so that a
+candidate creeping into a fold fails early, as the planner's node would). The round is kept only if that execution reaches the
 goal with a shorter haptic distance than the best kept so far; otherwise the
 descent restarts from the best path with half the step size. What is returned
 is the best executed path and its pure haptic distance (never the penalised
@@ -378,16 +379,20 @@ def refine_many(task: Task, paths, *, knots: int = 16, steps: int = 10, rounds: 
         raise ValueError("paths is empty: nothing to refine")
     compile_s = 0.0
 
-    def run(U):
+    def run(U, stall=task.settings.stall_rejections):
+        # a candidate with the planner's stall rule: one creeping into a fold is rejected as the
+        # planner makes such a node a dead end, without grinding through the solver's step limit
+        # (a kept path executes the same without the rule: it only adds a way to fail); the
+        # input is judged as execute judges it
         nonlocal compile_s
-        ex = execute(task, U, z0)
+        ex = execute(task, U, z0, stall_rejections=stall)
         compile_s += ex.rollout.compile_s
         return ex
 
     def now():
         return time.perf_counter() - t_start - compile_s
 
-    runs = [_start(task, p, knots, run, learning_rate) for p in paths]
+    runs = [_start(task, p, knots, lambda U: run(U, math.inf), learning_rate) for p in paths]
     for r in runs:
         r.history.append((now(), r.ex.haptic_distance))
     tx = _optimizer()

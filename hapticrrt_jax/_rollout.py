@@ -114,14 +114,16 @@ def rollout_fn(W3, cfg, z0, u_path, params, eta, log_lambda, rtol, atol, skip_id
 
 def rollout(task: Task, u_path, z0=None, *, eta: float | None = None, lam: float | None = None,
             rtol: float | None = None, atol: float | None = None, solver: str | None = None,
-            max_steps: int | None = None) -> RolloutResult:
+            max_steps: int | None = None, stall_rejections: float = math.inf) -> RolloutResult:
     """Execute the control polyline ``u_path (M, K)`` quasi-statically from ``z0``.
 
     ``z0`` (default: the task's start) is first projected onto the manifold at
     ``u_path[0]`` (:func:`hapticrrt_jax._task.newton_steps`, outside the compiled
     program). Settings default as in :func:`plan` (``eta``, ``lam``:
     the task's haptic threshold, ``rtol``, ``atol``, ``solver``, ``max_steps``);
-    each segment may use up to ``max_steps`` solver steps. Compiled once per
+    each segment may use up to ``max_steps`` solver steps, and stops (lost, ``SOLVER_LIMIT``)
+    after ``stall_rejections`` steps rejected for a non-positive-definite ``Wzz`` (default
+    inf: never; traced, no recompile). Compiled once per
     bucket of path lengths (``M`` is padded to the next power of two with
     zero-length segments, which are skipped, and the outputs trimmed back).
     """
@@ -147,13 +149,17 @@ def rollout(task: Task, u_path, z0=None, *, eta: float | None = None, lam: float
         z_p, _, _, _, r = newton_steps(task.W3, z0, jnp.asarray(u_path[0]), task.params, task.newton_iters)
         z0 = jnp.asarray(z_p) if np.all(np.isfinite(z_p)) else jnp.full_like(z0, jnp.nan)
 
-    def fn(z0, u_path, params, eta, log_lambda, rtol, atol):
-        return rollout_fn(task.W3, cfg, z0, u_path, params, eta, log_lambda, rtol, atol)
+    if not stall_rejections >= 1:
+        raise ValueError(f"stall_rejections must be at least 1 (inf: no limit), got {stall_rejections}")
+
+    def fn(z0, u_path, params, eta, log_lambda, rtol, atol, stall):
+        return rollout_fn(task.W3, cfg, z0, u_path, params, eta, log_lambda, rtol, atol,
+                          stall_rejections=stall)
 
     M = u_path.shape[0]
     m_pad = max(8, 1 << (M - 1).bit_length())
     padded = np.concatenate([u_path, np.repeat(u_path[-1:], m_pad - M, axis=0)], axis=0)
-    args = (z0, jnp.asarray(padded), task.params, eta, log_lambda, rtol, atol)
+    args = (z0, jnp.asarray(padded), task.params, eta, log_lambda, rtol, atol, f(stall_rejections))
     compiled, compile_s = _compiled("rollout", (task.W3, cfg), fn, *args)
     z_all, forces, Ws, phi, status, lost, z_end, u_end = jax.device_get(compiled(*args))
     z_all, forces, Ws = z_all[:M], forces[:M], Ws[:M]

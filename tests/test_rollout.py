@@ -60,6 +60,17 @@ def test_execute_compiles_nothing_for_a_new_path_length_in_a_compiled_bucket(pen
     assert not [r for r in caplog.records if "Compiling" in r.getMessage()]
 
 
+def test_rollout_stall_rule_is_traced_and_validated(pendulum_task, pendulum_tree):
+    u = pendulum_tree.control_path
+    plain = h.rollout(pendulum_task, u)
+    strict = h.rollout(pendulum_task, u, stall_rejections=4)      # no fold on the way: the same path
+    assert strict.compile_s == 0.0                                  # one program for every value
+    np.testing.assert_array_equal(strict.z, plain.z)
+    assert not strict.lost and strict.haptic_distance == plain.haptic_distance
+    with pytest.raises(ValueError, match="stall_rejections"):
+        h.rollout(pendulum_task, u, stall_rejections=0)
+
+
 def test_analytic_pendulum_along_a_circle(pendulum_task):
     p = {k: float(v) for k, v in pendulum_task.params.items()}
     ang = np.linspace(-np.pi / 2, np.pi / 3, 25)
