@@ -151,8 +151,8 @@ def subdivide(u, m: int):
     n[np.argsort(-(share - np.floor(share)), kind="stable")[:rest]] += 1
     out = [u[:1]]
     for a, b, k in zip(u[:-1], u[1:], n):
-        t = np.arange(1, k + 1)[:, None] / k
-        out.append(a + t * (b - a))
+        t = np.arange(1, k)[:, None] / k
+        out.append(np.concatenate([a + t * (b - a), b[None]]))   # the vertex itself, not a + 1 (b - a)
     return np.concatenate(out, axis=0)
 
 
@@ -298,10 +298,10 @@ def refine(task: Task, path, *, knots: int = 16, steps: int = 10, rounds: int = 
       goal when executed from ``z0`` (default the task's start); otherwise
       ``ValueError``.
     - ``knots``: knots of the refined polyline (default 16): the path is
-      resampled to them evenly in control arc length (:func:`resample`);
-      where that path, its corners cut, fails the goal test, the input's own
-      path is split to them (:func:`subdivide`, its vertices kept), or taken
-      as it is where it has more vertices than ``knots``. More knots: a finer
+      split to them with its vertices kept (:func:`subdivide`: the same
+      path); one with more vertices is resampled to them evenly in control
+      arc length (:func:`resample`), or taken as it is where that path, its
+      corners cut, fails the goal test. More knots: a finer
       path and a closer discrete length, each step and each execution
       costlier (an execution, the dearer, integrates every segment).
     - ``steps``: descent steps per round (default 10), one compiled call.
@@ -322,7 +322,7 @@ def refine(task: Task, path, *, knots: int = 16, steps: int = 10, rounds: int = 
     goal by the penalty, its control projected into the goal's bounds) and
     fixed where the goal is a predicate alone.
 
-    **Returns:** a :class:`RefineResult`; its path is the resampled (or split)
+    **Returns:** a :class:`RefineResult`; its path is the split (or resampled)
     input when no round improved on it. :func:`refine_many` refines several paths
     at once.
     """
@@ -461,16 +461,16 @@ def _start(task: Task, path, knots: int, run, learning_rate: float) -> _Run:
         raise ValueError(f"path must have shape (q, {task.K}) with q >= 2, got {u_in.shape}")
     if not np.all(np.isfinite(u_in)):
         raise ValueError("path must be finite")
-    # evenly in arc length first (it cuts corners, often a shorter path for free); where a cut
-    # corner mattered, the input's own path: split to `knots` knots where it has no more vertices
-    U = resample(u_in, knots)
+    # the input's own path split to `knots` knots where it has no more vertices (the same path);
+    # else evenly in arc length, which cuts corners: where a cut corner mattered, its own vertices
+    distinct = 1 + int(np.sum(np.any(np.diff(u_in, axis=0) != 0.0, axis=1)))
+    U = subdivide(u_in, knots) if distinct <= knots else resample(u_in, knots)
     ex = run(U)
-    if not ex.goal_reached:
-        distinct = 1 + int(np.sum(np.any(np.diff(u_in, axis=0) != 0.0, axis=1)))
-        U = subdivide(u_in, knots) if distinct <= knots else u_in
+    if not ex.goal_reached and distinct > knots:
+        U = u_in
         ex = run(U)
-        if not ex.goal_reached:
-            raise ValueError("the path does not reach the goal when executed: nothing to refine")
+    if not ex.goal_reached:
+        raise ValueError("the path does not reach the goal when executed: nothing to refine")
     m = U.shape[0]
     g = task.goal
     zs = ex.rollout.z[np.all(np.isfinite(ex.rollout.z), axis=1)]

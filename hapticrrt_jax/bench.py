@@ -141,7 +141,7 @@ def run_hapticrrt_opt(task, seed: int, *, budget: int = 5000, **_) -> dict:
 
     ``run_s`` and ``compile_s`` are the plan's plus the refinement's;
     ``haptic_distance`` is the refined path's, executed like every method's;
-    ``planned_haptic_distance`` the plan's path's, resampled (or split) to
+    ``planned_haptic_distance`` the plan's path's, split (or resampled) to
     the refinement's knots and executed (where the refinement starts).
     """
     from . import refine
@@ -639,7 +639,7 @@ def anytime_hapticrrt_opt(task, seed: int, *, budget: int = 5000, **_) -> dict:
     """Plan, then refine: the executed haptic distance of the current answer against run time.
 
     The refinement's :attr:`~hapticrrt_jax.RefineResult.history` offset by the
-    plan's run time: first the plan's path, resampled or split and executed (where the
+    plan's run time: first the plan's path, split or resampled and executed (where the
     refinement starts), then one point per round. Compilation excluded;
     ``hd`` empty when the plan failed.
     """

@@ -89,8 +89,9 @@ def test_refine_straightens_a_zigzag_to_the_analytic_bound(linear_task):
     before = sum(np.linalg.norm(G_DIAG * d) for d in np.diff(ZIGZAG, axis=0))
     bound = np.linalg.norm(G_DIAG * (ZIGZAG[-1] - ZIGZAG[0]))
     rf = h.refine(task, ZIGZAG, knots=16, rounds=40)
-    # the zigzag resampled to 16 knots: its corners cut, shorter, never below the bound
-    assert bound < rf.haptic_distance_before < before
+    # the zigzag split into 16 knots: the same path, its vertices kept
+    assert rf.haptic_distance_before == pytest.approx(before, rel=1e-6)
+    assert np.all([np.any(np.all(R.subdivide(ZIGZAG, 16) == v, axis=1)) for v in ZIGZAG])
     # the end may move inside the goal box (u within 0.01): the bound less that much
     slack = np.linalg.norm(G_DIAG * 0.01) * 2
     assert bound - slack <= rf.haptic_distance < bound + 0.05 * (before - bound)
@@ -126,7 +127,7 @@ def test_refined_pendulum_path_is_shorter_executed_and_deterministic(pendulum_ta
     task, r = pendulum_task, pendulum_tree
     rf = h.refine(task, r)
     assert rf.haptic_distance < 0.7 * rf.haptic_distance_before
-    assert rf.haptic_distance_before == pytest.approx(h.execute(task, R.resample(r.control_path, 16)).haptic_distance)
+    assert rf.haptic_distance_before == pytest.approx(h.execute(task, R.subdivide(r.control_path, 16)).haptic_distance)
     again = h.execute(task, rf.control_path)
     assert again.goal_reached and not again.lost
     assert again.haptic_distance == pytest.approx(rf.haptic_distance, rel=1e-12)
@@ -164,9 +165,9 @@ def test_refine_many_refines_each_path_as_refine_does(pendulum_task, pendulum_tr
         assert ex.goal_reached and ex.haptic_distance == pytest.approx(rf.haptic_distance, rel=1e-12)
         assert rf.history.shape == (rf.rounds + 1, 2) and np.all(np.diff(rf.history[:, 1]) <= 0)
     np.testing.assert_array_equal(many[0].control_path, many[2].control_path)  # the same path, the same answer
-    # a path whose resampled knots miss the goal is split to the knots, its vertices kept (the same
-    # path, executed); one with more vertices than knots descends from its own: a second batch of
-    # another knot count, in the same rounds
+    # a path is split to the knots, its vertices kept (the same path, executed); one with more
+    # vertices than knots whose resampled knots miss the goal descends from its own: a second
+    # batch of another knot count, in the same rounds
     real, five = R.resample, R.resample(pendulum_tree.control_path, 5)
     monkeypatch.setattr(R, "resample", lambda u, m: real(u, m) + (1.0 if u is five else 0.0))
     split = h.refine(task, five, rounds=1)
