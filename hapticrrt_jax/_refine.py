@@ -127,6 +127,11 @@ def resample(u, m: int):
     return np.stack([np.interp(t, s, u[:, k]) for k in range(u.shape[1])], axis=1)
 
 
+def _distinct(u):
+    """The polyline ``u (q, K)`` without its repeated consecutive vertices."""
+    return u[np.concatenate([[True], np.any(np.diff(u, axis=0) != 0.0, axis=1)])]
+
+
 def subdivide(u, m: int):
     """``m`` knots on the polyline ``u (q, K)`` that keep its vertices: its segments split evenly.
 
@@ -135,9 +140,7 @@ def subdivide(u, m: int):
     dropped first) is split into pieces of equal length, their numbers about proportional to the
     segments' lengths, at least one each; ``m`` must be at least the number of distinct vertices.
     """
-    u = np.asarray(u, dtype=np.float64)
-    keep = np.concatenate([[True], np.any(np.diff(u, axis=0) != 0.0, axis=1)])
-    u = u[keep]
+    u = _distinct(np.asarray(u, dtype=np.float64))
     q = u.shape[0]
     if q == 1:
         return np.repeat(u, m, axis=0)
@@ -463,7 +466,7 @@ def _start(task: Task, path, knots: int, run, learning_rate: float) -> _Run:
         raise ValueError("path must be finite")
     # the input's own path split to `knots` knots where it has no more vertices (the same path);
     # else evenly in arc length, which cuts corners: where a cut corner mattered, its own vertices
-    distinct = 1 + int(np.sum(np.any(np.diff(u_in, axis=0) != 0.0, axis=1)))
+    distinct = _distinct(u_in).shape[0]
     U = subdivide(u_in, knots) if distinct <= knots else resample(u_in, knots)
     ex = run(U)
     if not ex.goal_reached and distinct > knots:

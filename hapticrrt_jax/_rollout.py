@@ -132,6 +132,8 @@ def rollout(task: Task, u_path, z0=None, *, eta: float | None = None, lam: float
         raise ValueError(f"u_path must have shape (M, {task.K}) with M >= 1, got {u_path.shape}")
     if not np.all(np.isfinite(u_path)):
         raise ValueError("u_path must be finite")
+    if not stall_rejections >= 1:
+        raise ValueError(f"stall_rejections must be at least 1 (inf: no limit), got {stall_rejections}")
     z0 = task.z0 if z0 is None else jnp.asarray(z0, dtype=jnp.float64)
     if z0.shape != (task.N,):
         raise ValueError(f"z0 must have shape ({task.N},), got {z0.shape}")
@@ -148,9 +150,6 @@ def rollout(task: Task, u_path, z0=None, *, eta: float | None = None, lam: float
     if not (z0 is task.z0 and np.array_equal(u_path[0], np.asarray(task.u0))):  # the start is projected
         z_p, _, _, _, r = newton_steps(task.W3, z0, jnp.asarray(u_path[0]), task.params, task.newton_iters)
         z0 = jnp.asarray(z_p) if np.all(np.isfinite(z_p)) else jnp.full_like(z0, jnp.nan)
-
-    if not stall_rejections >= 1:
-        raise ValueError(f"stall_rejections must be at least 1 (inf: no limit), got {stall_rejections}")
 
     def fn(z0, u_path, params, eta, log_lambda, rtol, atol, stall):
         return rollout_fn(task.W3, cfg, z0, u_path, params, eta, log_lambda, rtol, atol,
@@ -261,12 +260,7 @@ def execute(task: Task, u_path, z0=None, *, force_limit=None, **rollout_kw) -> E
     # as run time (the predicate, if any, is the task's own jax function)
     peak, within, _ = vertex_forces_within(r.forces, limit, xp=np)
     within = bool(within)
-    z_end, u_end = np.asarray(r.z_end), np.asarray(r.u_end)
-    reached = (not r.lost) and within and bool(
-        np.all(z_end >= g.z_low) and np.all(z_end <= g.z_high) and np.all(u_end >= g.u_low)
-        and np.all(u_end <= g.u_high))
-    if reached and g.predicate is not None:
-        reached = bool(g.contains(jnp.asarray(z_end), jnp.asarray(u_end)))
+    reached = (not r.lost) and within and bool(g.contains(np.asarray(r.z_end), np.asarray(r.u_end), xp=np))
     both = np.isfinite(g.z_low) & np.isfinite(g.z_high)
     if np.any(both):
         centre = 0.5 * (g.z_low[both] + g.z_high[both])

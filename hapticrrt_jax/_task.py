@@ -183,14 +183,17 @@ class Goal:
         return np.where(finite, 0.5 * (np.where(finite, self.u_low, 0.0) + np.where(finite, self.u_high, 0.0)),
                         np.nan)
 
-    def contains(self, z, u):
-        """True where ``(z, u)`` is in the goal (traceable, works under vmap)."""
+    def contains(self, z, u, xp=jnp):
+        """True where ``(z, u)`` is in the goal (traceable, works under vmap).
+
+        ``xp``: the array module of the box test (``numpy`` on host values: no compiled
+        kernels; the predicate, if any, is the task's own function either way)."""
         inside = (
-            jnp.all(z >= self.z_low) & jnp.all(z <= self.z_high)
-            & jnp.all(u >= self.u_low) & jnp.all(u <= self.u_high)
+            xp.all(z >= self.z_low) & xp.all(z <= self.z_high)
+            & xp.all(u >= self.u_low) & xp.all(u <= self.u_high)
         )
         if self.predicate is not None:
-            inside = inside & jnp.asarray(self.predicate(z, u), dtype=bool)
+            inside = inside & xp.asarray(self.predicate(jnp.asarray(z), jnp.asarray(u)), dtype=bool)
         return inside
 
     def distance(self, z, u):
