@@ -93,6 +93,12 @@ def test_goal_region_and_predicate():
     assert float(t.goal.distance(jnp.array([1.5]), jnp.zeros(2))) == pytest.approx(2.0)
     t2 = h.Task(fold, z0=[1.0], u0=[0.0, 0.0], goal=lambda z, u: u[0] > 0.5, **BOX2)
     assert bool(t2.goal.contains(t2.z0, jnp.array([0.6, 0.0])))
+    # on host values with numpy as the array module (execute's test): the same answers
+    for goal, z, u in [(t.goal, [1.25], [0.0, 0.0]), (t.goal, [1.35], [0.0, 0.0]),
+                       (t2.goal, [1.0], [0.6, 0.0]), (t2.goal, [1.0], [0.4, 0.0])]:
+        z, u = np.array(z), np.array(u)
+        assert bool(goal.contains(z, u, xp=np)) == bool(goal.contains(jnp.asarray(z), jnp.asarray(u)))
+    assert not bool(t2.goal.contains(np.array([1.0]), np.array([0.4, 0.0]), xp=np))
     with pytest.raises(TypeError):
         h.Task(fold, z0=[1.0], u0=[0.0, 0.0], goal="z>1", **BOX2)
     with pytest.raises(ValueError, match="goal bounds"):
