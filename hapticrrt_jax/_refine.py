@@ -240,7 +240,8 @@ def even_spacing(v, lr):
 def _descent_round(W3, Z, U, state, n_steps, free, lr, params, hyper):
     """``n_steps`` (traced) descent steps from knots ``U (M, K)`` with equilibria ``Z (M, N)``.
 
-    Returns ``(Z, U, state)``. Each step: the total gradient (:func:`cost_and_grad`), made a
+    Returns ``(Z, U, state, taken)``, ``taken`` the steps taken: fewer than ``n_steps`` where
+    a step's gradient or equilibria came out non-finite (the round ends before it). Each step: the total gradient (:func:`cost_and_grad`), made a
     steepest-descent direction in box-normalised controls whose largest knot step is 1,
     through ``optax.trace`` (momentum), scaled by ``lr`` (a fraction of the box per coordinate),
     plus the spacing move (:func:`even_spacing`), clipped into the box; then every knot's
@@ -267,14 +268,15 @@ def _descent_round(W3, Z, U, state, n_steps, free, lr, params, hyper):
             return jnp.stack([z - dz, z - 0.5 * dz]), z, g, r
 
         c0 = (jnp.stack([z_pred, z_old]), z_old, jnp.zeros_like(z_old), jnp.asarray(jnp.inf, z_old.dtype))
-        return jax.lax.fori_loop(0, 1 + NEWTON_STEPS, one, c0)[1]
+        _, z, _, r = jax.lax.fori_loop(0, 1 + NEWTON_STEPS, one, c0)
+        return jnp.where(jnp.isfinite(r), z, jnp.nan)   # no candidate with finite forces: failed
 
-    def step(_, carry):
-        Z, U, state = carry
+    def step(carry):
+        i, Z, U, state, _ = carry
         _, _, _, S, g, L = cost_and_grad(W3, params, Z, U, hyper)
         gn = g * free * w
         gn = gn / jnp.maximum(jnp.max(jnp.sqrt(jnp.sum(gn * gn, axis=1))), 1e-300)
-        upd, state = tx.update(gn, state)
+        upd, state_new = tx.update(gn, state)
         # the haptic length does not see where a knot sits along its segment: left alone knots
         # bunch up; the spacing move keeps them spread without changing the path's corners much
         U_new = jnp.clip(U - lr * upd * w * free + w * free * even_spacing(U / w, lr), hyper["u_low"],
@@ -283,9 +285,15 @@ def _descent_round(W3, Z, U, state, n_steps, free, lr, params, hyper):
         # (shrunk), not pulled by the penalty, which the haptic gradient can outweigh
         U_new = U_new.at[-1].set(jnp.clip(U_new[-1], hyper["gu_low"], hyper["gu_high"]))
         Z_new = jax.vmap(follow)(Z + jnp.einsum("mnk,mk->mn", S, U_new - U), Z, U_new, L)
-        return Z_new, U_new, state
+        # a step whose gradient or followed equilibria are not finite ends the round where it
+        # stood (its knots are executed), instead of poisoning every later step with NaN
+        good = jnp.all(jnp.isfinite(Z_new)) & jnp.all(jnp.isfinite(U_new)) & jnp.all(jnp.isfinite(g))
+        keep = lambda new, old: jax.tree.map(lambda a, b: jnp.where(good, a, b), new, old)  # noqa: E731
+        return (i + 1, *keep((Z_new, U_new, state_new), (Z, U, state)), good)
 
-    return jax.lax.fori_loop(0, n_steps, step, (Z, U, state))
+    c0 = (jnp.asarray(0, jnp.int32), Z, U, state, jnp.asarray(True))
+    taken, Z, U, state, good = jax.lax.while_loop(lambda c: (c[0] < n_steps) & c[4], step, c0)
+    return Z, U, state, taken - (~good).astype(taken.dtype)
 
 
 def refine(task: Task, path, *, knots: int = 16, steps: int = 10, rounds: int = 16,
@@ -434,12 +442,12 @@ def refine_many(task: Task, paths, *, knots: int = 16, steps: int = 10, rounds: 
                                           f([runs[i].lr for i in ix])))
             prog, c = _compiled("refine", (task.W3,), fn, Z, U, states[m], n, lr, free, task.params, hyper)
             compile_s += c
-            _, U_r, state = prog(Z, U, states[m], n, lr, free, task.params, hyper)
-            U_r = np.asarray(U_r)
+            _, U_r, state, taken = prog(Z, U, states[m], n, lr, free, task.params, hyper)
+            U_r, taken = np.asarray(U_r), np.asarray(taken)
             reset = np.zeros(len(ix), bool)
             for j, i in enumerate(ix):
                 if go[j]:
-                    reset[j] = _round_done(runs[i], U_r[j], run, now, steps, learning_rate, min_improvement)
+                    reset[j] = _round_done(runs[i], U_r[j], run, now, int(taken[j]), learning_rate, min_improvement)
             if reset.any():   # a rejected round starts its next one without momentum
                 state = jax.tree.map(lambda cur: np.where(reset.reshape((-1,) + (1,) * (cur.ndim - 1)), 0.0,
                                                           np.asarray(cur)).astype(cur.dtype), state)
@@ -494,7 +502,7 @@ def _round_done(r: _Run, U_r, run, now, steps: int, learning_rate: float, min_im
     """Execute a path's round ``U_r``: kept if it reaches the goal shorter, else the step halves.
     Returns whether the next round starts without momentum (this one was rejected)."""
     r.steps, r.rounds = r.steps + steps, r.rounds + 1
-    ex = run(U_r) if np.all(np.isfinite(U_r)) else None
+    ex = run(U_r) if steps > 0 and np.all(np.isfinite(U_r)) else None   # no step: the best itself
     if ex is not None and ex.goal_reached and ex.haptic_distance < r.ex.haptic_distance:
         gain = 1.0 - ex.haptic_distance / r.ex.haptic_distance
         r.ex, r.U = ex, ex.rollout.u

@@ -266,3 +266,39 @@ def test_even_spacing_moves_knots_along_the_path_towards_even_arc_length():
     even = jnp.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [2.0, 1.0]])
     np.testing.assert_allclose(R.even_spacing(even, 1.0), 0.0, atol=1e-15)
     assert np.max(np.abs(np.asarray(R.even_spacing(v, 0.01)))) <= 0.01
+
+
+def test_a_descent_round_ends_at_its_last_finite_step(linear_task):
+    # a potential that is NaN in a small ball where one knot will be after step k + 1: the round
+    # stops there and returns the knots, equilibria and momentum of its step k, and k (the old
+    # loop carried the NaN through every later step and the round's execution was skipped)
+    task = linear_task
+    U = jnp.asarray(R.subdivide(ZIGZAG, 16))
+    Z = U[:, :1] + 0.5 * U[:, 1:]                         # z*(u) of the linear potential
+    hyper = _hyper(task, np.asarray(U), np.asarray(Z))
+    free = jnp.ones((16, 1)).at[0].set(0.0)
+    tx = R._optimizer()
+
+    def descent(W3, n):
+        return jax.jit(lambda Z, U, n: R._descent_round(W3, Z, U, tx.init(U), n, free, 0.02, task.params,
+                                                        hyper))(Z, U, n)
+
+    k = 4
+    path = [np.asarray(descent(task.W3, n)[1]) for n in range(k + 2)]
+    moved = np.linalg.norm(path[k + 1] - path[k], axis=1)
+    j = int(np.argmax(moved))
+    p, r = path[k + 1][j], 0.25 * moved[j]
+    # the ball holds no knot of the steps before
+    assert min(np.min(np.linalg.norm(q - p, axis=1)) for q in path[:k + 1]) > 2 * r
+
+    def W_nan(z, u, params):
+        return task.W3(z, u, params) + jnp.where(jnp.sum((u - p) ** 2) < r ** 2, jnp.nan, 0.0) * z[0] ** 3
+
+    Z_k, U_k, state_k, taken_k = descent(task.W3, k)
+    Z_s, U_s, state_s, taken = descent(W_nan, 12)
+    assert int(taken) == k and int(taken_k) == k
+    np.testing.assert_array_equal(np.asarray(U_s), np.asarray(U_k))
+    np.testing.assert_array_equal(np.asarray(Z_s), np.asarray(Z_k))
+    # the momentum to rounding (the two programs fuse the same arithmetic differently)
+    jax.tree.map(lambda a, b: np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-12, atol=1e-15),
+                 state_s, state_k)
