@@ -50,8 +50,11 @@ cost), with the anytime curve ``history``.
 
 from __future__ import annotations
 
+import concurrent.futures
 import dataclasses
 import math
+import os
+import threading
 import time
 
 import jax
@@ -297,7 +300,8 @@ def _descent_round(W3, Z, U, state, n_steps, free, lr, params, hyper):
 
 
 def refine(task: Task, path, *, knots: int = 16, steps: int = 10, rounds: int = 16,
-           learning_rate: float = 0.01, min_improvement: float = 1e-3, z0=None) -> RefineResult:
+           learning_rate: float = 0.01, min_improvement: float = 1e-3, z0=None,
+           speculate: bool | None = None) -> RefineResult:
     """Shorten ``path`` in the haptic metric by gradient descent through the equilibrium map.
 
     **Arguments:**
@@ -325,6 +329,11 @@ def refine(task: Task, path, *, knots: int = 16, steps: int = 10, rounds: int = 
       box's side in each coordinate (default 0.01: a round moves a knot at
       most 10 % of the box). A rejected round halves it.
     - ``z0``: the start state (default the task's).
+    - ``speculate``: compute and execute, beside each round on a second CPU core, the
+      round that follows its rejection (from the same best path, without momentum, at half
+      the step), used where the round is rejected: the same answer as rounds run one after
+      another, in less time where rounds are often rejected. Default None: on where JAX's
+      backend is the CPU and the process may use two or more cores.
 
     The barrier weight is 1 % of the input's haptic distance per knot and the
     goal weight the input's haptic distance per squared goal scale, so both
@@ -338,7 +347,7 @@ def refine(task: Task, path, *, knots: int = 16, steps: int = 10, rounds: int = 
     at once.
     """
     return refine_many(task, [path], knots=knots, steps=steps, rounds=rounds, learning_rate=learning_rate,
-                       min_improvement=min_improvement, z0=z0)[0]
+                       min_improvement=min_improvement, z0=z0, speculate=speculate)[0]
 
 
 @dataclasses.dataclass
@@ -359,7 +368,8 @@ class _Run:
 
 
 def refine_many(task: Task, paths, *, knots: int = 16, steps: int = 10, rounds: int = 16,
-                learning_rate: float = 0.01, min_improvement: float = 1e-3, z0=None) -> list[RefineResult]:
+                learning_rate: float = 0.01, min_improvement: float = 1e-3, z0=None,
+                speculate: bool | None = None) -> list[RefineResult]:
     """:func:`refine` for several paths at once: each round's descent of every path as one ``vmap``.
 
     ``paths``: a sequence of what :func:`refine` takes (several plans, e.g. a
@@ -368,7 +378,7 @@ def refine_many(task: Task, paths, *, knots: int = 16, steps: int = 10, rounds: 
     own step size, best path and stopping; a round runs the descent of all
     paths still going in one compiled call (paths with the same number of
     knots share it; those that stopped take no steps), then executes each of
-    them, one after another. Every result is what :func:`refine` reports for
+    them, one after another (two at a time where ``speculate``). Every result is what :func:`refine` reports for
     its path alone, to the batch's rounding (its ``run_s`` and ``compile_s``
     are the whole call's). Worth it where the descent, not the executions,
     dominates (many knots, a GPU); on the CPU the executions run one by one.
@@ -389,6 +399,10 @@ def refine_many(task: Task, paths, *, knots: int = 16, steps: int = 10, rounds: 
     if not paths:
         raise ValueError("paths is empty: nothing to refine")
     compile_s = 0.0
+    lock = threading.Lock()
+    if speculate is None:
+        speculate = jax.default_backend() == "cpu" and len(os.sched_getaffinity(0)) >= 2
+    speculate = bool(speculate)
 
     def run(U, stall=task.settings.stall_rejections):
         # a candidate with the planner's stall rule: one creeping into a fold is rejected as the
@@ -397,7 +411,8 @@ def refine_many(task: Task, paths, *, knots: int = 16, steps: int = 10, rounds: 
         # input is judged as execute judges it
         nonlocal compile_s
         ex = execute(task, U, z0, stall_rejections=stall)
-        compile_s += ex.rollout.compile_s
+        with lock:   # (executions run in two threads where rounds are speculated)
+            compile_s += ex.rollout.compile_s
         return ex
 
     def now():
@@ -427,31 +442,69 @@ def refine_many(task: Task, paths, *, knots: int = 16, steps: int = 10, rounds: 
     # momentum state as host zeros (optax.trace's init, by shape: an eager init compiled in run time)
     zeros = lambda x: jax.tree.map(lambda s: np.zeros(s.shape, s.dtype), jax.eval_shape(tx.init, x))  # noqa: E731
     states = {m: zeros(f(np.stack([runs[i].U for i in ix]))) for m, ix in groups.items()}
-    for _ in range(rounds):
-        if not any(r.active for r in runs):
-            break
-        for m, ix in groups.items():
-            go = [runs[i].active for i in ix]
-            if not any(go):
-                continue
-            free, hyper = fixed[m]
-            # one device_put per round for the host values; stopped paths take no steps
-            Z, U, n, lr = jax.device_put((f(np.stack([runs[i].ex.rollout.z for i in ix])),
-                                          f(np.stack([runs[i].U for i in ix])),
-                                          np.asarray([steps if g else 0 for g in go], np.int32),
-                                          f([runs[i].lr for i in ix])))
-            prog, c = _compiled("refine", (task.W3,), fn, Z, U, states[m], n, lr, free, task.params, hyper)
-            compile_s += c
-            _, U_r, state, taken = prog(Z, U, states[m], n, lr, free, task.params, hyper)
-            U_r, taken = np.asarray(U_r), np.asarray(taken)
-            reset = np.zeros(len(ix), bool)
-            for j, i in enumerate(ix):
-                if go[j]:
-                    reset[j] = _round_done(runs[i], U_r[j], run, now, int(taken[j]), learning_rate, min_improvement)
-            if reset.any():   # a rejected round starts its next one without momentum
-                state = jax.tree.map(lambda cur: np.where(reset.reshape((-1,) + (1,) * (cur.ndim - 1)), 0.0,
-                                                          np.asarray(cur)).astype(cur.dtype), state)
-            states[m] = state
+    zeros_of = {m: zeros(f(np.stack([runs[i].U for i in ix]))) for m, ix in groups.items()}
+    pool = concurrent.futures.ThreadPoolExecutor(2, thread_name_prefix="hapticrrt-refine") if speculate else None
+    try:
+        while any(r.active for r in runs):
+            for m, ix in groups.items():
+                go = [runs[i].active for i in ix]
+                if not any(go):
+                    continue
+                free, hyper = fixed[m]
+                # one device_put per round for the host values; stopped paths take no steps
+                Z, U, n, lr = jax.device_put((f(np.stack([runs[i].ex.rollout.z for i in ix])),
+                                              f(np.stack([runs[i].U for i in ix])),
+                                              np.asarray([steps if g else 0 for g in go], np.int32),
+                                              f([runs[i].lr for i in ix])))
+                prog, c = _compiled("refine", (task.W3,), fn, Z, U, states[m], n, lr, free, task.params, hyper)
+                compile_s += c
+                # The round (A) and, beside it on the other core, the round that follows A's
+                # rejection (B: from the same best path, without momentum, half the step), where
+                # that round would run. B is what the next round computes when A is rejected, so
+                # the answers are those of rounds run one after another.
+                nb = [g and runs[i].rounds + 1 < rounds and 0.5 * runs[i].lr >= learning_rate / 16
+                      for g, i in zip(go, ix)] if speculate else [False] * len(ix)
+                if any(nb):
+                    n_b, lr_b = jax.device_put((np.asarray([steps if b else 0 for b in nb], np.int32),
+                                                f([0.5 * runs[i].lr for i in ix])))
+                    fa = pool.submit(lambda: jax.block_until_ready(
+                        prog(Z, U, states[m], n, lr, free, task.params, hyper)))
+                    out_b = jax.block_until_ready(prog(Z, U, zeros_of[m], n_b, lr_b, free, task.params, hyper))
+                    out_a = fa.result()
+                else:
+                    out_a = prog(Z, U, states[m], n, lr, free, task.params, hyper)
+                    out_b = None
+                U_a, taken_a = np.asarray(out_a[1]), np.asarray(out_a[3])
+                U_b, taken_b = (np.asarray(out_b[1]), np.asarray(out_b[3])) if out_b is not None else (None, None)
+                # the executions of both, two at a time
+                todo = [(j, "a", U_a[j]) for j in range(len(ix)) if go[j] and _worth(U_a[j], taken_a[j])]
+                todo += [(j, "b", U_b[j]) for j in range(len(ix)) if nb[j] and _worth(U_b[j], taken_b[j])]
+                if pool is not None and len(todo) > 1:
+                    done = dict(zip([(j, w) for j, w, _ in todo], pool.map(lambda t: run(t[2]), todo)))
+                else:
+                    done = {(j, w): run(Ur) for j, w, Ur in todo}
+                use_b = np.zeros(len(ix), bool)
+                reset = np.zeros(len(ix), bool)
+                for j, i in enumerate(ix):
+                    if not go[j]:
+                        continue
+                    reset[j] = _round_done(runs[i], U_a[j], done.get((j, "a")), now, int(taken_a[j]), learning_rate,
+                                           min_improvement, rounds)
+                    if reset[j] and nb[j] and runs[i].active:
+                        use_b[j] = True
+                        reset[j] = _round_done(runs[i], U_b[j], done.get((j, "b")), now, int(taken_b[j]),
+                                               learning_rate, min_improvement, rounds)
+                # each path's momentum: its kept round's, none after a rejection
+                state = out_a[2] if out_b is None else jax.tree.map(
+                    lambda a, b: np.where(use_b.reshape((-1,) + (1,) * (np.ndim(a) - 1)), np.asarray(b),
+                                          np.asarray(a)), out_a[2], out_b[2])
+                if reset.any():   # a rejected round starts its next one without momentum
+                    state = jax.tree.map(lambda cur: np.where(reset.reshape((-1,) + (1,) * (cur.ndim - 1)), 0.0,
+                                                              np.asarray(cur)).astype(cur.dtype), state)
+                states[m] = state
+    finally:
+        if pool is not None:
+            pool.shutdown()
     run_s = time.perf_counter() - t_start - compile_s
     out = []
     for r in runs:
@@ -498,11 +551,19 @@ def _start(task: Task, path, knots: int, run, learning_rate: float) -> _Run:
     return _Run(U=U, ex=ex, ex_in=ex, hyper=hyper, free=free, lr=learning_rate, history=[])
 
 
-def _round_done(r: _Run, U_r, run, now, steps: int, learning_rate: float, min_improvement: float) -> bool:
-    """Execute a path's round ``U_r``: kept if it reaches the goal shorter, else the step halves.
-    Returns whether the next round starts without momentum (this one was rejected)."""
+def _worth(U_r, steps) -> bool:
+    """Whether a round's knots are executed: it took a step and its knots are finite."""
+    return steps > 0 and bool(np.all(np.isfinite(U_r)))
+
+
+def _round_done(r: _Run, U_r, ex, now, steps: int, learning_rate: float, min_improvement: float,
+                rounds: int) -> bool:
+    """A path's round ``U_r`` with its execution ``ex`` (None where :func:`_worth` says it is not
+    executed): kept if it reaches the goal shorter, else the step halves. Returns whether the
+    next round starts without momentum (this one was rejected)."""
     r.steps, r.rounds = r.steps + steps, r.rounds + 1
-    ex = run(U_r) if steps > 0 and np.all(np.isfinite(U_r)) else None   # no step: the best itself
+    if r.rounds >= rounds:
+        r.active = False
     if ex is not None and ex.goal_reached and ex.haptic_distance < r.ex.haptic_distance:
         gain = 1.0 - ex.haptic_distance / r.ex.haptic_distance
         r.ex, r.U = ex, ex.rollout.u

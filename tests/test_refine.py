@@ -302,3 +302,24 @@ def test_a_descent_round_ends_at_its_last_finite_step(linear_task):
     # the momentum to rounding (the two programs fuse the same arithmetic differently)
     jax.tree.map(lambda a, b: np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-12, atol=1e-15),
                  state_s, state_k)
+
+
+def test_speculated_rounds_give_the_answers_of_rounds_one_after_another(pendulum_task, pendulum_tree):
+    # beside each round the one that follows its rejection runs on the other core; used only where
+    # the round is rejected, it is what the next round computes: the same answers, bit for bit
+    task = pendulum_task
+    seq = h.refine(task, pendulum_tree, rounds=16, speculate=False)
+    spec = h.refine(task, pendulum_tree, rounds=16, speculate=True)
+    assert np.sum(np.diff(seq.history[:, 1]) == 0) >= 2          # rejected rounds, where it matters
+    assert (spec.rounds, spec.kept, spec.steps) == (seq.rounds, seq.kept, seq.steps)
+    np.testing.assert_array_equal(spec.control_path, seq.control_path)
+    np.testing.assert_array_equal(spec.history[:, 1], seq.history[:, 1])
+    assert spec.haptic_distance == seq.haptic_distance
+    # the round budget holds where the speculated round would pass it; and over a batch of paths
+    for rounds in (3, 6):
+        a, b = (h.refine(task, pendulum_tree, rounds=rounds, speculate=s) for s in (False, True))
+        assert a.rounds == b.rounds <= rounds and a.haptic_distance == b.haptic_distance
+    paths = [pendulum_tree, h.plan(task, key=1).control_path]
+    for a, b in zip(*(h.refine_many(task, paths, rounds=8, speculate=s) for s in (False, True))):
+        assert (a.rounds, a.kept) == (b.rounds, b.kept)
+        np.testing.assert_array_equal(a.control_path, b.control_path)
