@@ -401,7 +401,7 @@ def refine_many(task: Task, paths, *, knots: int = 16, steps: int = 10, rounds: 
     compile_s = 0.0
     lock = threading.Lock()
     if speculate is None:
-        speculate = jax.default_backend() == "cpu" and len(os.sched_getaffinity(0)) >= 2
+        speculate = jax.default_backend() == "cpu" and _usable_cores() >= 2
     speculate = bool(speculate)
 
     def run(U, stall=task.settings.stall_rejections):
@@ -549,6 +549,13 @@ def _start(task: Task, path, knots: int, run, learning_rate: float) -> _Run:
              "gu_scale": gu[2], "u_low": task.u_low, "u_high": task.u_high}
     hyper = {k: np.asarray(v, dtype=np.float64) for k, v in hyper.items()}
     return _Run(U=U, ex=ex, ex_in=ex, hyper=hyper, free=free, lr=learning_rate, history=[])
+
+
+def _usable_cores() -> int:
+    """CPU cores this process may run on (its affinity where the platform tells it)."""
+    if hasattr(os, "sched_getaffinity"):   # Linux; not on macOS or Windows
+        return len(os.sched_getaffinity(0))
+    return os.cpu_count() or 1
 
 
 def _worth(U_r, steps) -> bool:

@@ -323,3 +323,13 @@ def test_speculated_rounds_give_the_answers_of_rounds_one_after_another(pendulum
     for a, b in zip(*(h.refine_many(task, paths, rounds=8, speculate=s) for s in (False, True))):
         assert (a.rounds, a.kept) == (b.rounds, b.kept)
         np.testing.assert_array_equal(a.control_path, b.control_path)
+
+
+def test_speculation_counts_cores_where_the_platform_has_no_affinity(monkeypatch):
+    import os
+
+    monkeypatch.delattr(os, "sched_getaffinity", raising=False)    # macOS, Windows
+    monkeypatch.setattr(os, "cpu_count", lambda: 3)
+    assert R._usable_cores() == 3
+    monkeypatch.setattr(os, "cpu_count", lambda: None)
+    assert R._usable_cores() == 1
