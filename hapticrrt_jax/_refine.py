@@ -441,8 +441,8 @@ def refine_many(task: Task, paths, *, knots: int = 16, steps: int = 10, rounds: 
              for m, ix in groups.items()}
     # momentum state as host zeros (optax.trace's init, by shape: an eager init compiled in run time)
     zeros = lambda x: jax.tree.map(lambda s: np.zeros(s.shape, s.dtype), jax.eval_shape(tx.init, x))  # noqa: E731
-    states = {m: zeros(f(np.stack([runs[i].U for i in ix]))) for m, ix in groups.items()}
     zeros_of = {m: zeros(f(np.stack([runs[i].U for i in ix]))) for m, ix in groups.items()}
+    states = dict(zeros_of)
     pool = concurrent.futures.ThreadPoolExecutor(2, thread_name_prefix="hapticrrt-refine") if speculate else None
     try:
         while any(r.active for r in runs):
@@ -494,14 +494,13 @@ def refine_many(task: Task, paths, *, knots: int = 16, steps: int = 10, rounds: 
                         use_b[j] = True
                         reset[j] = _round_done(runs[i], U_b[j], done.get((j, "b")), now, int(taken_b[j]),
                                                learning_rate, min_improvement, rounds)
-                # each path's momentum: its kept round's, none after a rejection
-                state = out_a[2] if out_b is None else jax.tree.map(
-                    lambda a, b: np.where(use_b.reshape((-1,) + (1,) * (np.ndim(a) - 1)), np.asarray(b),
-                                          np.asarray(a)), out_a[2], out_b[2])
-                if reset.any():   # a rejected round starts its next one without momentum
-                    state = jax.tree.map(lambda cur: np.where(reset.reshape((-1,) + (1,) * (cur.ndim - 1)), 0.0,
-                                                              np.asarray(cur)).astype(cur.dtype), state)
-                states[m] = state
+                # each path's momentum: none after a rejected round, else its kept round's (B's where used)
+                def pick(a, b):
+                    a, b = np.asarray(a), np.asarray(b)
+                    mask = lambda v: v.reshape((-1,) + (1,) * (a.ndim - 1))  # noqa: E731
+                    return np.where(mask(reset), 0.0, np.where(mask(use_b), b, a)).astype(a.dtype)
+
+                states[m] = jax.tree.map(pick, out_a[2], out_a[2] if out_b is None else out_b[2])
     finally:
         if pool is not None:
             pool.shutdown()
