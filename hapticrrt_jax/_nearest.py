@@ -31,8 +31,12 @@ def blocks(C: int, n):
     return blk, (n + blk - 1) // blk, lambda b: jnp.minimum(b * blk, C - blk)
 
 
-def nearest(tree: Tree, u_rand, sigma_inv, weight, expandable, extra=None):
+def nearest(tree: Tree, u_rand, whiten, weight, expandable, extra=None):
     """Index of the expandable node minimising ``weight * |u - u_rand|_Sigma``, per sample.
+
+    ``whiten``: ``(K, K)`` lower Cholesky factor ``Lw`` of ``Sigma^-1 = Lw Lw^T`` (computed on the
+    host by the planner: a factorisation in the program is a LAPACK call, whose first lowering in
+    a process loads SciPy's LAPACK bindings, ~0.15 s of every task's compile).
 
     ``weight``, ``expandable``: per node, ``(C,)`` arrays or functions of a
     block of rows ``(start, size)`` returning that block's values (the
@@ -61,7 +65,7 @@ def nearest(tree: Tree, u_rand, sigma_inv, weight, expandable, extra=None):
     C, K = tree.u.shape
     blk, n_blocks, start_of = blocks(C, tree.n)
     max_blocks = -(-C // blk)
-    Lw = jnp.linalg.cholesky(sigma_inv)            # sigma_inv = Lw Lw^T
+    Lw = whiten                                      # Sigma^-1 = Lw Lw^T
     R = u_rand @ Lw                                  # (B, K) whitened samples
     u_of, w_of, ok_of = rows(tree.u), rows(weight), rows(expandable)
     x_of = None

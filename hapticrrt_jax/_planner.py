@@ -43,7 +43,7 @@ class PlanParams(NamedTuple):
 
     ext: ExtendParams
     beta: jax.Array
-    sigma_inv: jax.Array
+    whiten: jax.Array         # (K, K) lower Cholesky factor of Sigma^-1 (the nearest-node metric)
     energy_scale: jax.Array
     goal_bias: jax.Array
     z_weight: jax.Array
@@ -77,7 +77,7 @@ def _plan_params(task: Task, s: Resolved, stop_at_goal: bool, max_nodes: int | N
                          rtol=f(s.rtol), atol=f(s.atol),
                          res_tol=f(_task.MANIFOLD_TOL * (task.force_scale if force_scale is None else force_scale)),
                          stall_rejections=f(s.stall_rejections), phi_atol=f(s.phi_tol * s.epsilon)),
-        beta=f(s.beta), sigma_inv=f(np.linalg.inv(np.asarray(s.sigma))),
+        beta=f(s.beta), whiten=f(np.linalg.cholesky(np.linalg.inv(np.asarray(s.sigma)))),
         energy_scale=f(s.energy_scale), goal_bias=f(s.goal_bias if has_u else 0.0), z_weight=f(s.z_weight),
         goal_connect=f(s.goal_connect), force_limit=f(s.force_limit),
         goal_u=f(g.u_target if has_u else np.zeros(task.K)),
@@ -351,15 +351,14 @@ def _grow(W3, predicate, batch, cfg: ExtendConfig, has_goal, bz, state: LoopStat
         z_rand = jnp.where(biased[:, None], jnp.clip(z_rand, g_lo, g_hi), z_rand)  # unbounded: +-inf
         x_rand = (z_rand - st.z_lo) * scale
         extra = (lambda start, size: (rows(t.z)(start, size)[:, bz] - st.z_lo) * scale, x_rand)
-        near = nearest(t, u_rand, pp.sigma_inv, weight, expandable_rows, extra)
+        near = nearest(t, u_rand, pp.whiten, weight, expandable_rows, extra)
         near = jnp.minimum(near, capacity - 1)  # cond guarantees a candidate exists
         active = jnp.ones((batch,), bool)
         if dynamic_domain:
             # Dynamic domain (Yershova et al. 2005): a sample farther from its nearest node than
             # that node's domain radius is rejected, and its lane idles this iteration. The
             # distance is the search's, without the energy weight.
-            Lw = jnp.linalg.cholesky(pp.sigma_inv)
-            du = (t.u[near] - u_rand) @ Lw
+            du = (t.u[near] - u_rand) @ pp.whiten
             dx = (t.z[near][:, bz] - st.z_lo) * scale - x_rand
             active = jnp.sum(du * du, axis=1) + jnp.sum(dx * dx, axis=1) <= st.radius2[near]
         if has_goal and greedy_lanes:

@@ -342,7 +342,7 @@ def test_nearest_with_state_coordinates_picks_by_state_where_controls_tie():
                  status=jnp.zeros(4, jnp.int32), goal=~one)
     expandable = jnp.arange(8) < 4
     u_rand = jnp.array([[0.5, 0.5], [0.5, 0.5]])
-    sig = jnp.eye(2)
+    sig = jnp.eye(2)   # (Sigma^-1's factor)
     # control only: a tie, the lowest index wins
     np.testing.assert_array_equal(_nearest.nearest(t, u_rand, sig, jnp.ones(8), expandable), [0, 0])
     extra = (t.z[:, :1], jnp.array([[2.2], [2.9]]))
@@ -369,7 +369,8 @@ def test_nearest_reads_blocks_of_rows_as_the_whole_arrays_would():
     expandable = (jnp.arange(C) < t.n) & ~t.dead_end
     X = 0.7 * t.z
     u_rand, x_rand = jnp.asarray(rng.normal(size=(5, 3))), jnp.asarray(rng.normal(size=(5, 2)))
-    sig = jnp.asarray(np.diag([1.0, 4.0, 0.25]))
+    Lw = np.linalg.cholesky(np.array([[1.0, 0.3, 0.0], [0.3, 4.0, -0.5], [0.0, -0.5, 0.25 + 0.1]]))
+    sig = jnp.asarray(Lw)   # Sigma^-1's factor
     rows = _nearest.rows
     a = _nearest.nearest(t, u_rand, sig, weight, expandable, (X, x_rand))
     b = _nearest.nearest(t, u_rand, sig, lambda s, m: 1.0 + rows(t.W)(s, m) ** 1.5,
@@ -377,7 +378,6 @@ def test_nearest_reads_blocks_of_rows_as_the_whole_arrays_would():
                           (lambda s, m: 0.7 * rows(t.z)(s, m), x_rand))
     np.testing.assert_array_equal(a, b)
     # and both are the brute-force answer
-    Lw = np.linalg.cholesky(np.asarray(sig))
     d2 = (((np.asarray(u)[None] - np.asarray(u_rand)[:, None]) @ Lw) ** 2).sum(-1) \
         + ((0.7 * np.asarray(z)[None] - np.asarray(x_rand)[:, None]) ** 2).sum(-1)
     cost = np.where(np.asarray(dead)[None], np.inf, np.asarray(weight[:n])[None] ** 2 * d2)
