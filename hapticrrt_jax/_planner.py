@@ -592,11 +592,11 @@ def program(task: Task, max_nodes, stop_at_goal: bool, settings: Settings | None
 
 
 def _compile(task: Task, prog: Program, key, on_lowered=None):
-    """``(init, seconds, grow, seconds, host_args)``: :func:`plan`'s two compiled programs for
-    ``prog`` (the seconds spent compiling each now; 0 where it was compiled before in this
-    process), called as ``init(args, key)`` and ``grow(state, target_n, params, args)`` with
-    ``args`` the root and :class:`PlanParams` packed (:func:`hapticrrt_jax._xla.pack`; here as
-    host values, for one ``device_put``). ``on_lowered``: :func:`hapticrrt_jax._xla.compiled`'s,
+    """``(init, grow, seconds, host_args)``: :func:`plan`'s two compiled programs for ``prog``,
+    called as ``init(args, key)`` and ``grow(state, target_n, params, args)`` with ``args`` the
+    root and :class:`PlanParams` packed (:func:`hapticrrt_jax._xla.pack`; here as host values,
+    for one ``device_put``); ``seconds``: the wall time spent compiling them now (0 where both
+    were compiled before in this process). ``on_lowered``: :func:`hapticrrt_jax._xla.compiled`'s,
     for the growth program."""
     layout, host = _xla.pack((prog.start, prog.pp))
     static = prog.static + (layout,)
@@ -609,13 +609,18 @@ def _compile(task: Task, prog: Program, key, on_lowered=None):
     def grow_fn(state, target_n, params, args):
         return prog.grow_fn(state, target_n, params, _xla.unpack(layout, args)[1])
 
-    init_c, c1 = _xla.compiled("init", static, init_fn, host, key)
+    t = time.perf_counter()
     target = np.asarray(prog.max_nodes, np.int32)
-    # the loop state is donated: its tree's buffers are grown in place, not copied in per call
-    grow_c, c2 = _xla.compiled(
-        "grow", static, grow_fn, None, target, task.params, host, donate_argnums=(0,), on_lowered=on_lowered,
-        abstract_args=lambda: (jax.eval_shape(init_fn, host, key), target, task.params, host))
-    return init_c, c1, grow_c, c2, host
+    # The small init program is lowered here and compiled by XLA in a worker thread (GIL
+    # released) while this thread traces the growth program: ~0.1-0.2 s off every cold start.
+    with concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="hapticrrt-init") as pool:
+        init_wait, c1 = _xla.compiled("init", static, init_fn, host, key, executor=pool)
+        # the loop state is donated: its tree's buffers are grown in place, not copied in per call
+        grow_c, c2 = _xla.compiled(
+            "grow", static, grow_fn, None, target, task.params, host, donate_argnums=(0,), on_lowered=on_lowered,
+            abstract_args=lambda: (jax.eval_shape(init_fn, host, key), target, task.params, host))
+        init_c = init_wait()
+    return init_c, grow_c, (time.perf_counter() - t if c1 or c2 else 0.0), host
 
 
 def plan(task: Task, *, key, settings: Settings | None = None, max_nodes: int | None = None,
@@ -656,7 +661,7 @@ def plan(task: Task, *, key, settings: Settings | None = None, max_nodes: int | 
     from ._result import PlanResult  # result sits above the planner
 
     key = as_key(key)
-    compile_s = None   # (init, grow) seconds, where compiled beside the start check
+    compile_s = None   # seconds, where compiled beside the start check
     if isinstance(task, Task) and not task.checked:
         # The start check (a compiled derivative kernel and Newton steps, ~1 s on a contact task)
         # runs in a worker thread while XLA compiles the planner's growth program (GIL released),
@@ -666,16 +671,14 @@ def plan(task: Task, *, key, settings: Settings | None = None, max_nodes: int | 
         shapes = program(task, max_nodes, stop_at_goal, settings, overrides, start=False)
         with concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="hapticrrt-start-check") as pool:
             checking = []
-            _, c1, _, c2, _ = _compile(task, shapes, key, on_lowered=lambda: checking.append(pool.submit(task.check)))
-            compile_s = (c1, c2)
+            compile_s = _compile(task, shapes, key, on_lowered=lambda: checking.append(pool.submit(task.check)))[2]
             if checking:
                 checking[0].result()
         task.check()   # (runs here when the growth program was cached)
     prog = program(task, max_nodes, stop_at_goal, settings, overrides)
     s, max_nodes, has_goal = prog.settings, prog.max_nodes, prog.has_goal
-    init_c, c1, grow_c, c2, host = _compile(task, prog, key)   # (compiled above: cached)
-    if compile_s is not None:
-        c1, c2 = compile_s
+    init_c, grow_c, seconds, host = _compile(task, prog, key)   # (compiled above: cached)
+    compile_s = seconds if compile_s is None else compile_s
     args, target = jax.device_put((host, np.asarray(max_nodes, np.int32)))   # one call
     t0 = time.perf_counter()
     state = init_c(args, key)
@@ -707,7 +710,7 @@ def plan(task: Task, *, key, settings: Settings | None = None, max_nodes: int | 
                 rate = (n_now - n_before) / max(time.perf_counter() - t_chunk, 1e-9)
                 tgt = min(max_nodes, n_now + max(s.batch, int(rate * PROGRESS_PERIOD)))
     t_run = time.perf_counter() - t0
-    result = PlanResult.from_state(task, s, state, compile_s=c1 + c2, run_s=t_run,
+    result = PlanResult.from_state(task, s, state, compile_s=compile_s, run_s=t_run,
                                    stop_at_goal=stop_at_goal, max_nodes=max_nodes)
     if result.n == 1 and result.extensions > 0 and max_nodes > 1:
         warnings.warn(

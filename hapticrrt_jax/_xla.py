@@ -93,7 +93,7 @@ def unpack(layout, vectors):
 
 
 def compiled(kind, static, fn, *args, abstract_args=None, donate_argnums=(), quick: bool = False,
-             on_lowered=None):
+             on_lowered=None, executor=None):
     """AOT-compile ``fn`` for ``args`` once per ``(kind, static)`` and argument shapes.
 
     Returns ``(compiled, seconds spent compiling now)``: 0 when the program was
@@ -105,17 +105,30 @@ def compiled(kind, static, fn, *args, abstract_args=None, donate_argnums=(), qui
     ``on_lowered``: called with no arguments once the program is traced and lowered, before XLA
     compiles it (which releases the GIL: a thread started there runs beside the compile, not
     against its Python tracing); not called when the program is cached.
+
+    ``executor`` (a :class:`concurrent.futures.Executor`): the program is traced and lowered
+    here, in the caller's thread (so that thread-local JAX settings, a default device, apply),
+    and XLA compiles it in the executor, beside whatever the caller does next. Returns
+    ``(wait, seconds spent lowering now)``: ``wait()`` gives the compiled program once XLA is
+    done (and keeps it for the process).
     """
     k = (kind, static, _abstract(args), tuple(donate_argnums), quick)
     hit = _COMPILED.get(k)
     if hit is not None:
-        return hit, 0.0
+        return (lambda: hit, 0.0) if executor is not None else (hit, 0.0)
     t = time.perf_counter()
     if abstract_args is not None:
         args = abstract_args()
     lowered = jax.jit(fn, donate_argnums=donate_argnums).lower(*args)
     if on_lowered is not None:
         on_lowered()
+    if executor is not None:
+        future = executor.submit(compile_lowered, lowered, quick)
+
+        def wait():
+            out = _COMPILED[k] = future.result()
+            return out
+        return wait, time.perf_counter() - t
     out = compile_lowered(lowered, quick)
     dt = time.perf_counter() - t
     _COMPILED[k] = out

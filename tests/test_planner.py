@@ -498,6 +498,35 @@ def test_cpu_compiler_options_apply_and_unknown_ones_are_dropped(monkeypatch):
         _xla.compile_lowered(low)
 
 
+def test_a_program_compiled_in_an_executor_is_lowered_here_and_kept(monkeypatch):
+    """``compiled(..., executor=pool)``: traced and lowered in the caller's thread, XLA's compile in
+    the pool's; ``wait()`` gives the program, which is then kept (a second call compiles nothing
+    and hands back the same program, with or without an executor)."""
+    import concurrent.futures
+    import threading
+    monkeypatch.setattr(_xla, "_COMPILED", {})
+    where = {}
+    real = _xla.compile_lowered
+    monkeypatch.setattr(_xla, "compile_lowered",
+                        lambda low, quick=False: (where.setdefault("compile", threading.current_thread()),
+                                                  real(low, quick))[1])
+
+    def f(x):
+        where["trace"] = threading.current_thread()
+        return jnp.cos(x) * 3.0
+    with concurrent.futures.ThreadPoolExecutor(1) as pool:
+        wait, lowering_s = _xla.compiled("t_executor", (f,), f, jnp.asarray(0.25), executor=pool)
+        prog = wait()
+    assert where["trace"] is threading.main_thread() and where["compile"] is not threading.main_thread()
+    assert lowering_s > 0
+    assert float(prog(jnp.asarray(0.25))) == pytest.approx(3.0 * np.cos(0.25), rel=1e-15)
+    where.clear()
+    again, s = _xla.compiled("t_executor", (f,), f, jnp.asarray(0.25))
+    with concurrent.futures.ThreadPoolExecutor(1) as pool:
+        wait2, s2 = _xla.compiled("t_executor", (f,), f, jnp.asarray(0.25), executor=pool)
+    assert again is prog and wait2() is prog and s == 0.0 and s2 == 0.0 and not where
+
+
 def test_pack_and_unpack_restore_the_tree_inside_a_program():
     """_xla.pack: one vector per dtype and a hashable layout; unpack (traced) restores every leaf's
     value, shape and dtype, None leaves and named tuples included; another shape is another layout."""
