@@ -35,7 +35,7 @@ from ._nearest import nearest, nearest_goal, rows
 from ._status import Status
 from ._settings import Resolved, Settings, budget, resolve
 from ._task import Task
-from ._tree import Tree
+from ._tree import Tree, appender
 
 
 class PlanParams(NamedTuple):
@@ -420,14 +420,16 @@ def _grow(W3, predicate, batch, cfg: ExtendConfig, has_goal, bz, state: LoopStat
         st = st._replace(tree=tree, extensions=st.extensions + jnp.sum(active).astype(jnp.int32),
                          W_min=W_min, z_lo=z_lo, z_hi=z_hi, radius2=radius2)
         # the rows insert() gave the moved lanes (the capacity for the others and those dropped)
+        limit = jnp.minimum(pp.max_nodes, capacity)
         pos = t.n + jnp.cumsum(moved.astype(jnp.int32)) - 1
-        row = jnp.where(moved & (pos < jnp.minimum(pp.max_nodes, capacity)), pos, capacity)
+        row = jnp.where(moved & (pos < limit), pos, capacity)
         if steering:
+            # the same rows of the steering arrays (their goal distances: the caller's, see round_)
+            put = appender(t.n, moved, limit, capacity)
             d2 = jax.vmap(lambda z, u: goal_sq_distance(z, u, *goal_box))(r.z, r.u)
-            st = st._replace(J=st.J.at[row].set(r.J, mode="drop"),
-                             steer_d2=st.steer_d2.at[row].set(jnp.where(r.dead_end, jnp.inf, d2), mode="drop"))
-            return st, row, in_goal, r.dead_end, d2
-        return st, row, in_goal, r.dead_end, None
+            st = st._replace(J=put(st.J, r.J))
+            return st, row, in_goal, r.dead_end, d2, put
+        return st, row, in_goal, r.dead_end, None, None
 
     def steer_rounds(st: LoopState, near, d, active, u_steer):
         """One iteration with goal steering: rounds of extensions, the steered lanes first.
@@ -477,13 +479,14 @@ def _grow(W3, predicate, batch, cfg: ExtendConfig, has_goal, bz, state: LoopStat
             dd = jnp.where(is_s[:, None], du / jnp.where(nd > 0, nd, 1.0)[:, None], d)
             L = jnp.where(is_s, jnp.minimum(pp.ext.max_length, STEER_OVERSHOOT * nd), pp.ext.max_length)
             r = ext(run, t.z[start], t.u[start], dd, jnp.where(run, L, 0.0))
-            st, row, in_goal, dead, d_new = settle(st, start, r, run, run & ~is_s)
+            st, row, in_goal, dead, d_new, put = settle(st, start, r, run, run & ~is_s)
             inserted = row < capacity
             # (the lanes' own flags: a read of the tree just written would copy it every round)
             progress = is_s & inserted & ~dead & (d_new < d_cur)
             cont = progress & (count + 1 < pp.connect)
-            # a node a chain goes on from has started its steer
-            st = st._replace(steer_d2=st.steer_d2.at[jnp.where(cont, row, capacity)].set(jnp.inf, mode="drop"))
+            # a new node's goal distance, for the steers to come; inf at a dead end and at a node a
+            # chain goes on from (it has started its steer)
+            st = st._replace(steer_d2=put(st.steer_d2, jnp.where(dead | cont, jnp.inf, d_new)))
             mode = jnp.where(is_s, jnp.where(cont, _STEER, jnp.where(progress, _IDLE, fallback)),
                              jnp.where(run, _IDLE, mode))
             # an iteration is whole whatever the loop's target_n (the tree is the same grown in

@@ -65,17 +65,43 @@ class Tree(NamedTuple):
         of a larger, shared capacity.
         """
         limit = self.capacity if limit is None else jnp.minimum(limit, self.capacity)
-        mask = mask.astype(jnp.int32)
-        pos = self.n + jnp.cumsum(mask) - 1
-        pos = jnp.where((mask > 0) & (pos < limit), pos, self.capacity)  # out of range -> dropped
-
-        def put(arr, val):
-            return arr.at[pos].set(val.astype(arr.dtype), mode="drop")
-
+        put = appender(self.n, mask, limit, self.capacity)
         return Tree(
             z=put(self.z, z), u=put(self.u, u), W=put(self.W, W), logdet=put(self.logdet, logdet),
             parent=put(self.parent, parent), dead_end=put(self.dead_end, dead_end),
             phi=put(self.phi, phi), cost=put(self.cost, cost), length=put(self.length, length),
             status=put(self.status, status), goal=put(self.goal, goal),
-            n=jnp.minimum(self.n + jnp.sum(mask), limit).astype(jnp.int32),
+            n=jnp.minimum(self.n + jnp.sum(mask.astype(jnp.int32)), limit).astype(jnp.int32),
         )
+
+
+def appender(n, mask, limit, capacity: int):
+    """``put(arr, val)``: ``arr (capacity, ...)`` with the lanes of ``val (B, ...)`` where ``mask
+    (B,)`` is True written, in order, to rows ``n, n + 1, ...`` (those at or past ``limit``
+    dropped), every other row as it was.
+
+    Why not ``arr.at[rows].set(val, mode="drop")``: XLA:CPU expands a scatter into a loop over
+    its ``B`` updates, one per field per insertion (14 loops in the planner's program, ~60 of
+    its ~280 kernels to compile). The rows written are consecutive, so here the lanes are
+    gathered into order (``B x B`` integer work) and the ``B`` rows from ``min(n, capacity -
+    B)`` are read, updated and written back as one block (``dynamic_update_slice``, in place).
+    Where ``B`` exceeds the capacity, the scatter.
+    """
+    B = mask.shape[0]
+    mask = mask.astype(jnp.int32)
+    rank = jnp.cumsum(mask) - 1                                  # each taken lane's place in order
+    if B > capacity:
+        pos = jnp.where((mask > 0) & (n + rank < limit), n + rank, capacity)
+        return lambda arr, val: arr.at[pos].set(val.astype(arr.dtype), mode="drop")
+    start = jnp.minimum(n, capacity - B)
+    k = jnp.arange(B)
+    # block row k is tree row start + k; it takes the lane of rank start + k - n, if there is one
+    want = start + k - n
+    src = jnp.sum(jnp.where((mask[None, :] > 0) & (rank[None, :] == want[:, None]), k[None, :], 0), axis=1)
+    take = (want >= 0) & (want < jnp.sum(mask)) & (start + k < limit)
+
+    def put(arr, val):
+        old = jax.lax.dynamic_slice_in_dim(arr, start, B, axis=0)
+        sel = take.reshape((B,) + (1,) * (arr.ndim - 1))
+        return jax.lax.dynamic_update_slice_in_dim(arr, jnp.where(sel, val.astype(arr.dtype)[src], old), start, axis=0)
+    return put

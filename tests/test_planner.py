@@ -352,6 +352,35 @@ def test_nearest_with_state_coordinates_picks_by_state_where_controls_tie():
     assert set(np.asarray(_nearest.nearest(t, u_rand, sig, jnp.ones(8), expandable, extra))) == {3}
 
 
+def test_appended_rows_are_those_a_scatter_writes():
+    """_tree.appender writes the masked lanes, in order, to rows n, n + 1, ... below the limit and
+    leaves every other row as it was: the same arrays as the scatter it replaces, where its block
+    is clamped against the capacity (n near it), with rows dropped at the limit, with no lane
+    taken, and where the batch exceeds the capacity (the scatter itself)."""
+    from hapticrrt_jax._tree import appender
+    rng = np.random.default_rng(3)
+
+    def reference(arr, val, n, mask, limit, C):
+        pos = n + np.cumsum(mask) - 1
+        out = arr.copy()
+        for lane in np.flatnonzero(mask & (pos < limit)):
+            out[pos[lane]] = val[lane]
+        return out
+
+    for C, B in ((9, 4), (9, 9), (8, 12), (16, 1)):
+        fn = jax.jit(lambda n, mask, limit, arr, val, C=C: appender(n, mask, limit, C)(arr, val))
+        for trial in range(6):
+            n = int(rng.integers(0, C + 1)) if trial else C - 1
+            limit = int(rng.integers(n, C + 1))
+            mask = rng.random(B) < (0.0 if trial == 1 else 0.6)
+            for shape, dtype in (((), np.float64), ((2,), np.float64), ((), np.int32), ((), bool)):
+                arr = rng.normal(size=(C,) + shape).astype(dtype)
+                val = rng.normal(size=(B,) + shape).astype(dtype) + (1 if dtype is bool else 0)
+                got = np.asarray(fn(jnp.int32(n), jnp.asarray(mask), jnp.int32(limit), jnp.asarray(arr), jnp.asarray(val)))
+                np.testing.assert_array_equal(got, reference(arr, val, n, mask, limit, C))
+                assert got.dtype == arr.dtype
+
+
 def test_nearest_reads_blocks_of_rows_as_the_whole_arrays_would():
     """The planner hands ``_nearest`` its per-node weight, expandability and state coordinates as
     functions of a block of rows (nothing capacity-sized per iteration); over several blocks, with
