@@ -419,13 +419,10 @@ def _grow(W3, predicate, batch, cfg: ExtendConfig, has_goal, bz, state: LoopStat
         z_hi = jnp.maximum(st.z_hi, jnp.max(jnp.where(moved[:, None], zb, -jnp.inf), axis=0))
         st = st._replace(tree=tree, extensions=st.extensions + jnp.sum(active).astype(jnp.int32),
                          W_min=W_min, z_lo=z_lo, z_hi=z_hi, radius2=radius2)
-        # the rows insert() gave the moved lanes (the capacity for the others and those dropped)
-        limit = jnp.minimum(pp.max_nodes, capacity)
-        pos = t.n + jnp.cumsum(moved.astype(jnp.int32)) - 1
-        row = jnp.where(moved & (pos < limit), pos, capacity)
+        # the rows insert() gave the moved lanes (the capacity for the others and those dropped),
+        # and a writer of the same rows for the steering arrays (their goal distances: round_'s)
+        put, row = appender(t.n, moved, jnp.minimum(pp.max_nodes, capacity), capacity)
         if steering:
-            # the same rows of the steering arrays (their goal distances: the caller's, see round_)
-            put = appender(t.n, moved, limit, capacity)
             d2 = jax.vmap(lambda z, u: goal_sq_distance(z, u, *goal_box))(r.z, r.u)
             st = st._replace(J=put(st.J, r.J))
             return st, row, in_goal, r.dead_end, d2, put

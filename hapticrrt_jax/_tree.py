@@ -65,7 +65,7 @@ class Tree(NamedTuple):
         of a larger, shared capacity.
         """
         limit = self.capacity if limit is None else jnp.minimum(limit, self.capacity)
-        put = appender(self.n, mask, limit, self.capacity)
+        put, _ = appender(self.n, mask, limit, self.capacity)
         return Tree(
             z=put(self.z, z), u=put(self.u, u), W=put(self.W, W), logdet=put(self.logdet, logdet),
             parent=put(self.parent, parent), dead_end=put(self.dead_end, dead_end),
@@ -76,9 +76,10 @@ class Tree(NamedTuple):
 
 
 def appender(n, mask, limit, capacity: int):
-    """``put(arr, val)``: ``arr (capacity, ...)`` with the lanes of ``val (B, ...)`` where ``mask
-    (B,)`` is True written, in order, to rows ``n, n + 1, ...`` (those at or past ``limit``
-    dropped), every other row as it was.
+    """``(put, rows)``: ``put(arr, val)`` is ``arr (capacity, ...)`` with the lanes of ``val (B, ...)``
+    where ``mask (B,)`` is True written, in order, to rows ``n, n + 1, ...`` (those at or past
+    ``limit`` dropped), every other row as it was; ``rows (B,)`` each lane's row (``capacity``
+    where it is not written).
 
     Why not ``arr.at[rows].set(val, mode="drop")``: XLA:CPU expands a scatter into a loop over
     its ``B`` updates, one per field per insertion (14 loops in the planner's program, ~60 of
@@ -90,9 +91,9 @@ def appender(n, mask, limit, capacity: int):
     B = mask.shape[0]
     mask = mask.astype(jnp.int32)
     rank = jnp.cumsum(mask) - 1                                  # each taken lane's place in order
+    rows = jnp.where((mask > 0) & (n + rank < limit), n + rank, capacity)
     if B > capacity:
-        pos = jnp.where((mask > 0) & (n + rank < limit), n + rank, capacity)
-        return lambda arr, val: arr.at[pos].set(val.astype(arr.dtype), mode="drop")
+        return lambda arr, val: arr.at[rows].set(val.astype(arr.dtype), mode="drop"), rows
     start = jnp.minimum(n, capacity - B)
     k = jnp.arange(B)
     # block row k is tree row start + k; it takes the lane of rank start + k - n, if there is one
@@ -104,4 +105,4 @@ def appender(n, mask, limit, capacity: int):
         old = jax.lax.dynamic_slice_in_dim(arr, start, B, axis=0)
         sel = take.reshape((B,) + (1,) * (arr.ndim - 1))
         return jax.lax.dynamic_update_slice_in_dim(arr, jnp.where(sel, val.astype(arr.dtype)[src], old), start, axis=0)
-    return put
+    return put, rows

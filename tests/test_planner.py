@@ -368,7 +368,7 @@ def test_appended_rows_are_those_a_scatter_writes():
         return out
 
     for C, B in ((9, 4), (9, 9), (8, 12), (16, 1)):
-        fn = jax.jit(lambda n, mask, limit, arr, val, C=C: appender(n, mask, limit, C)(arr, val))
+        fn = jax.jit(lambda n, mask, limit, arr, val, C=C: appender(n, mask, limit, C)[0](arr, val))
         for trial in range(6):
             n = int(rng.integers(0, C + 1)) if trial else C - 1
             limit = int(rng.integers(n, C + 1))
@@ -379,6 +379,10 @@ def test_appended_rows_are_those_a_scatter_writes():
                 got = np.asarray(fn(jnp.int32(n), jnp.asarray(mask), jnp.int32(limit), jnp.asarray(arr), jnp.asarray(val)))
                 np.testing.assert_array_equal(got, reference(arr, val, n, mask, limit, C))
                 assert got.dtype == arr.dtype
+            pos = n + np.cumsum(mask) - 1
+            rows = jax.jit(lambda n, mask, limit, C=C: appender(n, mask, limit, C)[1])(
+                jnp.int32(n), jnp.asarray(mask), jnp.int32(limit))
+            np.testing.assert_array_equal(rows, np.where(mask & (pos < limit), pos, C))
 
 
 def test_nearest_reads_blocks_of_rows_as_the_whole_arrays_would():
