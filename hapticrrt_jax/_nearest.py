@@ -31,6 +31,22 @@ def blocks(C: int, n):
     return blk, (n + blk - 1) // blk, lambda b: jnp.minimum(b * blk, C - blk)
 
 
+def first_min(x, axis: int = -1):
+    """``(min, first index of it)`` of ``x`` along ``axis``: ``jnp.min`` and ``jnp.argmin`` (int32),
+    a NaN counting as the least, as in ``jnp.argmin``.
+
+    Two plain reductions, which XLA:CPU vectorises: it runs ``argmin`` (a reduction over
+    value-index pairs) 2-3x slower on the planner's blocks of 256 rows. With it the
+    nearest-node search of a pendulum iteration (32 samples) took 119 us, 16 us with this.
+    Where ``x`` holds a NaN the minimum returned is ``-inf``.
+    """
+    key = jnp.where(jnp.isnan(x), -jnp.inf, x)
+    m = jnp.min(key, axis=axis, keepdims=True)
+    ax = axis % x.ndim
+    iota = jax.lax.broadcasted_iota(jnp.int32, x.shape, ax)
+    return jnp.squeeze(m, ax), jnp.min(jnp.where(key == m, iota, x.shape[ax]), axis=ax)
+
+
 def nearest(tree: Tree, u_rand, whiten, weight, expandable, extra=None):
     """Index of the expandable node minimising ``weight * |u - u_rand|_Sigma``, per sample.
 
@@ -52,15 +68,11 @@ def nearest(tree: Tree, u_rand, whiten, weight, expandable, extra=None):
     the distance is a sum over the K coordinates of squared differences: one
     fused elementwise loop; a matmul with inner dimension K = 2 or 3 was 8x
     slower on XLA:CPU), non-expandable nodes excluded by an ``inf`` weight.
-    Two passes, so that the index search touches one block only:
-
-    1. a ``fori_loop`` over blocks of ``NEAREST_BLOCK`` nodes up to ``tree.n``
-       (a traced trip count: the cost grows with the tree, not its capacity)
-       keeps each sample's minimum per block;
-    2. per sample, the winning block is re-evaluated and the index taken there
-       (``argmin`` over a whole row is several times slower than ``min``).
-
-    Ties go to the lowest index.
+    One ``fori_loop`` over blocks of ``NEAREST_BLOCK`` nodes up to ``tree.n``
+    (a traced trip count: the cost grows with the tree, not its capacity)
+    keeps each sample's least cost and its row per block (:func:`first_min`),
+    then the block with the least. Ties go to the lowest index (a NaN cost
+    counts as the least, as in ``jnp.argmin``).
     """
     C, K = tree.u.shape
     blk, n_blocks, start_of = blocks(C, tree.n)
@@ -85,18 +97,17 @@ def nearest(tree: Tree, u_rand, whiten, weight, expandable, extra=None):
         d2 = sum((rows[..., k, None] - cols[k]) ** 2 for k in range(D))
         return w2 * d2
 
-    def body(b, mins):
-        m = jnp.min(block_cost(start_of(b), R), axis=-1)                    # (B,)
-        return jax.lax.dynamic_update_slice_in_dim(mins, m[:, None], b, axis=1)
-
-    mins = jax.lax.fori_loop(0, n_blocks, body, jnp.full((u_rand.shape[0], max_blocks), jnp.inf))
-    best_block = jnp.argmin(mins, axis=1)
-
-    def within(b, r):
+    def body(b, carry):
         start = start_of(b)
-        return (start + jnp.argmin(block_cost(start, r))).astype(jnp.int32)
+        m, i = first_min(block_cost(start, R), axis=-1)                     # (B,) each
+        return tuple(jax.lax.dynamic_update_slice_in_dim(x, v[:, None], b, axis=1)
+                     for x, v in zip(carry, (m, (start + i).astype(jnp.int32))))
 
-    return jax.vmap(within)(best_block, R)
+    B = u_rand.shape[0]
+    mins, at = jax.lax.fori_loop(0, n_blocks, body, (jnp.full((B, max_blocks), jnp.inf),
+                                                        jnp.zeros((B, max_blocks), jnp.int32)))
+    best_block = first_min(mins, axis=1)[1]
+    return jnp.take_along_axis(at, best_block[:, None], axis=1)[:, 0]
 
 
 def nearest_goal(pp, z, u, expandable, n=None, active=True):
@@ -139,7 +150,7 @@ def nearest_goal(pp, z, u, expandable, n=None, active=True):
         d_z = d_z_of(start, ok)
         tie = ok & (d_z <= best * (1.0 + 1e-9) + 1e-300)
         d_u = jnp.where(tie, _task.box_sq_distance(u_of(start, blk), pp.goal_u_low, pp.goal_u_high), jnp.inf)
-        i = jnp.argmin(d_u)
+        i = first_min(d_u)[1]
         better = d_u[i] < val
         return jnp.where(better, d_u[i], val), jnp.where(better, (start + i).astype(jnp.int32), idx)
 
@@ -147,4 +158,4 @@ def nearest_goal(pp, z, u, expandable, n=None, active=True):
     return idx
 
 
-__all__ = ["nearest", "nearest_goal", "rows", "blocks", "NEAREST_BLOCK"]
+__all__ = ["first_min", "nearest", "nearest_goal", "rows", "blocks", "NEAREST_BLOCK"]

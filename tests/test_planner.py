@@ -352,6 +352,27 @@ def test_nearest_with_state_coordinates_picks_by_state_where_controls_tie():
     assert set(np.asarray(_nearest.nearest(t, u_rand, sig, jnp.ones(8), expandable, extra))) == {3}
 
 
+def test_first_min_is_min_and_first_argmin():
+    """``_nearest.first_min`` gives ``argmin``'s index (the first of ties, a NaN the least) and the
+    minimum, along any axis, over values with many ties, infs and NaNs."""
+    rng = np.random.default_rng(5)
+    fn = jax.jit(_nearest.first_min, static_argnums=1)
+    for shape, axis in (((7,), 0), ((4, 9), 1), ((4, 9), 0), ((3, 5, 6), -1), ((3, 5, 6), 1)):
+        for trial in range(8):
+            x = rng.integers(0, 4, size=shape).astype(float)            # many ties
+            if trial % 2:
+                x[rng.random(shape) < 0.3] = np.inf
+            if trial % 4 == 3:
+                x[rng.random(shape) < 0.2] = np.nan
+            if trial == 4:
+                x[:] = np.inf
+            m, i = fn(jnp.asarray(x), axis)
+            assert i.dtype == jnp.int32 and i.shape == np.argmin(x, axis=axis).shape
+            np.testing.assert_array_equal(i, np.argmin(x, axis=axis))
+            np.testing.assert_array_equal(m, np.where(np.isnan(x).any(axis=axis), -np.inf, np.nanmin(
+                np.where(np.isnan(x), np.inf, x), axis=axis)))
+
+
 def test_appended_rows_are_those_a_scatter_writes():
     """_tree.appender writes the masked lanes, in order, to rows n, n + 1, ... below the limit and
     leaves every other row as it was: the same arrays as the scatter it replaces, where its block
