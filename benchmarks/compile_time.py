@@ -58,12 +58,15 @@ print(json.dumps({"jax_s": t1 - t0, "beyond_jax_s": t2 - t1}))
 # Each cold, in a process of its own.
 _ROLLOUT = """
 import json
+import time
 import numpy as np
 import hapticrrt_jax as h
 task = h.load_task({task!r})
 task.check()
 path = np.linspace(np.asarray(task.u0), np.asarray(task.u0) + 0.2 * (np.asarray(task.u_high) - np.asarray(task.u0)), 20)
-print(json.dumps({{"rollout_compile_s": h.rollout(task, path).compile_s}}))
+t = time.perf_counter()
+r = h.rollout(task, path)
+print(json.dumps({{"rollout_compile_s": r.compile_s, "first_call_s": time.perf_counter() - t}}))
 """
 
 # DMP-BBO's default program (16 samples, the task's lanes: map on the clip and the book); one
@@ -134,9 +137,12 @@ def main(argv=None) -> int:
     rollout_tasks = ("pendulum",) if args.quick else ("pendulum", "clip", "book")
     for task in (rollout_tasks if "rollout" in parts else ()):
         for key, script in (("rollout_compile_s", _ROLLOUT), ("dmp_bbo_compile_s", _DMP_BBO)):
-            xs = [_run([sys.executable, "-c", script.format(task=task)])[0][key] for _ in range(args.repeats)]
+            ds = [_run([sys.executable, "-c", script.format(task=task)])[0] for _ in range(args.repeats)]
+            xs = [d[key] for d in ds]
             ok = "met" if statistics.median(xs) <= 5.0 else "MISSED"
-            print(f"{task + ' ' + key:22s} {_stats(xs)} {5.0:5.1f} {ok}", flush=True)
+            # the rollout's first call whole: its compile and anything else the call pays once
+            first = f" (first call {_stats([d['first_call_s'] for d in ds])})" if "first_call_s" in ds[0] else ""
+            print(f"{task + ' ' + key:22s} {_stats(xs)} {5.0:5.1f} {ok}{first}", flush=True)
     return 0
 
 

@@ -134,11 +134,13 @@ def rollout(task: Task, u_path, z0=None, *, eta: float | None = None, lam: float
         raise ValueError("u_path must be finite")
     if not stall_rejections >= 1:
         raise ValueError(f"stall_rejections must be at least 1 (inf: no limit), got {stall_rejections}")
-    z0 = task.z0 if z0 is None else jnp.asarray(z0, dtype=jnp.float64)
+    # host values stay numpy up to the compiled call: jnp.asarray of a host array compiles a
+    # conversion per shape (a program of its own, outside compile_s)
+    z0 = task.z0 if z0 is None else np.asarray(z0, dtype=np.float64)
     if z0.shape != (task.N,):
         raise ValueError(f"z0 must have shape ({task.N},), got {z0.shape}")
     diag = float(np.linalg.norm(np.asarray(task.u_high) - np.asarray(task.u_low)))
-    f = lambda x: jnp.asarray(x, dtype=jnp.float64)  # noqa: E731
+    f = lambda x: np.asarray(x, dtype=np.float64)  # noqa: E731
     d = Settings()  # the planner's defaults
     eta = f(ETA_REL / diag if eta is None else eta)
     lam = task.haptic_threshold if lam is None else float(lam)
@@ -147,9 +149,13 @@ def rollout(task: Task, u_path, z0=None, *, eta: float | None = None, lam: float
     cfg = ExtendConfig(max_steps=int(max_steps or 4 * d.max_steps), polish_iters=d.polish_iters,
                        solver=solver or d.solver)
     log_lambda = f(math.log(lam))
+    # The start's force residual max|Wz(z0, u_path[0])|: the task's own start passed its start
+    # check; another is projected here, with the start check's compiled kernel, which returns it
+    # (a call of task.Wz instead would compile a program of its own: 1.1 s on the book).
+    res0 = 0.0
     if not (z0 is task.z0 and np.array_equal(u_path[0], np.asarray(task.u0))):  # the start is projected
-        z_p, _, _, _, r = newton_steps(task.W3, z0, jnp.asarray(u_path[0]), task.params, task.newton_iters)
-        z0 = jnp.asarray(z_p) if np.all(np.isfinite(z_p)) else jnp.full_like(z0, jnp.nan)
+        z_p, _, _, _, res0 = newton_steps(task.W3, z0, u_path[0], task.params, task.newton_iters)
+        z0 = np.asarray(z_p) if np.all(np.isfinite(z_p)) else np.full(task.N, np.nan)
 
     def fn(z0, u_path, params, eta, log_lambda, rtol, atol, stall):
         return rollout_fn(task.W3, cfg, z0, u_path, params, eta, log_lambda, rtol, atol,
@@ -158,13 +164,12 @@ def rollout(task: Task, u_path, z0=None, *, eta: float | None = None, lam: float
     M = u_path.shape[0]
     m_pad = max(8, 1 << (M - 1).bit_length())
     padded = np.concatenate([u_path, np.repeat(u_path[-1:], m_pad - M, axis=0)], axis=0)
-    args = (z0, jnp.asarray(padded), task.params, eta, log_lambda, rtol, atol, f(stall_rejections))
+    args = (z0, padded, task.params, eta, log_lambda, rtol, atol, f(stall_rejections))
     compiled, compile_s = _compiled("rollout", (task.W3, cfg), fn, *args)
     z_all, forces, Ws, phi, status, lost, z_end, u_end = jax.device_get(compiled(*args))
     z_all, forces, Ws = z_all[:M], forces[:M], Ws[:M]
     phi, status = phi[:M - 1], status[:M - 1]
-    res0 = float(np.max(np.abs(np.asarray(task.Wz(jnp.asarray(z_all[0]), jnp.asarray(u_path[0])))))) \
-        if np.all(np.isfinite(z_all[0])) else math.inf
+    res0 = res0 if np.all(np.isfinite(z_all[0])) else math.inf
     if not res0 <= MANIFOLD_TOL * task.force_scale * 1e3:
         raise ValueError("z0 could not be projected onto the equilibrium manifold at u_path[0] "
                          f"(max|Wz| = {res0:.3g})")

@@ -60,6 +60,27 @@ def test_execute_compiles_nothing_for_a_new_path_length_in_a_compiled_bucket(pen
     assert not [r for r in caplog.records if "Compiling" in r.getMessage()]
 
 
+def test_the_first_execution_of_a_new_task_compiles_only_the_rollout(pendulum_task, caplog):
+    # the start's force residual comes from the start check (or its projection, with the start
+    # check's kernel), not from a derivative program of its own compiled outside compile_s
+    W = pendulum_task.W3
+    task = pendulum_task.replace(potential=lambda z, u, p: W(z, u, p))   # a new potential: nothing compiled
+    task.check()
+    u = np.array([[0.0, 0.0], [0.02, 0.01], [0.05, -0.01]]) + np.asarray(task.u0)
+    with jax.log_compiles(True), caplog.at_level("WARNING"):
+        caplog.clear()
+        ex = h.execute(task, u)
+        compiled_first = [r for r in caplog.records if "Compiling" in r.getMessage()]
+        caplog.clear()
+        moved = h.rollout(task, u, z0=np.asarray(task.z0) + 0.05)        # projected at u[0]
+        compiled_then = [r for r in caplog.records if "Compiling" in r.getMessage()]
+    assert ex.rollout.compile_s > 0.0 and len(compiled_first) == 1, [r.getMessage()[:60] for r in compiled_first]
+    assert moved.compile_s == 0.0 and not compiled_then
+    np.testing.assert_allclose(moved.z, ex.rollout.z, atol=1e-8)        # the same start once projected
+    with pytest.raises(ValueError, match="could not be projected"):
+        h.rollout(task, u, z0=[np.nan])
+
+
 def test_rollout_stall_rule_is_traced_and_validated(pendulum_task, pendulum_tree):
     u = pendulum_tree.control_path
     plain = h.rollout(pendulum_task, u)
