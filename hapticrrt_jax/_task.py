@@ -196,14 +196,15 @@ class Goal:
             inside = inside & xp.asarray(self.predicate(jnp.asarray(z), jnp.asarray(u)), dtype=bool)
         return inside
 
-    def distance(self, z, u):
+    def distance(self, z, u, xp=jnp):
         """Distance to the goal box, each coordinate scaled by the box's half-width.
 
         Zero inside the box (the predicate is ignored). Coordinates with an
         unbounded side contribute only through their bounded side, in units of
-        that coordinate. Used as the goal term of trajectory costs.
+        that coordinate. Used as the goal term of trajectory costs. ``xp``: the
+        array module, as :meth:`contains`'s (``numpy`` on host values).
         """
-        return box_distance(z, u, self.z_low, self.z_high, self.u_low, self.u_high)
+        return box_distance(z, u, self.z_low, self.z_high, self.u_low, self.u_high, xp=xp)
 
     def describe(self) -> dict:
         return {
@@ -213,25 +214,26 @@ class Goal:
         }
 
 
-def box_sq_distance(x, lo, hi, scale=None):
+def box_sq_distance(x, lo, hi, scale=None, xp=jnp):
     """Squared distance of ``x`` to the box ``[lo, hi]``, each coordinate in units of its half-width.
 
     Bounds are NumPy or traced arrays, ``+-inf`` for no bound; a coordinate
     with an unbounded side counts in its own units. ``scale``: the units of
-    each coordinate instead (same shape as the bounds).
+    each coordinate instead (same shape as the bounds). ``xp``: the array module
+    (``numpy`` for host values: eager ``jax.numpy`` would compile a kernel per operation).
     """
-    lo, hi = jnp.asarray(lo), jnp.asarray(hi)
-    f_lo, f_hi = jnp.isfinite(lo), jnp.isfinite(hi)
-    lo0, hi0 = jnp.where(f_lo, lo, 0.0), jnp.where(f_hi, hi, 0.0)
-    half = jnp.where(f_lo & f_hi & (hi > lo), 0.5 * (hi0 - lo0), 1.0) if scale is None else scale
-    below = jnp.where(f_lo, jnp.maximum(lo0 - x, 0.0), 0.0)
-    above = jnp.where(f_hi, jnp.maximum(x - hi0, 0.0), 0.0)
-    return jnp.sum(((below + above) / half) ** 2, axis=-1)
+    lo, hi = xp.asarray(lo), xp.asarray(hi)
+    f_lo, f_hi = xp.isfinite(lo), xp.isfinite(hi)
+    lo0, hi0 = xp.where(f_lo, lo, 0.0), xp.where(f_hi, hi, 0.0)
+    half = xp.where(f_lo & f_hi & (hi > lo), 0.5 * (hi0 - lo0), 1.0) if scale is None else scale
+    below = xp.where(f_lo, xp.maximum(lo0 - x, 0.0), 0.0)
+    above = xp.where(f_hi, xp.maximum(x - hi0, 0.0), 0.0)
+    return xp.sum(((below + above) / half) ** 2, axis=-1)
 
 
-def box_distance(z, u, z_low, z_high, u_low, u_high):
+def box_distance(z, u, z_low, z_high, u_low, u_high, xp=jnp):
     """:meth:`Goal.distance` for bounds given as arrays (NumPy or traced; ``+-inf`` for no bound)."""
-    return jnp.sqrt(box_sq_distance(z, z_low, z_high) + box_sq_distance(u, u_low, u_high))
+    return xp.sqrt(box_sq_distance(z, z_low, z_high, xp=xp) + box_sq_distance(u, u_low, u_high, xp=xp))
 
 
 # ----------------------------------------------------------------------------

@@ -270,11 +270,18 @@ def test_optimize_rejects_bad_input():
         dmp_bbo.optimize(t, key=0, u_goal=np.asarray(t.u_high) + 1.0)
 
 
-def test_u_goal_is_the_initial_dmp_goal():
+def test_u_goal_is_the_initial_dmp_goal(caplog):
     """Without a learnt goal and with no exploration, the mean's trajectory is the zero-weight DMP to u_goal."""
     t = h.load_task("pendulum")
     g = np.asarray(t.u0) + 0.3 * (np.asarray(t.u_high) - np.asarray(t.u_low))
-    r = dmp_bbo.optimize(t, key=0, max_updates=1, sigma=1e-12, learn_goal=False, u_goal=g)
+    key = jax.random.key(0)
+    t.check()
+    with jax.log_compiles(True), caplog.at_level("WARNING"):
+        caplog.clear()
+        r = dmp_bbo.optimize(t, key=key, max_updates=1, sigma=1e-12, learn_goal=False, u_goal=g)
+        compiled = [m.getMessage()[:40] for m in caplog.records if m.getMessage().startswith("Compiling")]
+    # its program and nothing else (host values stay numpy: no eager kernels outside compile_s)
+    assert len(compiled) == (1 if r.compile_s > 0 else 0), compiled
     assert r.config["u_goal_init"] == pytest.approx(list(g))
     np.testing.assert_allclose(r.control_path[0], t.u0, atol=1e-12)
     np.testing.assert_allclose(r.control_path[-1], g, atol=1e-3 * float(np.max(t.u_high - t.u_low)))

@@ -99,6 +99,12 @@ def test_goal_region_and_predicate():
         z, u = np.array(z), np.array(u)
         assert bool(goal.contains(z, u, xp=np)) == bool(goal.contains(jnp.asarray(z), jnp.asarray(u)))
     assert not bool(t2.goal.contains(np.array([1.0]), np.array([0.4, 0.0]), xp=np))
+    one_sided = h.Goal(z_low=[1.2], z_high=[np.inf], u_low=[-np.inf, 0.1], u_high=[np.inf, 0.3])
+    for goal in (t.goal, one_sided):
+        for z, u in [([1.5], [0.0, 0.0]), ([1.21], [0.0, 0.2]), ([0.2], [3.0, -1.0])]:
+            z, u = np.array(z), np.array(u)
+            assert float(goal.distance(z, u, xp=np)) == pytest.approx(
+                float(goal.distance(jnp.asarray(z), jnp.asarray(u))), rel=1e-14, abs=0.0)
     with pytest.raises(TypeError):
         h.Task(fold, z0=[1.0], u0=[0.0, 0.0], goal="z>1", **BOX2)
     with pytest.raises(ValueError, match="goal bounds"):

@@ -206,8 +206,10 @@ def _optimize(task: Task, keys, *, single, samples: int = 16, max_updates: int =
     K_u = task.K
     cfg = _dmp.DMPConfig(n_dims=K_u, n_basis=n_basis, n_points=n_points)
     lo, hi = np.asarray(task.u_low), np.asarray(task.u_high)
-    scale = jnp.asarray(hi - lo)
-    u0 = jnp.asarray(task.u0)
+    # host values stay numpy (constants of the traced program): jnp.asarray of a host array
+    # compiles a conversion kernel per shape, outside compile_s
+    scale = np.asarray(hi - lo, np.float64)
+    u0 = np.asarray(task.u0, np.float64)
     tgt = task.goal.u_target
     w0 = np.zeros((K_u, n_basis))
     if demo is not None:
@@ -224,25 +226,24 @@ def _optimize(task: Task, keys, *, single, samples: int = 16, max_updates: int =
         if np.any(demo < lo) or np.any(demo > hi):
             raise ValueError("demo leaves the control box")
         w0, g_fit = _dmp.fit(cfg, demo, hi - lo)
-        g0 = jnp.asarray(g_fit)
+        g0 = np.asarray(g_fit, np.float64)
     elif u_goal is None:
-        g0 = jnp.asarray(np.where(np.isfinite(tgt), tgt, np.asarray(task.u0)))
+        g0 = np.where(np.isfinite(tgt), tgt, np.asarray(task.u0)).astype(np.float64)
     else:
         g0 = np.asarray(u_goal, dtype=np.float64)
         if g0.shape != (task.K,) or not np.all(np.isfinite(g0)):
             raise ValueError(f"u_goal must be {task.K} finite numbers, got {np.asarray(u_goal)!r}")
         if np.any(g0 < np.asarray(task.u_low)) or np.any(g0 > np.asarray(task.u_high)):
             raise ValueError(f"u_goal {g0} is outside the control box")
-        g0 = jnp.asarray(g0)
     n_w = K_u * n_basis
     D = n_w + (K_u if learn_goal else 0)
     ecfg = ExtendConfig(max_steps=4 * s.max_steps, polish_iters=s.polish_iters, solver=s.solver)
     goal = task.goal
-    d_start = float(goal.distance(task.z0, task.u0))
+    d_start = float(goal.distance(np.asarray(task.z0), np.asarray(task.u0), xp=np))
     if not d_start > 0:
         raise ValueError(f"task {task.name!r} starts inside its goal: nothing to optimise")
     opt = _bbo.bbo(weighting=weighting, h=h, covariance=covariance, decay=decay, optimizer=optimizer)
-    f64 = lambda x: jnp.asarray(x, jnp.float64)  # noqa: E731
+    f64 = lambda x: np.asarray(x, np.float64)  # noqa: E731  (host values: no conversion kernels)
     theta0 = np.concatenate([w0.reshape(-1), np.zeros(D - n_w)])
     consts = dict(theta0=f64(theta0), eta=f64(s.eta), log_lambda=f64(math.log(s.lam)), rtol=f64(s.rtol),
                   atol=f64(s.atol), stall_rejections=f64(s.stall_rejections),
