@@ -395,7 +395,7 @@ def refine_many(task: Task, paths, *, knots: int = 16, steps: int = 10, rounds: 
         raise ValueError(f"learning_rate must be positive, got {learning_rate}")
     if not (0 <= min_improvement < math.inf):
         raise ValueError(f"min_improvement must be non-negative, got {min_improvement}")
-    paths = list(paths)
+    paths = [_control_path(task, p) for p in paths]   # validated before anything compiles
     if not paths:
         raise ValueError("paths is empty: nothing to refine")
     compile_s = 0.0
@@ -418,9 +418,6 @@ def refine_many(task: Task, paths, *, knots: int = 16, steps: int = 10, rounds: 
     def now():
         return time.perf_counter() - t_start - compile_s
 
-    runs = [_start(task, p, knots, lambda U: run(U, math.inf), learning_rate) for p in paths]
-    for r in runs:
-        r.history.append((now(), r.ex.haptic_distance))
     tx = _optimizer()
     f = lambda x: np.asarray(x, dtype=np.float64)  # noqa: E731
 
@@ -432,16 +429,36 @@ def refine_many(task: Task, paths, *, knots: int = 16, steps: int = 10, rounds: 
             return jax.tree.map(lambda x: x[None], out)
         return jax.vmap(one)(Z, U, state, n_steps, lr, free, hyper)
 
-    # paths with the same number of knots descend as one batch, with one optimiser state
-    groups: dict = {}
-    for i, r in enumerate(runs):
-        groups.setdefault(r.U.shape[0], []).append(i)
+    # The descent program of the usual case (every path split to `knots` knots, one batch) is
+    # traced here and compiled by XLA in a worker thread while the inputs' executions compile
+    # the rollout: the two compiles side by side (cold: the clip's refine ~4.7 s less, the book's
+    # ~1 s; XLA's compile of one program already keeps part of a second core busy). Placeholders of
+    # the shapes the loop passes select the same program.
+    B, N, K = len(paths), task.N, task.K
+    hyper_like = {k: np.zeros((B,) + shape) for k, shape in _hyper_shapes(N, K).items()}
+    like = (np.zeros((B, knots, N)), np.zeros((B, knots, K)), _zero_state(tx, np.zeros((B, knots, K))),
+            np.zeros(B, np.int32), np.zeros(B), np.zeros((B, knots, 1)), task.params, hyper_like)
+    compiler = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="hapticrrt-refine-compile")
+    try:
+        early, c = _compiled("refine", (task.W3,), fn, *like, executor=compiler)
+        compile_s += c
+        runs = [_start(task, p, knots, lambda U: run(U, math.inf), learning_rate) for p in paths]
+        for r in runs:
+            r.history.append((now(), r.ex.haptic_distance))
+        # paths with the same number of knots descend as one batch, with one optimiser state
+        groups: dict = {}
+        for i, r in enumerate(runs):
+            groups.setdefault(r.U.shape[0], []).append(i)
+        if list(groups) == [knots] and c > 0:   # compiling now, the loop's program: wait for it
+            t = time.perf_counter()
+            early()
+            compile_s += time.perf_counter() - t
+    finally:
+        compiler.shutdown(wait=False)   # (a program no loop uses finishes in the background)
     fixed = {m: jax.device_put((f(np.stack([runs[i].free for i in ix])),
                                 {k: f(np.stack([runs[i].hyper[k] for i in ix])) for k in runs[ix[0]].hyper}))
              for m, ix in groups.items()}
-    # momentum state as host zeros (optax.trace's init, by shape: an eager init compiled in run time)
-    zeros = lambda x: jax.tree.map(lambda s: np.zeros(s.shape, s.dtype), jax.eval_shape(tx.init, x))  # noqa: E731
-    zeros_of = {m: zeros(f(np.stack([runs[i].U for i in ix]))) for m, ix in groups.items()}
+    zeros_of = {m: _zero_state(tx, f(np.stack([runs[i].U for i in ix]))) for m, ix in groups.items()}
     states = dict(zeros_of)
     pool = concurrent.futures.ThreadPoolExecutor(2, thread_name_prefix="hapticrrt-refine") if speculate else None
     try:
@@ -516,14 +533,19 @@ def refine_many(task: Task, paths, *, knots: int = 16, steps: int = 10, rounds: 
     return out
 
 
-def _start(task: Task, path, knots: int, run, learning_rate: float) -> _Run:
-    """A path's refinement before its first round: its knots executed, its cost's weights and goal box."""
+def _control_path(task: Task, path) -> np.ndarray:
+    """The ``(q, K)`` control path of what :func:`refine` takes, validated."""
     u_in = (np.asarray(path, dtype=np.float64) if isinstance(path, (np.ndarray, list, tuple))
             else as_trajectory(path).control_path)
     if u_in.ndim != 2 or u_in.shape[1] != task.K or u_in.shape[0] < 2:
         raise ValueError(f"path must have shape (q, {task.K}) with q >= 2, got {u_in.shape}")
     if not np.all(np.isfinite(u_in)):
         raise ValueError("path must be finite")
+    return u_in
+
+
+def _start(task: Task, u_in, knots: int, run, learning_rate: float) -> _Run:
+    """A path's refinement before its first round: its knots executed, its cost's weights and goal box."""
     # the input's own path split to `knots` knots where it has no more vertices (the same path);
     # else evenly in arc length, which cuts corners: where a cut corner mattered, its own vertices
     distinct = _distinct(u_in).shape[0]
@@ -547,7 +569,20 @@ def _start(task: Task, path, knots: int, run, learning_rate: float) -> _Run:
              "gz_low": gz[0], "gz_high": gz[1], "gz_scale": gz[2], "gu_low": gu[0], "gu_high": gu[1],
              "gu_scale": gu[2], "u_low": task.u_low, "u_high": task.u_high}
     hyper = {k: np.asarray(v, dtype=np.float64) for k, v in hyper.items()}
+    assert {k: v.shape for k, v in hyper.items()} == _hyper_shapes(task.N, task.K)
     return _Run(U=U, ex=ex, ex_in=ex, hyper=hyper, free=free, lr=learning_rate, history=[])
+
+
+def _hyper_shapes(N: int, K: int) -> dict:
+    """The shape of each of a path's cost weights and bounds (:func:`_start`'s ``hyper``)."""
+    return {"log_lambda": (), "mu": (), "rho": (), "gz_low": (N,), "gz_high": (N,), "gz_scale": (N,),
+            "gu_low": (K,), "gu_high": (K,), "gu_scale": (K,), "u_low": (K,), "u_high": (K,)}
+
+
+def _zero_state(tx, U):
+    """The optimiser's momentum state for knots ``U`` as host zeros (``tx.init`` by shape: an
+    eager init would compile kernels in run time)."""
+    return jax.tree.map(lambda s: np.zeros(s.shape, s.dtype), jax.eval_shape(tx.init, U))
 
 
 def _usable_cores() -> int:

@@ -107,6 +107,19 @@ def test_refine_straightens_a_zigzag_to_the_analytic_bound(linear_task):
     assert rf.to_trajectory().method == "refine" and rf.to_trajectory().executed
 
 
+def test_refine_compiles_one_descent_program_beside_the_first_executions(linear_task):
+    # the program traced before the inputs' executions (compiled by XLA beside them) is the one
+    # the rounds call: one program per task and shapes, none compiled again
+    from hapticrrt_jax import _xla
+    W, p = linear_task.W3, linear_task.params
+    task = linear_task.replace(potential=lambda z, u: W(z, u, p))   # a new potential: nothing compiled
+    rf = h.refine(task, ZIGZAG, knots=16, rounds=2)
+    assert rf.compile_s > 0 and rf.rounds >= 1
+    assert len([k for k in _xla._COMPILED if k[0] == "refine" and k[1] == (task.W3,)]) == 1
+    again = h.refine(task, ZIGZAG, knots=16, rounds=2)
+    assert again.compile_s == 0.0 and again.haptic_distance == rf.haptic_distance
+
+
 def test_refine_keeps_the_last_knot_in_the_goals_bounds_on_u(linear_task):
     # a one-sided goal on u0 alone: the shortest path runs straight to the bound. The last knot is
     # projected into the bound shrunk by GOAL_SHRINK / 4 of u0's range along the input (0.8),
