@@ -151,7 +151,7 @@ def rollout(task: Task, u_path, z0=None, *, eta: float | None = None, lam: float
     log_lambda = f(math.log(lam))
     # The start's force residual max|Wz(z0, u_path[0])|: the task's own start passed its start
     # check; another is projected here, with the start check's compiled kernel, which returns it
-    # (a call of task.Wz instead would compile a program of its own: 1.1 s on the book).
+    # (a call of task.Wz instead would compile a program of its own: 0.5-1.1 s on the book).
     res0 = 0.0
     if not (z0 is task.z0 and np.array_equal(u_path[0], np.asarray(task.u0))):  # the start is projected
         z_p, _, _, _, res0 = newton_steps(task.W3, z0, u_path[0], task.params, task.newton_iters)
