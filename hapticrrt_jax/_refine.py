@@ -435,7 +435,8 @@ def refine_many(task: Task, paths, *, knots: int = 16, steps: int = 10, rounds: 
     # ~1 s; XLA's compile of one program already keeps part of a second core busy). Placeholders of
     # the shapes the loop passes select the same program.
     B, N, K = len(paths), task.N, task.K
-    hyper_like = {k: np.zeros((B,) + shape) for k, shape in _hyper_shapes(N, K).items()}
+    one_like = _hyper(task, (np.zeros(N),) * 3, (np.zeros(K),) * 3, 1.0, knots)
+    hyper_like = {k: np.zeros((B,) + v.shape) for k, v in one_like.items()}
     like = (np.zeros((B, knots, N)), np.zeros((B, knots, K)), _zero_state(tx, np.zeros((B, knots, K))),
             np.zeros(B, np.int32), np.zeros(B), np.zeros((B, knots, 1)), task.params, hyper_like)
     compiler = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="hapticrrt-refine-compile")
@@ -564,19 +565,17 @@ def _start(task: Task, u_in, knots: int, run, learning_rate: float) -> _Run:
     free[0] = 0.0
     if not any(np.any(np.isfinite(b)) for b in (g.z_low, g.z_high, g.u_low, g.u_high)):
         free[-1] = 0.0
-    scale = max(ex.haptic_distance, 1e-12)
-    hyper = {"log_lambda": math.log(task.haptic_threshold), "mu": 0.01 * scale / m, "rho": scale,
-             "gz_low": gz[0], "gz_high": gz[1], "gz_scale": gz[2], "gu_low": gu[0], "gu_high": gu[1],
-             "gu_scale": gu[2], "u_low": task.u_low, "u_high": task.u_high}
-    hyper = {k: np.asarray(v, dtype=np.float64) for k, v in hyper.items()}
-    assert {k: v.shape for k, v in hyper.items()} == _hyper_shapes(task.N, task.K)
+    hyper = _hyper(task, gz, gu, max(ex.haptic_distance, 1e-12), m)
     return _Run(U=U, ex=ex, ex_in=ex, hyper=hyper, free=free, lr=learning_rate, history=[])
 
 
-def _hyper_shapes(N: int, K: int) -> dict:
-    """The shape of each of a path's cost weights and bounds (:func:`_start`'s ``hyper``)."""
-    return {"log_lambda": (), "mu": (), "rho": (), "gz_low": (N,), "gz_high": (N,), "gz_scale": (N,),
-            "gu_low": (K,), "gu_high": (K,), "gu_scale": (K,), "u_low": (K,), "u_high": (K,)}
+def _hyper(task: Task, gz, gu, scale: float, m: int) -> dict:
+    """A path's cost weights and bounds (host float64): ``gz``, ``gu`` its goal boxes on ``z`` and
+    ``u`` (:func:`_goal_box`), ``scale`` its input's haptic distance, ``m`` its knots."""
+    hyper = {"log_lambda": math.log(task.haptic_threshold), "mu": 0.01 * scale / m, "rho": scale,
+             "gz_low": gz[0], "gz_high": gz[1], "gz_scale": gz[2], "gu_low": gu[0], "gu_high": gu[1],
+             "gu_scale": gu[2], "u_low": task.u_low, "u_high": task.u_high}
+    return {k: np.asarray(v, dtype=np.float64) for k, v in hyper.items()}
 
 
 def _zero_state(tx, U):
