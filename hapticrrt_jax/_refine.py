@@ -65,6 +65,7 @@ import optax
 from . import _derivatives as _d
 from . import _linalg as _la
 from ._rollout import Execution, execute
+from ._rollout import compile_ahead as _rollout_ahead
 from ._task import Task, box_sq_distance
 from ._trajectory import as_trajectory
 from ._xla import compiled as _compiled
@@ -420,28 +421,16 @@ def refine_many(task: Task, paths, *, knots: int = 16, steps: int = 10, rounds: 
 
     tx = _optimizer()
     f = lambda x: np.asarray(x, dtype=np.float64)  # noqa: E731
-
-    def fn(Z, U, state, n_steps, lr, free, params, hyper):
-        one = lambda Z, U, state, n, lr, free, hyper: _descent_round(  # noqa: E731
-            task.W3, Z, U, state, n, free, lr, params, hyper)
-        if Z.shape[0] == 1:   # one path (refine): no batching transform to trace and compile
-            out = one(*jax.tree.map(lambda x: x[0], (Z, U, state, n_steps, lr, free, hyper)))
-            return jax.tree.map(lambda x: x[None], out)
-        return jax.vmap(one)(Z, U, state, n_steps, lr, free, hyper)
+    fn = _program(task)
 
     # The descent program of the usual case (every path split to `knots` knots, one batch) is
     # traced here and compiled by XLA in a worker thread while the inputs' executions compile
     # the rollout: the two compiles side by side (cold: the clip's refine ~4.7 s less, the book's
-    # ~1 s; XLA's compile of one program already keeps part of a second core busy). Placeholders of
-    # the shapes the loop passes select the same program.
-    B, N, K = len(paths), task.N, task.K
-    one_like = _hyper(task, (np.zeros(N),) * 3, (np.zeros(K),) * 3, 1.0, knots)
-    hyper_like = {k: np.zeros((B,) + v.shape) for k, v in one_like.items()}
-    like = (np.zeros((B, knots, N)), np.zeros((B, knots, K)), _zero_state(tx, np.zeros((B, knots, K))),
-            np.zeros(B, np.int32), np.zeros(B), np.zeros((B, knots, 1)), task.params, hyper_like)
+    # ~1 s; XLA's compile of one program already keeps part of a second core busy).
     compiler = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="hapticrrt-refine-compile")
     try:
-        early, c = _compiled("refine", (task.W3,), fn, *like, executor=compiler)
+        early, c = _compiled("refine", (task.W3,), fn, *_placeholders(task, len(paths), knots),
+                             executor=compiler)
         compile_s += c
         runs = [_start(task, p, knots, lambda U: run(U, math.inf), learning_rate) for p in paths]
         for r in runs:
@@ -534,6 +523,45 @@ def refine_many(task: Task, paths, *, knots: int = 16, steps: int = 10, rounds: 
     return out
 
 
+def _program(task: Task):
+    """The function :func:`refine_many` compiles: a round of descent steps of a batch of paths."""
+    def fn(Z, U, state, n_steps, lr, free, params, hyper):
+        one = lambda Z, U, state, n, lr, free, hyper: _descent_round(  # noqa: E731
+            task.W3, Z, U, state, n, free, lr, params, hyper)
+        if Z.shape[0] == 1:   # one path (refine): no batching transform to trace and compile
+            out = one(*jax.tree.map(lambda x: x[0], (Z, U, state, n_steps, lr, free, hyper)))
+            return jax.tree.map(lambda x: x[None], out)
+        return jax.vmap(one)(Z, U, state, n_steps, lr, free, hyper)
+    return fn
+
+
+def _placeholders(task: Task, B: int, knots: int) -> tuple:
+    """Arguments of the shapes :func:`refine_many`'s loop passes its program for ``B`` paths of
+    ``knots`` knots (they select the same program); zeros: nothing of the task is evaluated."""
+    N, K = task.N, task.K
+    one_like = _hyper(None, (np.zeros(N),) * 3, (np.zeros(K),) * 3, 1.0, knots, K=K)
+    hyper_like = {k: np.zeros((B,) + v.shape) for k, v in one_like.items()}
+    return (np.zeros((B, knots, N)), np.zeros((B, knots, K)), _zero_state(_optimizer(), np.zeros((B, knots, K))),
+            np.zeros(B, np.int32), np.zeros(B), np.zeros((B, knots, 1)), task.params, hyper_like)
+
+
+def compile_ahead(task: Task, *, knots: int = 16, paths: int = 1, executor) -> float:
+    """Start compiling what a cold :func:`refine_many` of ``paths`` plans split to ``knots`` knots
+    compiles: the rollout that executes its paths (needed first), then its descent program.
+
+    Both are traced here, in the caller's thread, and compiled by XLA in ``executor`` (a
+    :class:`concurrent.futures.Executor`; with one worker, one after the other) beside whatever
+    the caller does next (``hapticrrt plan --refine``: the plan). A :func:`refine` that needs
+    one of them before it is done waits for it (and counts the wait in its ``compile_s``).
+    Nothing of the task is evaluated (no start check). Returns the seconds spent tracing."""
+    knots, paths = int(knots), int(paths)
+    if knots < 2 or paths < 1:
+        raise ValueError(f"knots must be >= 2 and paths >= 1; got {knots}, {paths}")
+    c = _rollout_ahead(task, knots, executor)
+    return c + _compiled("refine", (task.W3,), _program(task), *_placeholders(task, paths, knots),
+                         executor=executor)[1]
+
+
 def _control_path(task: Task, path) -> np.ndarray:
     """The ``(q, K)`` control path of what :func:`refine` takes, validated."""
     u_in = (np.asarray(path, dtype=np.float64) if isinstance(path, (np.ndarray, list, tuple))
@@ -569,12 +597,15 @@ def _start(task: Task, u_in, knots: int, run, learning_rate: float) -> _Run:
     return _Run(U=U, ex=ex, ex_in=ex, hyper=hyper, free=free, lr=learning_rate, history=[])
 
 
-def _hyper(task: Task, gz, gu, scale: float, m: int) -> dict:
+def _hyper(task: Task | None, gz, gu, scale: float, m: int, K: int = 0) -> dict:
     """A path's cost weights and bounds (host float64): ``gz``, ``gu`` its goal boxes on ``z`` and
-    ``u`` (:func:`_goal_box`), ``scale`` its input's haptic distance, ``m`` its knots."""
-    hyper = {"log_lambda": math.log(task.haptic_threshold), "mu": 0.01 * scale / m, "rho": scale,
+    ``u`` (:func:`_goal_box`), ``scale`` its input's haptic distance, ``m`` its knots. ``task``
+    None: placeholders of the same shapes for ``K`` controls (no start check)."""
+    log_lambda, box = (0.0, (np.zeros(K),) * 2) if task is None else (
+        math.log(task.haptic_threshold), (task.u_low, task.u_high))
+    hyper = {"log_lambda": log_lambda, "mu": 0.01 * scale / m, "rho": scale,
              "gz_low": gz[0], "gz_high": gz[1], "gz_scale": gz[2], "gu_low": gu[0], "gu_high": gu[1],
-             "gu_scale": gu[2], "u_low": task.u_low, "u_high": task.u_high}
+             "gu_scale": gu[2], "u_low": box[0], "u_high": box[1]}
     return {k: np.asarray(v, dtype=np.float64) for k, v in hyper.items()}
 
 

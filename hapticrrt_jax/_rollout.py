@@ -112,6 +112,38 @@ def rollout_fn(W3, cfg, z0, u_path, params, eta, log_lambda, rtol, atol, skip_id
     return z_all, -grad_u, Ws, phi, status, lost, z_end, u_end
 
 
+def _config(solver: str | None = None, max_steps: int | None = None) -> ExtendConfig:
+    """The extension's static settings in a rollout: the planner's defaults, ``4 x`` its steps."""
+    d = Settings()
+    return ExtendConfig(max_steps=int(max_steps or 4 * d.max_steps), polish_iters=d.polish_iters,
+                        solver=solver or d.solver)
+
+
+def _padded_length(M: int) -> int:
+    """The vertices a path of ``M`` is padded to: the next power of two, at least 8."""
+    return max(8, 1 << (M - 1).bit_length())
+
+
+def _program(task: Task, cfg: ExtendConfig):
+    """The function :func:`rollout` compiles (one per task and ``cfg``, whatever its shapes)."""
+    def fn(z0, u_path, params, eta, log_lambda, rtol, atol, stall):
+        return rollout_fn(task.W3, cfg, z0, u_path, params, eta, log_lambda, rtol, atol,
+                          stall_rejections=stall)
+    return fn
+
+
+def compile_ahead(task: Task, M: int, executor) -> float:
+    """Start compiling the program :func:`rollout` (default settings) runs for paths of ``M``
+    vertices: traced here, compiled by XLA in ``executor``; a rollout of such a path waits for
+    it. Placeholder values of the call's shapes: nothing of the task is evaluated (no start
+    check). Returns the seconds spent tracing."""
+    N, K = task.N, task.K
+    s = np.zeros(())
+    args = (np.zeros(N), np.zeros((_padded_length(int(M)), K)), task.params, s, s, s, s, s)
+    cfg = _config()
+    return _compiled("rollout", (task.W3, cfg), _program(task, cfg), *args, executor=executor)[1]
+
+
 def rollout(task: Task, u_path, z0=None, *, eta: float | None = None, lam: float | None = None,
             rtol: float | None = None, atol: float | None = None, solver: str | None = None,
             max_steps: int | None = None, stall_rejections: float = math.inf) -> RolloutResult:
@@ -146,8 +178,7 @@ def rollout(task: Task, u_path, z0=None, *, eta: float | None = None, lam: float
     lam = task.haptic_threshold if lam is None else float(lam)
     rtol = f(d.rtol if rtol is None else rtol)
     atol = f(d.atol if atol is None else atol)
-    cfg = ExtendConfig(max_steps=int(max_steps or 4 * d.max_steps), polish_iters=d.polish_iters,
-                       solver=solver or d.solver)
+    cfg = _config(solver, max_steps)
     log_lambda = f(math.log(lam))
     # The start's force residual max|Wz(z0, u_path[0])|: the task's own start passed its start
     # check; another is projected here, with the start check's compiled kernel, which returns it
@@ -157,15 +188,11 @@ def rollout(task: Task, u_path, z0=None, *, eta: float | None = None, lam: float
         z_p, _, _, _, res0 = newton_steps(task.W3, z0, u_path[0], task.params, task.newton_iters)
         z0 = np.asarray(z_p) if np.all(np.isfinite(z_p)) else np.full(task.N, np.nan)
 
-    def fn(z0, u_path, params, eta, log_lambda, rtol, atol, stall):
-        return rollout_fn(task.W3, cfg, z0, u_path, params, eta, log_lambda, rtol, atol,
-                          stall_rejections=stall)
-
     M = u_path.shape[0]
-    m_pad = max(8, 1 << (M - 1).bit_length())
+    m_pad = _padded_length(M)
     padded = np.concatenate([u_path, np.repeat(u_path[-1:], m_pad - M, axis=0)], axis=0)
     args = (z0, padded, task.params, eta, log_lambda, rtol, atol, f(stall_rejections))
-    compiled, compile_s = _compiled("rollout", (task.W3, cfg), fn, *args)
+    compiled, compile_s = _compiled("rollout", (task.W3, cfg), _program(task, cfg), *args)
     z_all, forces, Ws, phi, status, lost, z_end, u_end = jax.device_get(compiled(*args))
     z_all, forces, Ws = z_all[:M], forces[:M], Ws[:M]
     phi, status = phi[:M - 1], status[:M - 1]

@@ -54,6 +54,9 @@ def compile_lowered(lowered, quick: bool = False):
 
 # Compiled programs, keyed by a kind, everything static, and the shapes of the traced arguments.
 _COMPILED: dict = {}
+# Programs XLA is compiling in an executor (compiled(..., executor=...)), by the same keys: a
+# later request for one waits for that compile instead of starting another.
+_PENDING: dict = {}
 
 
 def _abstract(tree):
@@ -110,12 +113,21 @@ def compiled(kind, static, fn, *args, abstract_args=None, donate_argnums=(), qui
     here, in the caller's thread (so that thread-local JAX settings, a default device, apply),
     and XLA compiles it in the executor, beside whatever the caller does next. Returns
     ``(wait, seconds spent lowering now)``: ``wait()`` gives the compiled program once XLA is
-    done (and keeps it for the process).
+    done (and keeps it for the process). Until then a request for the same program (with an
+    executor or without) waits for that compile: without one it returns the seconds it waited.
     """
     k = (kind, static, _abstract(args), tuple(donate_argnums), quick)
     hit = _COMPILED.get(k)
     if hit is not None:
         return (lambda: hit, 0.0) if executor is not None else (hit, 0.0)
+    pending = _PENDING.get(k)
+    if pending is not None:
+        wait = _waiter(k, pending)
+        if executor is not None:
+            return wait, 0.0
+        t = time.perf_counter()
+        out = wait()
+        return out, time.perf_counter() - t
     t = time.perf_counter()
     if abstract_args is not None:
         args = abstract_args()
@@ -123,13 +135,22 @@ def compiled(kind, static, fn, *args, abstract_args=None, donate_argnums=(), qui
     if on_lowered is not None:
         on_lowered()
     if executor is not None:
-        future = executor.submit(compile_lowered, lowered, quick)
-
-        def wait():
-            out = _COMPILED[k] = future.result()
-            return out
-        return wait, time.perf_counter() - t
+        future = _PENDING[k] = executor.submit(compile_lowered, lowered, quick)
+        return _waiter(k, future), time.perf_counter() - t
     out = compile_lowered(lowered, quick)
     dt = time.perf_counter() - t
     _COMPILED[k] = out
     return out, dt
+
+
+def _waiter(k, future):
+    """``wait()`` for the program compiling in ``future`` under key ``k``: its compiled program,
+    kept for the process (a failed compile is forgotten: the next request compiles again)."""
+    def wait():
+        try:
+            out = _COMPILED[k] = future.result()
+        finally:
+            if _PENDING.get(k) is future:
+                del _PENDING[k]
+        return out
+    return wait

@@ -73,6 +73,16 @@ def _cmd_plan(args) -> int:
     sys.stderr.write(f"compiling the planner for {task.name} (N={task.N}, K={task.K}) ..."
                      + ("\r" if sys.stderr.isatty() else "\n"))
     sys.stderr.flush()
+    ahead = None
+    if args.refine:
+        # the refinement's programs (its descent, the rollout of its paths) compile in a worker
+        # thread beside the planner's compile, instead of after the plan
+        import concurrent.futures
+
+        from ._refine import compile_ahead
+
+        ahead = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="hapticrrt-refine-ahead")
+        compile_ahead(task, executor=ahead)
     result = plan(task, key=jax.random.key(args.seed), max_nodes=args.nodes,
                   stop_at_goal=not args.full, progress=progress, **overrides)
     if progress is not None:
@@ -101,13 +111,16 @@ def _cmd_plan(args) -> int:
         from . import refine
 
         if not args.json:
-            print(f"refining the path on {task.name} (compiling the descent the first time) ...", file=sys.stderr)
+            print(f"refining the path on {task.name} ...", file=sys.stderr)
         rf = refine(task, path)
         path = rf.control_path
         improved.append(rf)
         summary["refine"] = {"haptic_distance": rf.haptic_distance, "start_haptic_distance":
                              rf.haptic_distance_before, "knots": int(len(rf.control_path)), "steps": rf.steps,
                              "rounds": rf.rounds, "kept": rf.kept, "run_s": rf.run_s, "compile_s": rf.compile_s}
+    if ahead is not None:
+        # (no refinement: a compile not started is cancelled; the exit waits for one under way)
+        ahead.shutdown(wait=False, cancel_futures=True)
     if args.plot:
         from .plot import plot_tree
 
@@ -408,7 +421,8 @@ def build_parser() -> argparse.ArgumentParser:
                          "(hapticrrt_jax.shortcut; default 0: none)")
     pp.add_argument("--refine", action="store_true",
                     help="then shorten the path by gradient descent through the equilibrium map (hapticrrt_jax.refine; "
-                         "after --shortcut if both); --plot draws it beside the planned path")
+                         "after --shortcut if both; its programs compile beside the planner's); --plot draws it beside the "
+                         "planned path")
     pp.add_argument("--path-out", default=None,
                     help="save the control path (after --shortcut / --refine) as CSV, one control per row")
     pp.add_argument("--out", default=None, help="save the tree as .npz")

@@ -581,6 +581,47 @@ def test_a_program_compiled_in_an_executor_is_lowered_here_and_kept(monkeypatch)
     assert again is prog and wait2() is prog and s == 0.0 and s2 == 0.0 and not where
 
 
+def test_a_request_for_a_program_compiling_in_an_executor_waits_for_that_compile(monkeypatch):
+    """While XLA compiles a program in an executor, a request for the same program (with or
+    without an executor) waits for that compile instead of compiling again; the wait counts as
+    its seconds. A compile that fails is forgotten: the next request compiles afresh."""
+    import concurrent.futures
+    import threading
+    monkeypatch.setattr(_xla, "_COMPILED", {})
+    monkeypatch.setattr(_xla, "_PENDING", {})
+    gate, calls = threading.Event(), []
+    real = _xla.compile_lowered
+
+    def slow(low, quick=False):
+        calls.append(threading.current_thread())
+        gate.wait(30)
+        return real(low, quick)
+    monkeypatch.setattr(_xla, "compile_lowered", slow)
+    f = lambda x: jnp.sin(x) + 1.0  # noqa: E731
+    with concurrent.futures.ThreadPoolExecutor(1) as pool:
+        wait, _ = _xla.compiled("t_pending", (f,), f, jnp.asarray(0.5), executor=pool)
+        wait_b, s_b = _xla.compiled("t_pending", (f,), f, jnp.asarray(0.5), executor=pool)
+        assert s_b == 0.0 and len(_xla._PENDING) == 1
+        threading.Timer(0.2, gate.set).start()
+        prog, s = _xla.compiled("t_pending", (f,), f, jnp.asarray(0.5))   # blocks until the pool's is done
+    assert len(calls) == 1 and calls[0] is not threading.main_thread()
+    assert s >= 0.1 and prog is wait() is wait_b() and not _xla._PENDING
+    assert float(prog(jnp.asarray(0.5))) == pytest.approx(np.sin(0.5) + 1.0, rel=1e-15)
+
+    def broken(low, quick=False):
+        raise RuntimeError("XLA failed")
+    g = lambda x: jnp.cos(x) * 2.0  # noqa: E731
+    monkeypatch.setattr(_xla, "compile_lowered", broken)
+    with concurrent.futures.ThreadPoolExecutor(1) as pool:
+        wait, _ = _xla.compiled("t_pending", (g,), g, jnp.asarray(0.5), executor=pool)
+        with pytest.raises(RuntimeError, match="XLA failed"):
+            _xla.compiled("t_pending", (g,), g, jnp.asarray(0.5))
+    assert not _xla._PENDING
+    monkeypatch.setattr(_xla, "compile_lowered", real)
+    prog, s = _xla.compiled("t_pending", (g,), g, jnp.asarray(0.5))
+    assert s > 0 and float(prog(jnp.asarray(0.5))) == pytest.approx(2.0 * np.cos(0.5), rel=1e-15)
+
+
 def test_pack_and_unpack_restore_the_tree_inside_a_program():
     """_xla.pack: one vector per dtype and a hashable layout; unpack (traced) restores every leaf's
     value, shape and dtype, None leaves and named tuples included; another shape is another layout."""

@@ -120,6 +120,32 @@ def test_refine_compiles_one_descent_program_beside_the_first_executions(linear_
     assert again.compile_s == 0.0 and again.haptic_distance == rf.haptic_distance
 
 
+def test_programs_compiled_ahead_are_the_ones_refine_runs(linear_task, monkeypatch):
+    # compile_ahead (hapticrrt plan --refine: beside the planner's compile) traces the rollout
+    # and the descent program without the start check; a refine then compiles nothing of its own,
+    # it waits for those compiles, and answers as a refine that compiled them itself
+    import concurrent.futures
+    from hapticrrt_jax import _xla
+    W, p = linear_task.W3, linear_task.params
+    fresh = lambda: linear_task.replace(potential=lambda z, u: W(z, u, p))  # noqa: E731  (nothing compiled)
+    calls = []
+    real = _xla.compile_lowered
+    monkeypatch.setattr(_xla, "compile_lowered", lambda low, quick=False: (calls.append(quick), real(low, quick))[1])
+    task = fresh()
+    with concurrent.futures.ThreadPoolExecutor(1) as pool:
+        assert R.compile_ahead(task, knots=16, executor=pool) > 0
+        assert not task.checked                                      # nothing of the task evaluated
+        rf = h.refine(task, ZIGZAG, knots=16, rounds=2)
+    # the rollout and the descent, once each (besides the start check's quick kernel)
+    assert calls.count(False) == 2 and not _xla._PENDING
+    alone = h.refine(fresh(), ZIGZAG, knots=16, rounds=2)
+    assert calls.count(False) == 4
+    assert rf.haptic_distance == alone.haptic_distance and rf.steps == alone.steps
+    np.testing.assert_array_equal(rf.control_path, alone.control_path)
+    with pytest.raises(ValueError, match="knots"):
+        R.compile_ahead(task, knots=1, executor=None)
+
+
 def test_refine_keeps_the_last_knot_in_the_goals_bounds_on_u(linear_task):
     # a one-sided goal on u0 alone: the shortest path runs straight to the bound. The last knot is
     # projected into the bound shrunk by GOAL_SHRINK / 4 of u0's range along the input (0.8),
