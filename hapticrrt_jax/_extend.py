@@ -14,9 +14,9 @@ stop on an event, and a guarded Newton polish of the final state.
 
 **One evaluation per loop iteration.** The whole extension is a single
 ``lax.while_loop`` whose body evaluates the derivative bundle of ``W``
-(``W, Wz, Wu, Wzz, Wzu, Wuu``, one forward-over-reverse Hessian, and one
-Cholesky factor of ``Wzz``) at one point, and a small state machine decides
-what that point is: a Runge-Kutta stage, the obstacle margin's Newton
+(``W, Wz, Wu, Wzz, Wzu`` and ``Wuu d``: one forward-over-reverse pass with
+``N + 1`` tangents, and one Cholesky factor of ``Wzz``) at one point, and a
+small state machine decides what that point is: a Runge-Kutta stage, the obstacle margin's Newton
 look-ahead, a root-finder candidate on a step's dense output, or a polish
 step. XLA's compile time follows the size of the program and the
 potential's second derivatives are by far its largest part; here they appear
@@ -236,9 +236,9 @@ class _Eval(NamedTuple):
     J: jax.Array | None = None  # (N, K) dz*/du, with ExtendConfig.sensitivity
 
 
-def _finite_local(loc) -> jax.Array:
+def _finite_local(loc: _d.Directional) -> jax.Array:
     return (jnp.all(jnp.isfinite(loc.Wz)) & jnp.all(jnp.isfinite(loc.Wzz))
-            & jnp.all(jnp.isfinite(loc.Wzu)) & jnp.all(jnp.isfinite(loc.Wuu)))
+            & jnp.all(jnp.isfinite(loc.Wzu)) & jnp.all(jnp.isfinite(loc.Wuu_d)))
 
 
 def _residual(g):
@@ -430,11 +430,11 @@ def extend(W3, params, z0, u0, d, ep: ExtendParams, cfg: ExtendConfig = ExtendCo
 
     def evaluate(z, t):
         """Everything one iteration needs at ``(z, u0 + t d)``, from one Hessian and one factor."""
-        loc = _d.split_hessian(W3, z, u0 + t * d, params)
+        loc = _d.directional_hessian(W3, z, u0 + t * d, d, params)   # Wuu only as Wuu d
         L, pd = _la.cholesky(loc.Wzz)
         sol = _la.cho_solve(L, jnp.stack([loc.Wzu @ d, loc.Wz], axis=1))
         zdot = -(sol[:, 0] + eta * sol[:, 1])
-        phidot = _d.safe_norm(loc.Wuu @ d - loc.Wzu.T @ sol[:, 0])
+        phidot = _d.safe_norm(loc.Wuu_d - loc.Wzu.T @ sol[:, 0])
         # Where W's own derivatives are non-finite the field is zero, so that the solver
         # steps on and the obstacle margin (negative there) locates the edge of that
         # region. A merely indefinite Wzz (past a fold) still gives NaN, so such steps

@@ -83,6 +83,42 @@ def test_blocks_match_finite_differences(name, fn, pendulum_task):
             np.testing.assert_allclose(task.haptic_metric(z, u), G @ G, rtol=1e-12, atol=1e-12)
 
 
+@pytest.mark.parametrize("name,fn", CASES, ids=[c[0] for c in CASES])
+def test_directional_hessian_matches_finite_differences_and_the_full_hessian(name, fn, pendulum_task):
+    """The extension's bundle from N + 1 tangents: Wzz, Wzu as the full Hessian's (finite
+    differences, and split_hessian to rounding), Wuu d as the Hessian's along (0, d)."""
+    from hapticrrt_jax import _derivatives as _d
+    task = _task(name, fn, pendulum_task)
+    N, K = task.N, task.K
+    rng = np.random.default_rng(1)
+
+    def Wnp(x):
+        return float(task.W(jnp.asarray(x[:N]), jnp.asarray(x[N:])))
+
+    bundle = jax.jit(lambda z, u, d: _d.directional_hessian(task.W3, z, u, d, task.params))
+    for _ in range(3):
+        z = np.asarray(task.z0) + 0.3 * rng.standard_normal(N)
+        u = np.asarray(task.u0) + 0.3 * rng.standard_normal(K)
+        d = rng.standard_normal(K)
+        d /= np.linalg.norm(d)
+        x = np.concatenate([z, u])
+        b = bundle(jnp.asarray(z), jnp.asarray(u), jnp.asarray(d))
+        Hm = fd_hess(Wnp, x)
+        full = task.derivatives(z, u)
+        assert b.Wzz.shape == (N, N) and b.Wzu.shape == (N, K) and b.Wuu_d.shape == (K,)
+        assert b.Wzz.dtype == jnp.float64 and np.array_equal(b.Wzz, b.Wzz.T)
+        np.testing.assert_allclose(b.Wzz, Hm[:N, :N], rtol=1e-4, atol=1e-4)
+        np.testing.assert_allclose(b.Wzu, Hm[:N, N:], rtol=1e-4, atol=1e-4)
+        np.testing.assert_allclose(b.Wuu_d, Hm[N:, N:] @ d, rtol=1e-4, atol=1e-4)
+        scale = 1e-12 * max(1.0, float(np.max(np.abs(Hm))))
+        np.testing.assert_allclose(b.Wzz, full.Wzz, rtol=1e-12, atol=scale)
+        np.testing.assert_allclose(b.Wzu, full.Wzu, rtol=1e-12, atol=scale)
+        np.testing.assert_allclose(b.Wuu_d, full.Wuu @ d, rtol=1e-12, atol=scale)
+        np.testing.assert_allclose(b.Wz, full.Wz, rtol=1e-14, atol=1e-14)
+        np.testing.assert_allclose(b.Wu, full.Wu, rtol=1e-14, atol=1e-14)
+        assert float(b.W) == pytest.approx(float(full.W), rel=1e-15, abs=1e-15)
+
+
 @pytest.mark.parametrize("name,fn", [c for c in CASES if c[0] != "bead"], ids=["pendulum", "coupled", "fold"])
 def test_haptic_matrix_is_hessian_of_reduced_potential(name, fn, pendulum_task):
     """G equals the Hessian of W(z*(u), u), here by finite differences through Newton solves."""

@@ -141,10 +141,10 @@ def test_the_potential_is_differentiated_at_one_place_in_the_program(coupled_tas
     ep = params_for(coupled_task, 0.1, 0.5)
     text = jax.jit(lambda z, u, d: extend(W3, None, z, u, d, ep)).lower(
         coupled_task.z0, coupled_task.u0, jnp.array([1.0, 0.0])).as_text()
-    assert text.count("call @split_hessian") == 1
-    assert "z_grad_hessian" not in text
+    assert text.count("call @directional_hessian") == 1
+    assert "z_grad_hessian" not in text and "split_hessian" not in text
     # W itself (and so its sinh) appears only inside that one Hessian kernel
-    body = text[text.index("func.func private @split_hessian"):]
+    body = text[text.index("func.func private @directional_hessian"):]
     assert text.count("sinh") == body.count("sinh") >= 1
 
 
