@@ -144,18 +144,28 @@ def run_hapticrrt_opt(task, seed: int, *, budget: int = 5000, **_) -> dict:
     ``planned_haptic_distance`` the plan's path's, split (or resampled) to
     the refinement's knots and executed (where the refinement starts).
     """
+    import concurrent.futures
+
     from . import refine
+    from ._refine import compile_ahead
 
     r, out = _planned(task, seed, budget)
     if not r.goal_reached:
         out.update(_executed(task, None))
         return out
+    # the refinement's programs compiled before its clock starts (where this process has not yet):
+    # refine's own overlap of its compile with its first executions would count their slowdown
+    # (two compiles and the executions on two cores) as run time
+    t = time.perf_counter()
+    with concurrent.futures.ThreadPoolExecutor(1) as pool:
+        compile_ahead(task, executor=pool)
+    ahead_s = time.perf_counter() - t
     try:
         f = refine(task, r)
     except ValueError:                     # the plan's path does not pass the goal test when executed
         out.update(_executed(task, r.control_path))
         return out
-    out.update(run_s=float(r.run_s + f.run_s), compile_s=float(r.compile_s + f.compile_s),
+    out.update(run_s=float(r.run_s + f.run_s), compile_s=float(r.compile_s + ahead_s + f.compile_s),
                refine_s=float(f.run_s), refine_steps=int(f.steps), refine_rounds=int(f.rounds),
                refine_kept=int(f.kept), planned_haptic_distance=float(f.haptic_distance_before))
     out.update(_executed(task, f))
