@@ -121,6 +121,9 @@ def compiled(kind, static, fn, *args, abstract_args=None, donate_argnums=(), qui
     if hit is not None:
         return (lambda: hit, 0.0) if executor is not None else (hit, 0.0)
     pending = _PENDING.get(k)
+    if pending is not None and pending.cancelled():   # (its executor shut down before it started)
+        del _PENDING[k]
+        pending = None
     if pending is not None:
         wait = _waiter(k, pending)
         if executor is not None:

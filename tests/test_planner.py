@@ -584,7 +584,8 @@ def test_a_program_compiled_in_an_executor_is_lowered_here_and_kept(monkeypatch)
 def test_a_request_for_a_program_compiling_in_an_executor_waits_for_that_compile(monkeypatch):
     """While XLA compiles a program in an executor, a request for the same program (with or
     without an executor) waits for that compile instead of compiling again; the wait counts as
-    its seconds. A compile that fails is forgotten: the next request compiles afresh."""
+    its seconds. A compile that fails, or was cancelled before it started, is forgotten: the next
+    request compiles afresh."""
     import concurrent.futures
     import threading
     monkeypatch.setattr(_xla, "_COMPILED", {})
@@ -620,6 +621,18 @@ def test_a_request_for_a_program_compiling_in_an_executor_waits_for_that_compile
     monkeypatch.setattr(_xla, "compile_lowered", real)
     prog, s = _xla.compiled("t_pending", (g,), g, jnp.asarray(0.5))
     assert s > 0 and float(prog(jnp.asarray(0.5))) == pytest.approx(2.0 * np.cos(0.5), rel=1e-15)
+    # a compile cancelled before it started (its executor shut down): compiled afresh on request
+    q = lambda x: jnp.tan(x) - 1.0  # noqa: E731
+    gate.clear()
+    monkeypatch.setattr(_xla, "compile_lowered", slow)
+    pool = concurrent.futures.ThreadPoolExecutor(1)
+    _xla.compiled("t_pending", (f, 1), f, jnp.asarray(1.5), executor=pool)   # holds the worker
+    _xla.compiled("t_pending", (q,), q, jnp.asarray(0.5), executor=pool)     # queued behind it
+    pool.shutdown(wait=False, cancel_futures=True)
+    gate.set()
+    prog, s = _xla.compiled("t_pending", (q,), q, jnp.asarray(0.5))
+    assert s > 0 and float(prog(jnp.asarray(0.5))) == pytest.approx(np.tan(0.5) - 1.0, rel=1e-15)
+    pool.shutdown(wait=True)
 
 
 def test_pack_and_unpack_restore_the_tree_inside_a_program():
