@@ -16,9 +16,9 @@ stop on an event, and a guarded Newton polish of the final state.
 ``lax.while_loop`` whose body evaluates the derivative bundle of ``W``
 (``W, Wz, Wu, Wzz, Wzu`` and ``Wuu d``: one forward-over-reverse pass with
 ``N + 1`` tangents, and one Cholesky factor of ``Wzz``) at one point, and a
-small state machine decides what that point is: a Runge-Kutta stage, the obstacle margin's Newton
-look-ahead, a root-finder candidate on a step's dense output, or a polish
-step. XLA's compile time follows the size of the program and the
+small state machine decides what that point is: a Runge-Kutta stage, the
+obstacle margin's Newton look-ahead, a root-finder candidate on a step's dense
+output, or a polish step. XLA's compile time follows the size of the program and the
 potential's second derivatives are by far its largest part; here they appear
 once, where a ``diffeqsolve`` with events held them at five call sites (its
 stages, the event at the step ends, the root finder, the look-ahead, the

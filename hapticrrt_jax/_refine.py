@@ -421,7 +421,6 @@ def refine_many(task: Task, paths, *, knots: int = 16, steps: int = 10, rounds: 
 
     tx = _optimizer()
     f = lambda x: np.asarray(x, dtype=np.float64)  # noqa: E731
-    fn = _program(task)
 
     # The descent program of the usual case (every path split to `knots` knots, one batch) is
     # traced here and compiled by XLA in a worker thread while the inputs' executions compile
@@ -429,8 +428,7 @@ def refine_many(task: Task, paths, *, knots: int = 16, steps: int = 10, rounds: 
     # ~1 s; XLA's compile of one program already keeps part of a second core busy).
     compiler = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="hapticrrt-refine-compile")
     try:
-        early, c = _compiled("refine", (task.W3,), fn, *_placeholders(task, len(paths), knots),
-                             executor=compiler)
+        early, c = _descent(task, *_placeholders(task, len(paths), knots), executor=compiler)
         compile_s += c
         runs = [_start(task, p, knots, lambda U: run(U, math.inf), learning_rate) for p in paths]
         for r in runs:
@@ -463,7 +461,7 @@ def refine_many(task: Task, paths, *, knots: int = 16, steps: int = 10, rounds: 
                                               f(np.stack([runs[i].U for i in ix])),
                                               np.asarray([steps if g else 0 for g in go], np.int32),
                                               f([runs[i].lr for i in ix])))
-                prog, c = _compiled("refine", (task.W3,), fn, Z, U, states[m], n, lr, free, task.params, hyper)
+                prog, c = _descent(task, Z, U, states[m], n, lr, free, task.params, hyper)
                 compile_s += c
                 # The round (A) and, beside it on the other core, the round that follows A's
                 # rejection (B: from the same best path, without momentum, half the step), where
@@ -535,6 +533,12 @@ def _program(task: Task):
     return fn
 
 
+def _descent(task: Task, *args, executor=None):
+    """:func:`~hapticrrt_jax._xla.compiled` of :func:`_program` for ``args``: the one key (kind,
+    static parts) the loop, its early compile and :func:`compile_ahead` share."""
+    return _compiled("refine", (task.W3,), _program(task), *args, executor=executor)
+
+
 def _placeholders(task: Task, B: int, knots: int) -> tuple:
     """Arguments of the shapes :func:`refine_many`'s loop passes its program for ``B`` paths of
     ``knots`` knots (they select the same program); zeros: nothing of the task is evaluated."""
@@ -558,8 +562,7 @@ def compile_ahead(task: Task, *, knots: int = 16, paths: int = 1, executor) -> f
     if knots < 2 or paths < 1:
         raise ValueError(f"knots must be >= 2 and paths >= 1; got {knots}, {paths}")
     c = _rollout_ahead(task, knots, executor)
-    return c + _compiled("refine", (task.W3,), _program(task), *_placeholders(task, paths, knots),
-                         executor=executor)[1]
+    return c + _descent(task, *_placeholders(task, paths, knots), executor=executor)[1]
 
 
 def _control_path(task: Task, path) -> np.ndarray:

@@ -132,6 +132,12 @@ def _program(task: Task, cfg: ExtendConfig):
     return fn
 
 
+def _compile(task: Task, cfg: ExtendConfig, *args, executor=None):
+    """:func:`~hapticrrt_jax._xla.compiled` of :func:`_program` for ``args``: the one key
+    :func:`rollout` and :func:`compile_ahead` share."""
+    return _compiled("rollout", (task.W3, cfg), _program(task, cfg), *args, executor=executor)
+
+
 def compile_ahead(task: Task, M: int, executor) -> float:
     """Start compiling the program :func:`rollout` (default settings) runs for paths of ``M``
     vertices: traced here, compiled by XLA in ``executor``; a rollout of such a path waits for
@@ -140,8 +146,7 @@ def compile_ahead(task: Task, M: int, executor) -> float:
     N, K = task.N, task.K
     s = np.zeros(())
     args = (np.zeros(N), np.zeros((_padded_length(int(M)), K)), task.params, s, s, s, s, s)
-    cfg = _config()
-    return _compiled("rollout", (task.W3, cfg), _program(task, cfg), *args, executor=executor)[1]
+    return _compile(task, _config(), *args, executor=executor)[1]
 
 
 def rollout(task: Task, u_path, z0=None, *, eta: float | None = None, lam: float | None = None,
@@ -192,7 +197,7 @@ def rollout(task: Task, u_path, z0=None, *, eta: float | None = None, lam: float
     m_pad = _padded_length(M)
     padded = np.concatenate([u_path, np.repeat(u_path[-1:], m_pad - M, axis=0)], axis=0)
     args = (z0, padded, task.params, eta, log_lambda, rtol, atol, f(stall_rejections))
-    compiled, compile_s = _compiled("rollout", (task.W3, cfg), _program(task, cfg), *args)
+    compiled, compile_s = _compile(task, cfg, *args)
     z_all, forces, Ws, phi, status, lost, z_end, u_end = jax.device_get(compiled(*args))
     z_all, forces, Ws = z_all[:M], forces[:M], Ws[:M]
     phi, status = phi[:M - 1], status[:M - 1]
